@@ -1,0 +1,1 @@
+//! Experiments: configs, runs, metrics, checkpoints and figures.
