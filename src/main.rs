@@ -1,1 +1,147 @@
-fn main() {}
+//! `cascade`: the command line of cascade-rl. It only parses and dispatches; the work is in
+//! the library.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use cascade_rl::Error;
+use cascade_rl::experiment::run::{self, RunOptions};
+use cascade_rl::experiment::{ExperimentConfig, catalog};
+use clap::{Args, Parser, Subcommand};
+
+/// Continual reinforcement learning with memory at multiple timescales (Kaplanis, 2020).
+#[derive(Debug, Parser)]
+#[command(name = "cascade", version, about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Run the experiment described by a TOML config.
+    Run {
+        /// The config file (see `experiments/`).
+        config: PathBuf,
+        #[command(flatten)]
+        overrides: Overrides,
+        #[command(flatten)]
+        exec: Exec,
+    },
+    /// Reproduce a thesis figure at the thesis' scale (or at --scale).
+    Reproduce {
+        /// The figure, e.g. `fig3.2` (`cascade list` shows them all).
+        figure: String,
+        #[command(flatten)]
+        overrides: Overrides,
+        #[command(flatten)]
+        exec: Exec,
+    },
+    /// Continue an interrupted run directory from its checkpoints.
+    Resume {
+        /// The run directory (`<out>/<name>`).
+        run_dir: PathBuf,
+        #[command(flatten)]
+        exec: Exec,
+    },
+    /// Redraw the figures and summary.json of a run directory.
+    Plot {
+        /// The run directory (`<out>/<name>`).
+        run_dir: PathBuf,
+    },
+    /// List the figures `reproduce` knows.
+    List,
+}
+
+#[derive(Debug, Args)]
+struct Overrides {
+    /// Seeds to run, comma-separated (replaces the config's).
+    #[arg(long, value_delimiter = ',')]
+    seeds: Option<Vec<u64>>,
+    /// Fraction of the thesis' length (e.g. 0.01 for a smoke run); figures say so.
+    #[arg(long)]
+    scale: Option<f64>,
+    /// Parent directory of the run directory.
+    #[arg(long, default_value = "runs")]
+    out: PathBuf,
+    /// Replace an existing run directory of the same name.
+    #[arg(long)]
+    overwrite: bool,
+}
+
+#[derive(Debug, Args)]
+struct Exec {
+    /// No progress bar.
+    #[arg(long, short)]
+    quiet: bool,
+    /// Worker threads (default: one per core).
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Stop every run after this many episodes, as if killed (for resume tests).
+    #[arg(long, hide = true)]
+    stop_after: Option<u64>,
+}
+
+impl Exec {
+    fn options(&self) -> RunOptions {
+        RunOptions {
+            quiet: self.quiet,
+            threads: self.threads,
+            stop_after: self.stop_after,
+        }
+    }
+}
+
+fn apply(mut cfg: ExperimentConfig, o: &Overrides) -> Result<ExperimentConfig, Error> {
+    if let Some(seeds) = &o.seeds {
+        cfg.seeds = seeds.clone();
+    }
+    if let Some(scale) = o.scale {
+        cfg.scale = scale;
+    }
+    cfg.validate("<command line>")?;
+    Ok(cfg)
+}
+
+fn start(cfg: ExperimentConfig, o: &Overrides, exec: &Exec) -> Result<(), Error> {
+    let cfg = apply(cfg, o)?;
+    let root = run::start(&cfg, &o.out, o.overwrite, &exec.options())?;
+    println!("{}", root.display());
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match &cli.command {
+        Command::Run {
+            config,
+            overrides,
+            exec,
+        } => ExperimentConfig::load(config).and_then(|c| start(c, overrides, exec)),
+        Command::Reproduce {
+            figure,
+            overrides,
+            exec,
+        } => catalog::config_for(figure).and_then(|c| start(c, overrides, exec)),
+        Command::Resume { run_dir, exec } => run::resume(run_dir, &exec.options()).map(|()| {
+            println!("{}", run_dir.display());
+        }),
+        Command::Plot { run_dir } => run::replot(run_dir),
+        Command::List => {
+            for e in catalog::CATALOG {
+                println!("{:<9} {}  [{}]", e.figure, e.about, e.file);
+            }
+            Ok(())
+        }
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::from(match e {
+                Error::Config { .. } => 2,
+                _ => 1,
+            })
+        }
+    }
+}

@@ -1,0 +1,201 @@
+//! Experiment configs: TOML files deserialised with serde, unknown fields rejected, every
+//! error reported on one line with the file, the dotted field path and what was expected.
+//!
+//! A config names the experiment, its seeds and scale, and holds exactly one experiment
+//! section (`[gridworld]`, `[effective_lr]`, …); each section's defaults are the thesis'
+//! settings, so a config only states what it changes.
+
+use std::path::Path;
+
+use serde::de::DeserializeOwned;
+use serde::{Deserialize, Serialize};
+
+use super::effective_lr::EffectiveLrConfig;
+use super::gridworld::GridworldConfig;
+use crate::error::{Error, Result};
+
+/// A whole experiment file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ExperimentConfig {
+    /// Name of the experiment; its run directory is `<out>/<name>`.
+    pub name: String,
+    /// One run per seed (per agent); each seed derives every random stream of its run.
+    #[serde(default = "default_seeds")]
+    pub seeds: Vec<u64>,
+    /// Fraction of the thesis' length to run (1 = full scale); each experiment says what it
+    /// shortens. Figures made at a scale below 1 say so on the figure.
+    #[serde(default = "one")]
+    pub scale: f64,
+    /// Tabular Q(λ) in the grid world (§3.3.1, Fig 3.2–3.3).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gridworld: Option<GridworldConfig>,
+    /// Effective learning rates of the Benna-Fusi chain versus OGD (§3.8, Fig 3.12).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub effective_lr: Option<EffectiveLrConfig>,
+}
+
+fn default_seeds() -> Vec<u64> {
+    vec![0, 1, 2]
+}
+
+fn one() -> f64 {
+    1.0
+}
+
+/// Which experiment a config holds.
+#[derive(Debug, Clone, Copy)]
+pub enum Kind<'a> {
+    /// `[gridworld]`.
+    Gridworld(&'a GridworldConfig),
+    /// `[effective_lr]`.
+    EffectiveLr(&'a EffectiveLrConfig),
+}
+
+impl ExperimentConfig {
+    /// Read and validate a config file.
+    pub fn load(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        Self::parse(&text, &path.display().to_string())
+    }
+
+    /// Parse and validate config text; `file` names it in errors.
+    pub fn parse(text: &str, file: &str) -> Result<Self> {
+        let cfg: Self = parse_toml(text, file)?;
+        cfg.validate(file)?;
+        Ok(cfg)
+    }
+
+    /// The experiment section.
+    pub fn kind(&self) -> Kind<'_> {
+        match (&self.gridworld, &self.effective_lr) {
+            (Some(g), None) => Kind::Gridworld(g),
+            (None, Some(e)) => Kind::EffectiveLr(e),
+            _ => unreachable!("validate() ensures exactly one section"),
+        }
+    }
+
+    /// Check every value; the error names the first offending field.
+    pub fn validate(&self, file: &str) -> Result<()> {
+        let check = Check { file };
+        check.ensure(!self.name.trim().is_empty(), "name", "must not be empty")?;
+        check.ensure(
+            self.name
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || "_-.".contains(c)),
+            "name",
+            "must use only letters, digits, '_', '-' and '.' (it names a directory)",
+        )?;
+        check.ensure(
+            !self.seeds.is_empty(),
+            "seeds",
+            "must list at least one seed",
+        )?;
+        let mut sorted = self.seeds.clone();
+        sorted.sort_unstable();
+        sorted.dedup();
+        check.ensure(
+            sorted.len() == self.seeds.len(),
+            "seeds",
+            "must not repeat a seed",
+        )?;
+        check.positive("scale", self.scale)?;
+        let sections = self.gridworld.is_some() as usize + self.effective_lr.is_some() as usize;
+        check.ensure(
+            sections == 1,
+            "<root>",
+            "needs exactly one experiment section: [gridworld] or [effective_lr]",
+        )?;
+        match self.kind() {
+            Kind::Gridworld(g) => g.validate(&check),
+            Kind::EffectiveLr(e) => e.validate(&check),
+        }
+    }
+
+    /// The config as TOML (the resolved config stored in a run directory).
+    pub fn to_toml(&self) -> Result<String> {
+        toml::to_string_pretty(self).map_err(|e| Error::Run(format!("cannot write config: {e}")))
+    }
+}
+
+/// Deserialise TOML text into `T`, with one-line errors naming the field path.
+pub fn parse_toml<T: DeserializeOwned>(text: &str, file: &str) -> Result<T> {
+    let line_of = |span: Option<std::ops::Range<usize>>| {
+        span.map(|s| {
+            format!(
+                " (line {})",
+                text[..s.start.min(text.len())].lines().count().max(1)
+            )
+        })
+        .unwrap_or_default()
+    };
+    let de = toml::Deserializer::parse(text).map_err(|e| {
+        Error::config(
+            file,
+            "<toml>",
+            format!("{}{}", one_line(e.message()), line_of(e.span())),
+        )
+    })?;
+    serde_path_to_error::deserialize(de).map_err(|e| {
+        let field = e.path().to_string();
+        let inner = e.into_inner();
+        Error::config(
+            file,
+            if field == "." {
+                "<root>".to_string()
+            } else {
+                field
+            },
+            format!("{}{}", one_line(inner.message()), line_of(inner.span())),
+        )
+    })
+}
+
+fn one_line(s: &str) -> String {
+    s.split_whitespace().collect::<Vec<_>>().join(" ")
+}
+
+/// Range checks that produce config errors naming the field.
+#[derive(Debug, Clone, Copy)]
+pub struct Check<'a> {
+    /// The config file named in errors.
+    pub file: &'a str,
+}
+
+impl Check<'_> {
+    /// Fail with `message` for `field` unless `ok`.
+    pub fn ensure(&self, ok: bool, field: &str, message: &str) -> Result<()> {
+        if ok {
+            Ok(())
+        } else {
+            Err(Error::config(self.file, field, message))
+        }
+    }
+
+    /// `value` must be finite and > 0.
+    pub fn positive(&self, field: &str, value: f64) -> Result<()> {
+        self.ensure(
+            value.is_finite() && value > 0.0,
+            field,
+            &format!("must be a finite number > 0, got {value}"),
+        )
+    }
+
+    /// `value` must lie in `[lo, hi]`.
+    pub fn in_range(&self, field: &str, value: f64, lo: f64, hi: f64) -> Result<()> {
+        self.ensure(
+            value.is_finite() && (lo..=hi).contains(&value),
+            field,
+            &format!("must be in [{lo}, {hi}], got {value}"),
+        )
+    }
+
+    /// A count must be at least `min`.
+    pub fn at_least(&self, field: &str, value: u64, min: u64) -> Result<()> {
+        self.ensure(
+            value >= min,
+            field,
+            &format!("must be at least {min}, got {value}"),
+        )
+    }
+}

@@ -1,0 +1,690 @@
+//! Continual tabular Q-learning in the grid world (§3.3.1; Fig 3.2 and Fig 3.3).
+//!
+//! Three agents (control, Benna-Fusi, modified Benna-Fusi) learn while the goal switches
+//! between the upper-right and lower-left corners every epoch of 10,000 episodes, for 24
+//! epochs (Table 3.1). Per epoch two times are measured, in environment steps from the
+//! epoch's start:
+//! - *time to first reward*: until the first successful pick-up;
+//! - *time to learn a good policy*: until the moving average of the last `window` (20)
+//!   episode lengths within the epoch drops below `good_policy_length` (13). Empty if it never
+//!   does.
+//!
+//! `scale` multiplies the episodes per epoch (rounded, at least 1); the number of epochs and
+//! every other setting stay as configured.
+
+use std::collections::VecDeque;
+use std::path::Path;
+
+use indicatif::ProgressBar;
+use serde::{Deserialize, Serialize};
+
+use super::config::Check;
+use super::rundir::{self, CsvLog, Tensor};
+use super::tensorboard::EventWriter;
+use crate::agent::q_lambda::{Consolidation, QLambda, QLambdaParams};
+use crate::env::grid_world::{self, Corner, GridWorld};
+use crate::env::schedule::TaskSwitch;
+use crate::env::{Env, TimeLimit};
+use crate::error::{Error, Result};
+use crate::rng::{self, Rng};
+
+/// The `[gridworld]` section. Defaults are Table 3.1 and §3.3.1.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GridworldConfig {
+    /// The environment.
+    #[serde(default)]
+    pub env: GridEnvConfig,
+    /// The goal schedule.
+    #[serde(default)]
+    pub schedule: GoalSchedule,
+    /// Q(λ) hyperparameters shared by all agents.
+    #[serde(default)]
+    pub q_lambda: QLambdaParams,
+    /// The agents to compare (default: the three of §3.3.1).
+    #[serde(default = "default_agents")]
+    pub agents: Vec<AgentSpec>,
+    /// Per-epoch metric thresholds.
+    #[serde(default)]
+    pub metrics: GridMetrics,
+    /// When to record the value functions of Fig 3.3.
+    #[serde(default)]
+    pub snapshot: Snapshot,
+    /// Checkpoint every this many episodes (default: every epoch).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub checkpoint_every: Option<u64>,
+}
+
+/// `[gridworld.env]`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GridEnvConfig {
+    /// Side of the square grid.
+    pub size: usize,
+    /// Step limit per episode (truncation).
+    pub max_steps: u64,
+    /// Reward of a successful pick-up (not stated in the thesis; Fig 3.3 implies 10).
+    pub pickup_reward: f64,
+}
+
+impl Default for GridEnvConfig {
+    fn default() -> Self {
+        Self {
+            size: 10,
+            max_steps: 20_000,
+            pickup_reward: 10.0,
+        }
+    }
+}
+
+/// `[gridworld.schedule]`: the goal rotates through `goals`, one per epoch.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GoalSchedule {
+    /// Number of epochs.
+    pub epochs: u64,
+    /// Episodes per epoch at scale 1.
+    pub episodes_per_epoch: u64,
+    /// The goal corner of each task, in rotation.
+    pub goals: Vec<Corner>,
+}
+
+impl Default for GoalSchedule {
+    fn default() -> Self {
+        Self {
+            epochs: 24,
+            episodes_per_epoch: 10_000,
+            goals: vec![Corner::UpperRight, Corner::LowerLeft],
+        }
+    }
+}
+
+/// How an agent's Q-table consolidates.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ConsolidationKind {
+    /// The control agent.
+    None,
+    /// Benna-Fusi chains.
+    BennaFusi,
+    /// Benna-Fusi chains with flows scaled by the eligibility trace.
+    Modified,
+}
+
+/// `[[gridworld.agents]]`: one agent of the comparison.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AgentSpec {
+    /// Name (a directory name and the legend label).
+    pub name: String,
+    /// `none`, `benna_fusi` or `modified`.
+    pub consolidation: ConsolidationKind,
+    /// Benna-Fusi variables per Q-value `N` (Table 3.1: 3).
+    #[serde(default = "default_n_variables")]
+    pub n_variables: usize,
+    /// `g_(1,2)` (Table 3.1: 1e-5).
+    #[serde(default = "default_g12")]
+    pub g12: f64,
+    /// The eligibility-trace multiple of the modified agent (Table 3.1: 10).
+    #[serde(default = "default_trace_scale")]
+    pub trace_scale: f64,
+    /// Overrides `q_lambda.learning_rate` for this agent.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub learning_rate: Option<f64>,
+}
+
+fn default_n_variables() -> usize {
+    3
+}
+fn default_g12() -> f64 {
+    1e-5
+}
+fn default_trace_scale() -> f64 {
+    10.0
+}
+
+fn default_agents() -> Vec<AgentSpec> {
+    let spec = |name: &str, consolidation| AgentSpec {
+        name: name.into(),
+        consolidation,
+        n_variables: default_n_variables(),
+        g12: default_g12(),
+        trace_scale: default_trace_scale(),
+        learning_rate: None,
+    };
+    vec![
+        spec("control", ConsolidationKind::None),
+        spec("benna_fusi", ConsolidationKind::BennaFusi),
+        spec("modified_benna_fusi", ConsolidationKind::Modified),
+    ]
+}
+
+impl AgentSpec {
+    /// The agent's consolidation.
+    pub fn consolidation(&self) -> Consolidation {
+        match self.consolidation {
+            ConsolidationKind::None => Consolidation::None,
+            ConsolidationKind::BennaFusi => Consolidation::BennaFusi {
+                n_variables: self.n_variables,
+                g12: self.g12,
+            },
+            ConsolidationKind::Modified => Consolidation::Modified {
+                n_variables: self.n_variables,
+                g12: self.g12,
+                trace_scale: self.trace_scale,
+            },
+        }
+    }
+}
+
+/// `[gridworld.metrics]`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GridMetrics {
+    /// "Good policy": the moving-average episode length must drop below this (Fig 3.2: 13).
+    pub good_policy_length: f64,
+    /// Episodes in the moving average (Fig 3.2: 20).
+    pub window: usize,
+}
+
+impl Default for GridMetrics {
+    fn default() -> Self {
+        Self {
+            good_policy_length: 13.0,
+            window: 20,
+        }
+    }
+}
+
+/// `[gridworld.snapshot]`: the Fig 3.3 snapshot of `V^k`, taken after episode
+/// `floor(fraction · episodes_per_epoch)` of epoch `epoch` (0-based) of the first seed.
+/// The default, the middle of epoch 22, is an upper-right epoch that follows eleven
+/// switches, as in Fig 3.3 where `V^1` points at (10,10) and the hidden values still at (0,0).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Snapshot {
+    /// The epoch (0-based).
+    pub epoch: u64,
+    /// Position within the epoch, in [0, 1).
+    pub fraction: f64,
+}
+
+impl Default for Snapshot {
+    fn default() -> Self {
+        Self {
+            epoch: 22,
+            fraction: 0.5,
+        }
+    }
+}
+
+impl GridworldConfig {
+    /// Check every value (see [`Check`]).
+    pub fn validate(&self, c: &Check<'_>) -> Result<()> {
+        let e = &self.env;
+        c.at_least("gridworld.env.size", e.size as u64, 2)?;
+        c.at_least("gridworld.env.max_steps", e.max_steps, 1)?;
+        c.ensure(
+            e.pickup_reward.is_finite(),
+            "gridworld.env.pickup_reward",
+            "must be a finite number",
+        )?;
+        let s = &self.schedule;
+        c.at_least("gridworld.schedule.epochs", s.epochs, 1)?;
+        c.at_least(
+            "gridworld.schedule.episodes_per_epoch",
+            s.episodes_per_epoch,
+            1,
+        )?;
+        c.ensure(
+            !s.goals.is_empty(),
+            "gridworld.schedule.goals",
+            "must list at least one corner",
+        )?;
+        let q = &self.q_lambda;
+        c.in_range("gridworld.q_lambda.gamma", q.gamma, 0.0, 1.0)?;
+        c.in_range("gridworld.q_lambda.lambda", q.lambda, 0.0, 1.0)?;
+        c.in_range("gridworld.q_lambda.epsilon", q.epsilon, 0.0, 1.0)?;
+        c.positive("gridworld.q_lambda.learning_rate", q.learning_rate)?;
+        c.ensure(
+            !self.agents.is_empty(),
+            "gridworld.agents",
+            "must list at least one agent",
+        )?;
+        for (i, a) in self.agents.iter().enumerate() {
+            let f = |name: &str| format!("gridworld.agents[{i}].{name}");
+            c.ensure(
+                !a.name.is_empty()
+                    && a.name
+                        .chars()
+                        .all(|ch| ch.is_ascii_alphanumeric() || "_-".contains(ch)),
+                &f("name"),
+                "must be a non-empty name of letters, digits, '_' or '-'",
+            )?;
+            c.ensure(
+                self.agents.iter().filter(|b| b.name == a.name).count() == 1,
+                &f("name"),
+                &format!("agent name '{}' is used twice", a.name),
+            )?;
+            if let Some(lr) = a.learning_rate {
+                c.positive(&f("learning_rate"), lr)?;
+            }
+            if a.consolidation != ConsolidationKind::None {
+                c.at_least(&f("n_variables"), a.n_variables as u64, 2)?;
+                c.positive(&f("g12"), a.g12)?;
+                if a.consolidation == ConsolidationKind::Modified {
+                    c.positive(&f("trace_scale"), a.trace_scale)?;
+                }
+                a.consolidation()
+                    .chain_params()
+                    .map_err(|err| Error::config(c.file, f("g12"), err.to_string()))?;
+            }
+        }
+        c.positive(
+            "gridworld.metrics.good_policy_length",
+            self.metrics.good_policy_length,
+        )?;
+        c.at_least("gridworld.metrics.window", self.metrics.window as u64, 1)?;
+        c.ensure(
+            self.snapshot.epoch < s.epochs,
+            "gridworld.snapshot.epoch",
+            &format!("must be below schedule.epochs ({})", s.epochs),
+        )?;
+        c.ensure(
+            (0.0..1.0).contains(&self.snapshot.fraction),
+            "gridworld.snapshot.fraction",
+            &format!("must be in [0, 1), got {}", self.snapshot.fraction),
+        )?;
+        if let Some(k) = self.checkpoint_every {
+            c.at_least("gridworld.checkpoint_every", k, 1)?;
+        }
+        Ok(())
+    }
+
+    /// Episodes per epoch at `scale`.
+    pub fn episodes_per_epoch(&self, scale: f64) -> u64 {
+        ((self.schedule.episodes_per_epoch as f64 * scale).round() as u64).max(1)
+    }
+}
+
+/// Column names of `episodes.csv`.
+pub const EPISODE_COLUMNS: [&str; 6] = [
+    "episode",
+    "epoch",
+    "task",
+    "length",
+    "return",
+    "total_steps",
+];
+/// Column names of `epochs.csv`.
+pub const EPOCH_COLUMNS: [&str; 7] = [
+    "epoch",
+    "task",
+    "time_to_first_reward",
+    "time_to_good_policy",
+    "mean_length",
+    "mean_return",
+    "episodes",
+];
+
+/// Running per-epoch measurements.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+struct EpochTracker {
+    steps: u64,
+    episodes: u64,
+    return_sum: f64,
+    first_reward: Option<u64>,
+    good_policy: Option<u64>,
+    window: VecDeque<u64>,
+    window_sum: u64,
+}
+
+impl EpochTracker {
+    fn record(&mut self, length: u64, rewarded: bool, ret: f64, m: &GridMetrics) {
+        self.steps += length;
+        self.episodes += 1;
+        self.return_sum += ret;
+        if rewarded && self.first_reward.is_none() {
+            self.first_reward = Some(self.steps);
+        }
+        self.window.push_back(length);
+        self.window_sum += length;
+        if self.window.len() > m.window {
+            self.window_sum -= self.window.pop_front().expect("non-empty");
+        }
+        if self.good_policy.is_none()
+            && self.window.len() == m.window
+            && (self.window_sum as f64 / m.window as f64) < m.good_policy_length
+        {
+            self.good_policy = Some(self.steps);
+        }
+    }
+
+    fn row(&self, epoch: u64, task: usize) -> [Option<f64>; 7] {
+        let n = self.episodes.max(1) as f64;
+        [
+            Some(epoch as f64),
+            Some(task as f64),
+            self.first_reward.map(|v| v as f64),
+            self.good_policy.map(|v| v as f64),
+            Some(self.steps as f64 / n),
+            Some(self.return_sum / n),
+            Some(self.episodes as f64),
+        ]
+    }
+}
+
+/// Everything besides the Q-tables that a checkpoint must restore.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct RunState {
+    /// The next episode to run (global, 0-based).
+    episode: u64,
+    total_steps: u64,
+    agent_rng: Rng,
+    env_rng: Rng,
+    tracker: EpochTracker,
+    episodes_csv_len: u64,
+    epochs_csv_len: u64,
+    tb_path: String,
+    tb_len: u64,
+    finished: bool,
+}
+
+/// The Fig 3.3 snapshot of one run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ValueSnapshot {
+    /// Epoch of the snapshot (0-based).
+    pub epoch: u64,
+    /// Global episode after which it was taken.
+    pub episode: u64,
+    /// Goal corner during that epoch.
+    pub goal: Corner,
+    /// Side of the grid.
+    pub size: usize,
+    /// `values[k-1][y · size + x] = V^k(x, y)`.
+    pub values: Vec<Vec<f64>>,
+}
+
+/// File names inside a run's directory.
+pub mod files {
+    /// Per-episode metrics.
+    pub const EPISODES: &str = "episodes.csv";
+    /// Per-epoch metrics.
+    pub const EPOCHS: &str = "epochs.csv";
+    /// The checkpoint.
+    pub const CHECKPOINT: &str = "checkpoint.safetensors";
+    /// The Fig 3.3 snapshot.
+    pub const SNAPSHOT: &str = "values_snapshot.json";
+    /// TensorBoard event files.
+    pub const TB_DIR: &str = "tb";
+}
+
+/// Options of one run that are not part of the config.
+#[derive(Debug, Clone, Default)]
+pub struct RunControl {
+    /// Stop (as if killed) after this many episodes of this invocation, without a final
+    /// checkpoint. For resume tests.
+    pub stop_after: Option<u64>,
+    /// Progress bar to advance by one per episode.
+    pub progress: Option<ProgressBar>,
+}
+
+/// Run (or resume) one agent with one seed in `dir`; with `take_snapshot`, record the Fig 3.3
+/// value functions (for agents with a chain). Returns the environment steps taken by this
+/// invocation.
+pub fn run_one(
+    cfg: &GridworldConfig,
+    scale: f64,
+    agent_spec: &AgentSpec,
+    seed: u64,
+    take_snapshot: bool,
+    dir: &Path,
+    ctl: &RunControl,
+) -> Result<u64> {
+    let epe = cfg.episodes_per_epoch(scale);
+    let total_episodes = cfg.schedule.epochs * epe;
+    let switch = TaskSwitch {
+        episodes_per_epoch: epe,
+        n_tasks: cfg.schedule.goals.len(),
+    };
+    let ck_every = cfg.checkpoint_every.unwrap_or(epe);
+    let e = cfg.env;
+    let mut env = TimeLimit::new(
+        GridWorld::new(e.size, cfg.schedule.goals[0], e.pickup_reward),
+        e.max_steps,
+    );
+    let n_states = env.inner().n_states();
+    let mut params = cfg.q_lambda;
+    if let Some(lr) = agent_spec.learning_rate {
+        params.learning_rate = lr;
+    }
+    let mut agent = QLambda::new(
+        params,
+        agent_spec.consolidation(),
+        n_states,
+        grid_world::N_ACTIONS,
+        rng::stream(seed, "agent"),
+    )
+    .map_err(|err| Error::Run(format!("agent {}: {err}", agent_spec.name)))?;
+    let env_seed = rng::derive_seed(seed, "env");
+
+    let ck_path = dir.join(files::CHECKPOINT);
+    let (mut state, mut episodes_log, mut epochs_log, mut tb) =
+        match rundir::load_checkpoint::<RunState>(&ck_path)? {
+            Some(ck) => {
+                let st = ck.state;
+                if st.finished {
+                    return Ok(0);
+                }
+                restore_tables(&mut agent, &ck.f64s, &ck_path)?;
+                agent.set_rng(st.agent_rng.clone());
+                env.inner_mut().set_rng(st.env_rng.clone());
+                let episodes_log = CsvLog::resume(&dir.join(files::EPISODES), st.episodes_csv_len)?;
+                let epochs_log = CsvLog::resume(&dir.join(files::EPOCHS), st.epochs_csv_len)?;
+                let tb = EventWriter::resume(Path::new(&st.tb_path), st.tb_len)?;
+                (st, episodes_log, epochs_log, tb)
+            }
+            None => {
+                let episodes_log = CsvLog::create(&dir.join(files::EPISODES), &EPISODE_COLUMNS)?;
+                let epochs_log = CsvLog::create(&dir.join(files::EPOCHS), &EPOCH_COLUMNS)?;
+                let tb = EventWriter::create(&dir.join(files::TB_DIR))?;
+                let st = RunState {
+                    episode: 0,
+                    total_steps: 0,
+                    agent_rng: agent.rng().clone(),
+                    env_rng: env.inner().rng().clone(),
+                    tracker: EpochTracker::default(),
+                    episodes_csv_len: 0,
+                    epochs_csv_len: 0,
+                    tb_path: tb.path().display().to_string(),
+                    tb_len: 0,
+                    finished: false,
+                };
+                (st, episodes_log, epochs_log, tb)
+            }
+        };
+    if let Some(p) = &ctl.progress {
+        p.inc(state.episode);
+    }
+
+    let snapshot_episode = (cfg.snapshot.epoch * epe
+        + (cfg.snapshot.fraction * epe as f64).floor() as u64)
+        .min(total_episodes - 1);
+    let has_chain = agent.chain().is_some();
+    let mut steps_this_call = 0u64;
+    let mut episodes_this_call = 0u64;
+    let mut tb_length_sum = 0u64;
+
+    while state.episode < total_episodes {
+        let ep = state.episode;
+        let epoch = switch.epoch(ep);
+        let task = switch.task(ep);
+        env.inner_mut().set_goal(cfg.schedule.goals[task]);
+
+        // One episode (Gymnasium: seed the environment on its first reset only).
+        let mut s = env.reset((ep == 0).then_some(env_seed));
+        let (mut length, mut ret) = (0u64, 0.0);
+        let rewarded = loop {
+            let a = agent.act(s);
+            let step = env.step(&a);
+            agent.update(s, a, step.reward, step.obs, step.terminated);
+            length += 1;
+            ret += step.reward;
+            s = step.obs;
+            if step.done() {
+                break step.terminated;
+            }
+        };
+        agent.end_episode();
+        state.total_steps += length;
+        steps_this_call += length;
+        state.tracker.record(length, rewarded, ret, &cfg.metrics);
+        episodes_log.row(&[
+            Some(ep as f64),
+            Some(epoch as f64),
+            Some(task as f64),
+            Some(length as f64),
+            Some(ret),
+            Some(state.total_steps as f64),
+        ])?;
+        tb_length_sum += length;
+        if (ep + 1) % 100 == 0 {
+            tb.add_scalar(
+                "episode/length_mean100",
+                tb_length_sum as f32 / 100.0,
+                ep as i64,
+            )?;
+            tb_length_sum = 0;
+        }
+
+        if take_snapshot && has_chain && ep == snapshot_episode {
+            let snap = ValueSnapshot {
+                epoch,
+                episode: ep,
+                goal: cfg.schedule.goals[task],
+                size: e.size,
+                values: (1..=agent_spec.n_variables)
+                    .map(|k| agent.values(k))
+                    .collect(),
+            };
+            rundir::write_json_atomic(&dir.join(files::SNAPSHOT), &snap)?;
+        }
+
+        state.episode += 1;
+        episodes_this_call += 1;
+        let epoch_done = state.episode % epe == 0;
+        if epoch_done {
+            let row = state.tracker.row(epoch, task);
+            epochs_log.row(&row)?;
+            let step = epoch as i64;
+            let t = &state.tracker;
+            for (tag, v) in [
+                ("epoch/time_to_first_reward", t.first_reward),
+                ("epoch/time_to_good_policy", t.good_policy),
+            ] {
+                if let Some(v) = v {
+                    tb.add_scalar(tag, v as f32, step)?;
+                }
+            }
+            tb.add_scalar("epoch/mean_length", row[4].unwrap_or(0.0) as f32, step)?;
+            let n_tables = if has_chain { agent_spec.n_variables } else { 1 };
+            for k in 1..=n_tables {
+                let tab = agent.table(k);
+                let mean_abs = tab.iter().map(|v| v.abs()).sum::<f64>() / tab.len() as f64;
+                tb.add_scalar(&format!("chain/mean_abs_q{k}"), mean_abs as f32, step)?;
+            }
+            state.tracker = EpochTracker::default();
+        }
+        let finished = state.episode == total_episodes;
+        if finished || state.episode % ck_every == 0 {
+            state.finished = finished;
+            checkpoint(
+                &mut state,
+                &agent,
+                &env,
+                &mut episodes_log,
+                &mut epochs_log,
+                &mut tb,
+                &ck_path,
+            )?;
+        }
+        if let Some(p) = &ctl.progress {
+            p.inc(1);
+        }
+        if ctl.stop_after.is_some_and(|n| episodes_this_call >= n) && !finished {
+            return Ok(steps_this_call);
+        }
+    }
+    Ok(steps_this_call)
+}
+
+fn checkpoint(
+    state: &mut RunState,
+    agent: &QLambda,
+    env: &TimeLimit<GridWorld>,
+    episodes_log: &mut CsvLog,
+    epochs_log: &mut CsvLog,
+    tb: &mut EventWriter,
+    path: &Path,
+) -> Result<()> {
+    state.episodes_csv_len = episodes_log.flush()?;
+    state.epochs_csv_len = epochs_log.flush()?;
+    state.tb_len = tb.flush()?;
+    state.agent_rng = agent.rng().clone();
+    state.env_rng = env.inner().rng().clone();
+    let mut tensors = vec![("q", Tensor::F64(agent.q()))];
+    if let Some(chain) = agent.chain() {
+        tensors.push(("hidden", Tensor::F64(chain.hidden_all())));
+    }
+    rundir::save_checkpoint(path, &tensors, state)
+}
+
+fn restore_tables(
+    agent: &mut QLambda,
+    f64s: &std::collections::HashMap<String, Vec<f64>>,
+    path: &Path,
+) -> Result<()> {
+    let bad = |m: &str| Error::Invalid {
+        path: path.to_owned(),
+        message: m.to_string(),
+    };
+    let q = f64s
+        .get("q")
+        .ok_or_else(|| bad("checkpoint lacks the Q-table"))?;
+    if q.len() != agent.q().len() {
+        return Err(bad("checkpoint Q-table does not match the config's grid"));
+    }
+    agent.q_mut().copy_from_slice(q);
+    if let Some(chain) = agent.chain_mut() {
+        let h = f64s
+            .get("hidden")
+            .ok_or_else(|| bad("checkpoint lacks the Benna-Fusi chain"))?;
+        if h.len() != chain.hidden_all().len() {
+            return Err(bad("checkpoint chain does not match the config's agent"));
+        }
+        chain.hidden_all_mut().copy_from_slice(h);
+    }
+    Ok(())
+}
+
+/// Per-epoch results of one run, read back from its `epochs.csv`.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct EpochSeries {
+    /// Time to first reward per epoch.
+    pub time_to_first_reward: Vec<Option<f64>>,
+    /// Time to learn a good policy per epoch (`None`: never within the epoch).
+    pub time_to_good_policy: Vec<Option<f64>>,
+    /// Mean episode length per epoch.
+    pub mean_length: Vec<Option<f64>>,
+}
+
+/// Read a finished run's per-epoch results.
+pub fn read_epochs(dir: &Path) -> Result<EpochSeries> {
+    let (_, rows) = rundir::read_csv(&dir.join(files::EPOCHS))?;
+    let col = |i: usize| rows.iter().map(|r| r.get(i).copied().flatten()).collect();
+    Ok(EpochSeries {
+        time_to_first_reward: col(2),
+        time_to_good_policy: col(3),
+        mean_length: col(4),
+    })
+}
