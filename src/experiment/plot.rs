@@ -19,13 +19,15 @@
 //! # Values that cannot be drawn
 //!
 //! * In line plots, a point whose `x` or `y` is NaN, or which is ≤ 0 on a logarithmic axis,
-//!   is skipped and the line is broken there (no line is drawn across the gap).
+//!   is skipped and the line is broken there (no line is drawn across the gap). So is a finite
+//!   value of magnitude above 1e300 (the axis range could not be padded without overflow).
 //! * A `y` of `+∞` (e.g. "never relearnt") is drawn as an upward triangle (▲) in a band at the
 //!   top of the panel, and `−∞` (on a linear y axis) as a downward triangle (▼) in a band at
 //!   the bottom; the series' legend entry then says so, e.g. `"cascade (▲ = +∞)"`. The
 //!   bands are added to the axis range only when such values exist.
-//! * An error bar is drawn only where both the point and the error are finite and the error is
-//!   ≥ 0; on a logarithmic y axis a bar whose lower end is ≤ 0 is cut at the bottom of the panel.
+//! * An error bar is drawn only where the point, the error and `y + err` are finite and the
+//!   error is ≥ 0; on a logarithmic y axis a bar whose lower end is ≤ 0 is cut at the bottom of
+//!   the panel.
 //! * A panel with nothing drawable says "no finite data" in its middle.
 //! * In heat maps, non-finite cells are drawn light grey and left out of the colour scale.
 //!
@@ -264,7 +266,10 @@ fn write_both(stem: &Path, size: (u32, u32), draw: &impl Drawer) -> Result<()> {
         std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     }
 
+    // The bitmap backend writes the file itself and reports I/O failures only as its own
+    // error type; creating the file first turns the usual ones into a proper `Error::Io`.
     let png = with_ext(stem, "png");
+    std::fs::File::create(&png).map_err(|e| Error::io(&png, e))?;
     {
         let root = BitMapBackend::new(&png, size).into_drawing_area();
         draw.draw(&root).map_err(|e| plot_error(&png, e))?;
@@ -272,12 +277,13 @@ fn write_both(stem: &Path, size: (u32, u32), draw: &impl Drawer) -> Result<()> {
     }
 
     let svg = with_ext(stem, "svg");
+    let mut text = String::new();
     {
-        let root = SVGBackend::new(&svg, size).into_drawing_area();
+        let root = SVGBackend::with_string(&mut text, size).into_drawing_area();
         draw.draw(&root).map_err(|e| plot_error(&svg, e))?;
         root.present().map_err(|e| plot_error(&svg, e))?;
     }
-    Ok(())
+    std::fs::write(&svg, text).map_err(|e| Error::io(&svg, e))
 }
 
 /// Fills `root` white, draws the title (and note) at the top and returns the area below.
@@ -408,9 +414,24 @@ fn draw_line_figure<DB: DrawingBackend>(
     Ok(())
 }
 
-/// Whether `v` can be placed on an axis (finite, and positive on a log axis).
+/// Pixel sizes of a line panel's furniture (also used to estimate the legend's footprint).
+const PANEL_MARGIN: u32 = 8;
+const PANEL_MARGIN_RIGHT: u32 = 18;
+const PANEL_TITLE_FONT: u32 = 18;
+const PANEL_CAPTION: u32 = 30;
+const X_LABEL_AREA: u32 = 46;
+const Y_LABEL_AREA: u32 = 72;
+const LEGEND_MARGIN: u32 = 8;
+const LEGEND_KEY: u32 = 26;
+const LEGEND_FONT: u32 = 13;
+
+/// The largest magnitude drawn; beyond it padding the axis range could overflow.
+const MAX_MAGNITUDE: f64 = 1e300;
+
+/// Whether `v` can be placed on an axis (finite and at most [`MAX_MAGNITUDE`] in size, and
+/// positive on a log axis).
 fn placeable(v: f64, log: bool) -> bool {
-    v.is_finite() && (!log || v > 0.0)
+    v.is_finite() && v.abs() <= MAX_MAGNITUDE && (!log || v > 0.0)
 }
 
 /// Axis space: `log10(v)` on a log axis, `v` otherwise.
@@ -481,7 +502,8 @@ struct PreparedPanel {
 }
 
 impl PreparedPanel {
-    fn new(panel: &Panel) -> Self {
+    /// Prepares `panel` for a panel area of `area_px` pixels.
+    fn new(panel: &Panel, area_px: (u32, u32)) -> Self {
         let (lx, ly) = (panel.log_x, panel.log_y);
         let mut xe = Extent::default();
         let mut ye = Extent::default();
@@ -508,8 +530,8 @@ impl PreparedPanel {
                     ye.add(to_axis(y, ly));
                     run.push((x, y));
                     let e = s.err.as_ref().map_or(f64::NAN, |e| e[i]);
-                    if e.is_finite() && e >= 0.0 {
-                        let hi = y + e;
+                    let hi = y + e;
+                    if e >= 0.0 && placeable(hi, ly) {
                         ye.add(to_axis(hi, ly));
                         let lo = y - e;
                         if placeable(lo, ly) {
@@ -575,6 +597,7 @@ impl PreparedPanel {
             (bottom, top - bottom, ly),
             y_pos_inf,
             y_neg_inf,
+            legend_fraction(&series, area_px),
         );
         Self {
             series,
@@ -590,30 +613,47 @@ impl PreparedPanel {
     }
 }
 
-/// The legend corner that covers the fewest drawn points (lines sampled between points).
-/// Each axis is `(start, span, log)` in axis space.
+/// The legend's estimated size as fractions `(width, height)` of the plotting area of a panel
+/// whose whole area is `area_px`, plus a margin of one legend spacing.
+fn legend_fraction(series: &[PreparedSeries], (w, h): (u32, u32)) -> (f64, f64) {
+    let chars = series
+        .iter()
+        .map(|s| s.label.chars().count())
+        .max()
+        .unwrap_or(0);
+    let legend_w =
+        (LEGEND_MARGIN * 3 + LEGEND_KEY) as f64 + 0.6 * LEGEND_FONT as f64 * chars as f64;
+    let legend_h = (LEGEND_MARGIN * 3) as f64 + series.len() as f64 * 1.5 * LEGEND_FONT as f64;
+    let plot_w = w
+        .saturating_sub(Y_LABEL_AREA + PANEL_MARGIN + PANEL_MARGIN_RIGHT)
+        .max(1);
+    let plot_h = h
+        .saturating_sub(PANEL_CAPTION + X_LABEL_AREA + 2 * PANEL_MARGIN)
+        .max(1);
+    (legend_w / plot_w as f64, legend_h / plot_h as f64)
+}
+
+/// The legend corner that covers the fewest drawn points (lines and error bars sampled along
+/// their length). Each axis is `(start, span, log)` in axis space; `legend_size` is the
+/// legend's estimated width and height as fractions of the plotting area.
 fn legend_position(
     series: &[PreparedSeries],
     (x0, xs, lx): (f64, f64, bool),
     (y0, ys, ly): (f64, f64, bool),
     y_pos_inf: f64,
     y_neg_inf: f64,
+    legend_size: (f64, f64),
 ) -> SeriesLabelPosition {
     // Counts per corner: upper right, upper left, lower right, lower left.
     let mut counts = [0usize; 4];
+    let (wf, hf) = legend_size;
     let mut add = |fx: f64, fy: f64| {
-        let right = fx > 0.5;
-        let upper = fy > 0.55;
-        let lower = fy < 0.45;
-        if upper && right {
-            counts[0] += 1;
-        } else if upper {
-            counts[1] += 1;
-        } else if lower && right {
-            counts[2] += 1;
-        } else if lower {
-            counts[3] += 1;
-        }
+        let (left, right) = (fx < wf, fx > 1.0 - wf);
+        let (lower, upper) = (fy < hf, fy > 1.0 - hf);
+        counts[0] += usize::from(upper && right);
+        counts[1] += usize::from(upper && left);
+        counts[2] += usize::from(lower && right);
+        counts[3] += usize::from(lower && left);
     };
     let fx = |x: f64| (to_axis(x, lx) - x0) / xs;
     for s in series {
@@ -635,6 +675,12 @@ fn legend_position(
                 add(x, y);
             }
         }
+        for &(x, lo, hi) in &s.bars {
+            let (lo, hi) = (to_axis(lo, ly), to_axis(hi, ly));
+            for k in 0..=4 {
+                add(fx(x), (lo + (hi - lo) * k as f64 / 4.0 - y0) / ys);
+            }
+        }
         for &x in &s.pos_inf {
             add(fx(x), (y_pos_inf - y0) / ys);
         }
@@ -654,7 +700,7 @@ fn legend_position(
 
 /// Draws one panel, choosing linear or log coordinates.
 fn draw_panel<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, panel: &Panel) -> DrawResult<DB> {
-    let p = PreparedPanel::new(panel);
+    let p = PreparedPanel::new(panel, area.dim_in_pixel());
     let (x, y) = (p.x.clone(), p.y.clone());
     let log = |r: Range<f64>| {
         let (bold, light) = log_ticks(r.start, r.end);
@@ -738,11 +784,11 @@ where
     YS::CoordDescType: ValueFormatter<f64>,
 {
     let mut chart = ChartBuilder::on(area)
-        .caption(&panel.title, (FONT, 18))
-        .margin(8)
-        .margin_right(18)
-        .x_label_area_size(46)
-        .y_label_area_size(72)
+        .caption(&panel.title, (FONT, PANEL_TITLE_FONT))
+        .margin(PANEL_MARGIN)
+        .margin_right(PANEL_MARGIN_RIGHT)
+        .x_label_area_size(X_LABEL_AREA)
+        .y_label_area_size(Y_LABEL_AREA)
         .build_cartesian_2d(xs, ys)?;
 
     let (x_span, y_span) = (p.x_span, p.y_span);
@@ -814,11 +860,11 @@ where
     chart
         .configure_series_labels()
         .position(p.legend.clone())
-        .margin(8)
-        .legend_area_size(26)
+        .margin(LEGEND_MARGIN)
+        .legend_area_size(LEGEND_KEY)
         .background_style(WHITE.mix(0.85))
         .border_style(BLACK.mix(0.4))
-        .label_font((FONT, 13))
+        .label_font((FONT, LEGEND_FONT))
         .draw()?;
 
     if p.empty {
@@ -877,13 +923,14 @@ fn validate_heatmaps(title: &str, rows: usize, cols: usize, maps: &[HeatMap]) ->
     Ok(())
 }
 
-/// The shared colour scale: min..max over the finite cells of all maps, never degenerate.
+/// The shared colour scale: min..max over the finite cells of all maps (magnitudes clamped to
+/// [`MAX_MAGNITUDE`]), never degenerate.
 fn colour_range(maps: &[HeatMap]) -> (f64, f64) {
     let mut e = Extent::default();
     maps.iter()
         .flat_map(|m| m.values.iter().flatten())
         .filter(|v| v.is_finite())
-        .for_each(|&v| e.add(v));
+        .for_each(|&v| e.add(v.clamp(-MAX_MAGNITUDE, MAX_MAGNITUDE)));
     e.bounds()
 }
 
@@ -1202,7 +1249,7 @@ mod tests {
                         label: "mixed".into(),
                         x: vec![0.0, 1.0, 2.0, f64::NAN, 4.0, 5.0, 6.0],
                         y: nasty.to_vec(),
-                        err: Some(vec![f64::NAN, 1.0, -1.0, f64::INFINITY, 5.0, 0.5, 3.0]),
+                        err: Some(vec![f64::NAN, 1.0, -1.0, f64::INFINITY, 5.0, 0.5, f64::MAX]),
                     },
                     Series {
                         label: "all NaN".into(),
@@ -1269,7 +1316,10 @@ mod tests {
         write_heatmaps(&dir.join("non_finite_maps"), "t", None, 1, 2, &maps).unwrap();
         let maps = [HeatMap {
             title: "inf".into(),
-            values: vec![vec![f64::INFINITY, f64::NEG_INFINITY, 0.5]],
+            values: vec![
+                vec![f64::INFINITY, f64::NEG_INFINITY, 0.5],
+                vec![f64::MAX, f64::MIN, f64::MIN_POSITIVE],
+            ],
         }];
         write_heatmaps(&dir.join("inf_maps"), "t", None, 1, 1, &maps).unwrap();
     }
@@ -1334,6 +1384,20 @@ mod tests {
             "{e}"
         );
         assert!(!with_ext(&stem, "png").exists());
+    }
+
+    #[test]
+    fn unwritable_path_is_an_io_error() {
+        let tmp = tempfile::tempdir().unwrap();
+        let file = tmp.path().join("a_file");
+        std::fs::write(&file, "not a directory").unwrap();
+        let e = write_line_figure(&file.join("fig"), &sample_figure()).unwrap_err();
+        assert!(matches!(e, Error::Io { .. }), "{e}");
+        // A directory where the PNG should go.
+        let stem = tmp.path().join("fig");
+        std::fs::create_dir(with_ext(&stem, "png")).unwrap();
+        let e = write_line_figure(&stem, &sample_figure()).unwrap_err();
+        assert!(matches!(e, Error::Io { .. }), "{e}");
     }
 
     #[test]
