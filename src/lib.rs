@@ -11,9 +11,11 @@
 //! | --- | --- |
 //! | [`memory`] | the cascades themselves (Benna-Fusi synapse, …); no RL inside |
 //! | [`agent`] | the agents that use them (tabular Q(λ), …) |
-//! | [`env`] | environments with Gymnasium semantics, and the schedules that change them |
+//! | [`env`](mod@env) | environments with Gymnasium semantics, and the schedules that change them |
 //! | [`experiment`] | configs, runs, metrics, checkpoints, figures: the thesis' experiments |
 //! | [`rng`] | the seeded random streams every run derives from its one seed |
+
+#![warn(missing_docs)]
 
 pub mod agent;
 pub mod env;

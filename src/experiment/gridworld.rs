@@ -680,7 +680,7 @@ pub struct EpochSeries {
 
 /// Read a finished run's per-epoch results.
 pub fn read_epochs(dir: &Path) -> Result<EpochSeries> {
-    let (_, rows) = rundir::read_csv(&dir.join(files::EPOCHS))?;
+    let rows = rundir::read_csv(&dir.join(files::EPOCHS))?.rows;
     let col = |i: usize| rows.iter().map(|r| r.get(i).copied().flatten()).collect();
     Ok(EpochSeries {
         time_to_first_reward: col(2),

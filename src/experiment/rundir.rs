@@ -114,8 +114,17 @@ impl CsvLog {
     }
 }
 
-/// Read a CSV written by [`CsvLog`]: the header and the rows (empty fields are `None`).
-pub fn read_csv(path: &Path) -> Result<(Vec<String>, Vec<Vec<Option<f64>>>)> {
+/// A numeric table read back from a [`CsvLog`]: column names and rows (empty fields `None`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Table {
+    /// Column names.
+    pub header: Vec<String>,
+    /// Rows of values.
+    pub rows: Vec<Vec<Option<f64>>>,
+}
+
+/// Read a CSV written by [`CsvLog`].
+pub fn read_csv(path: &Path) -> Result<Table> {
     let text = fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
     let mut lines = text.lines();
     let header = lines
@@ -145,7 +154,7 @@ pub fn read_csv(path: &Path) -> Result<(Vec<String>, Vec<Vec<Option<f64>>>)> {
             })?;
         rows.push(row);
     }
-    Ok((header, rows))
+    Ok(Table { header, rows })
 }
 
 /// A tensor to store in a checkpoint.
@@ -293,10 +302,10 @@ mod tests {
         let mut log = CsvLog::resume(&p, len).unwrap();
         log.row(&[Some(3.0), Some(1e-300)]).unwrap();
         log.flush().unwrap();
-        let (h, rows) = read_csv(&p).unwrap();
-        assert_eq!(h, ["a", "b"]);
+        let t = read_csv(&p).unwrap();
+        assert_eq!(t.header, ["a", "b"]);
         assert_eq!(
-            rows,
+            t.rows,
             vec![vec![Some(1.0), None], vec![Some(3.0), Some(1e-300)]]
         );
     }

@@ -1,4 +1,4 @@
-//! The Benna-Fusi synapse (thesis §3.2.1, [BF16]): every parameter is a chain of
+//! The Benna-Fusi synapse (thesis §3.2.1, \[BF16\]): every parameter is a chain of
 //! communicating variables `u_1 .. u_N`, each slower and larger than the one before.
 //!
 //! # Thesis names
@@ -6,7 +6,7 @@
 //!   or a network weight), `u_2 .. u_N` are hidden.
 //! - `C_k = 2^(k-1)`: the "beaker size" of variable k.
 //! - `g_(k,k+1) = g12 · 2^-(k-1)`: the "tube width" between variables k and k+1
-//!   (ratios of eq. 3.2–3.5 / [BF16]); `g12` is the first one.
+//!   (ratios of eq. 3.2–3.5 / \[BF16\]); `g12` is the first one.
 //! - the leak: `u_(N+1) = 0`, so the last variable drains slowly towards zero.
 //! - `dt`: the Euler step (the thesis' η in eq. 3.4–3.5 is this time step).
 //!
@@ -443,7 +443,7 @@ mod tests {
         );
     }
 
-    /// [BF16]: a unit modification of u1 decays roughly as t^-1/2 between the shortest and
+    /// \[BF16\]: a unit modification of u1 decays roughly as t^-1/2 between the shortest and
     /// the longest timescale of the chain. Fit the log-log slope over that range.
     #[test]
     fn impulse_response_decays_as_inverse_square_root() {
