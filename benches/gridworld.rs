@@ -135,5 +135,10 @@ fn bench_agents(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, bench_agents);
+// No plots: criterion's plotters backend needs system fonts, which headless machines lack.
+criterion_group! {
+    name = benches;
+    config = Criterion::default().without_plots();
+    targets = bench_agents
+}
 criterion_main!(benches);

@@ -158,5 +158,10 @@ fn bench_chain(c: &mut Criterion) {
     }
 }
 
-criterion_group!(benches, bench_chain);
+// No plots: criterion's plotters backend needs system fonts, which headless machines lack.
+criterion_group! {
+    name = benches;
+    config = Criterion::default().without_plots();
+    targets = bench_chain
+}
 criterion_main!(benches);

@@ -6,7 +6,10 @@
 //! state: do not bootstrap) and `truncated` (the episode was cut, e.g. by a time limit:
 //! bootstrap from the next observation).
 
+pub mod cart_pole;
+pub mod catcher;
 pub mod grid_world;
+pub mod pendulum;
 pub mod schedule;
 pub mod wrappers;
 

@@ -5,10 +5,11 @@
 //! | module | thesis | the cascade |
 //! | --- | --- | --- |
 //! | [`synapse`] | ch. 3, Benna-Fusi synapse | variables `u_1 .. u_N` per parameter |
+//! | [`replay`] | ch. 5, multi-timescale replay | FIFO sub-buffers at growing timescales |
 //!
-//! Policy consolidation (ch. 4) and multi-timescale replay (ch. 5) join this module in later
-//! issues.
+//! Policy consolidation (ch. 4) joins this module in a later issue.
 
+pub mod replay;
 pub mod synapse;
 
 pub use synapse::{BennaFusiChain, ChainError, ChainParams};

@@ -1,0 +1,1 @@
+//! Catcher (work in progress).

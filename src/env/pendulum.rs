@@ -1,0 +1,1 @@
+//! Pendulum-v1 (work in progress).

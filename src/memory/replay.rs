@@ -1,0 +1,1 @@
+//! Replay buffers (thesis ch. 5): work in progress.
