@@ -13,6 +13,7 @@
 //! | [`agent`] | the agents that use them (tabular Q(λ), …) |
 //! | [`env`](mod@env) | environments with Gymnasium semantics, and the schedules that change them |
 //! | [`experiment`] | configs, runs, metrics, checkpoints, figures: the thesis' experiments |
+//! | [`nn`] | small MLPs with hand-written backprop, Adam |
 //! | [`rng`] | the seeded random streams every run derives from its one seed |
 
 #![warn(missing_docs)]
@@ -22,6 +23,7 @@ pub mod env;
 pub mod error;
 pub mod experiment;
 pub mod memory;
+pub mod nn;
 pub mod rng;
 
 pub use error::{Error, Result};

@@ -1,0 +1,130 @@
+//! Adam [KB14] over a flat parameter vector, with PyTorch's update rule
+//! (`p −= lr · m̂ / (√v̂ + eps)`, bias-corrected moments), so hyperparameters carry over.
+
+use serde::{Deserialize, Serialize};
+
+/// Adam's hyperparameters; defaults are PyTorch's (and Table 3.2's β1, β2).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AdamParams {
+    /// Learning rate.
+    pub lr: f32,
+    /// First-moment decay β1.
+    pub beta1: f32,
+    /// Second-moment decay β2.
+    pub beta2: f32,
+    /// Denominator offset.
+    pub eps: f32,
+}
+
+impl Default for AdamParams {
+    fn default() -> Self {
+        Self {
+            lr: 1e-3,
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-8,
+        }
+    }
+}
+
+/// Adam's state for one parameter vector.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Adam {
+    /// Hyperparameters.
+    pub params: AdamParams,
+    /// Steps taken.
+    pub t: u64,
+    /// First moments.
+    pub m: Vec<f32>,
+    /// Second moments.
+    pub v: Vec<f32>,
+}
+
+impl Adam {
+    /// Zero moments for `len` parameters.
+    pub fn new(len: usize, params: AdamParams) -> Self {
+        Self {
+            params,
+            t: 0,
+            m: vec![0.0; len],
+            v: vec![0.0; len],
+        }
+    }
+
+    /// One update of `w` with gradient `g`.
+    pub fn step(&mut self, w: &mut [f32], g: &[f32]) {
+        assert_eq!(
+            w.len(),
+            self.m.len(),
+            "Adam state and parameters differ in length"
+        );
+        assert_eq!(g.len(), w.len(), "gradient and parameters differ in length");
+        self.t += 1;
+        let AdamParams {
+            lr,
+            beta1,
+            beta2,
+            eps,
+        } = self.params;
+        let bc1 = 1.0 - beta1.powi(self.t.min(i32::MAX as u64) as i32);
+        let bc2_sqrt = (1.0 - beta2.powi(self.t.min(i32::MAX as u64) as i32)).sqrt();
+        let step = lr / bc1;
+        for (((w, &g), m), v) in w.iter_mut().zip(g).zip(&mut self.m).zip(&mut self.v) {
+            *m = beta1 * *m + (1.0 - beta1) * g;
+            *v = beta2 * *v + (1.0 - beta2) * g * g;
+            *w -= step * *m / (v.sqrt() / bc2_sqrt + eps);
+        }
+    }
+}
+
+/// Polyak averaging `target ← τ · source + (1 − τ) · target` (soft target updates).
+pub fn soft_update(target: &mut [f32], source: &[f32], tau: f32) {
+    assert_eq!(
+        target.len(),
+        source.len(),
+        "target and source differ in length"
+    );
+    for (t, &s) in target.iter_mut().zip(source) {
+        *t += tau * (s - *t);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn first_step_moves_by_lr_in_the_gradient_sign() {
+        // With bias correction, the first step is lr · g/|g| (up to eps).
+        let mut adam = Adam::new(2, AdamParams::default());
+        let mut w = [1.0f32, 1.0];
+        adam.step(&mut w, &[0.5, -3.0]);
+        assert!((w[0] - (1.0 - 1e-3)).abs() < 1e-6);
+        assert!((w[1] - (1.0 + 1e-3)).abs() < 1e-6);
+    }
+
+    #[test]
+    fn minimises_a_quadratic() {
+        let mut adam = Adam::new(
+            1,
+            AdamParams {
+                lr: 0.1,
+                ..Default::default()
+            },
+        );
+        let mut w = [5.0f32];
+        for _ in 0..500 {
+            let g = [2.0 * (w[0] - 2.0)];
+            adam.step(&mut w, &g);
+        }
+        assert!((w[0] - 2.0).abs() < 1e-2, "{}", w[0]);
+    }
+
+    #[test]
+    fn soft_update_interpolates() {
+        let mut t = [0.0f32, 10.0];
+        soft_update(&mut t, &[1.0, 0.0], 0.01);
+        assert_eq!(t, [0.01, 9.9]);
+    }
+}

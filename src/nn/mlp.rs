@@ -1,0 +1,597 @@
+//! A multilayer perceptron with ReLU hidden layers, a linear output layer, hand-written
+//! backward pass, and optional per-task gains and biases (eq. 3.13).
+//!
+//! Layer `l` maps `x` (width `in_l`) to `y = act(g^c ⊙ (b^c + W x))`:
+//! - `W` (`out_l × in_l`, row-major) is shared between tasks and lives in [`Mlp::params`], the
+//!   flat vector that a Benna-Fusi chain or an optimiser acts on;
+//! - without tasks (`n_tasks = 0`) the bias `b` is shared too (it follows `W` in `params`) and
+//!   there is no gain;
+//! - with `n_tasks ≥ 1`, every task `c` has its own gain `g^c` and bias `b^c` per layer, in
+//!   [`Mlp::task_params`] (eq. 3.13: `y_i = g_i^c (b_i^c + Σ_j W_ij x_j)`), gains starting at 1.
+//!
+//! Initialisation follows PyTorch's `nn.Linear` (`W`, `b` ~ U(−1/√in, 1/√in)), so results
+//! compare with PyTorch code. Batches are row-major `batch × width` slices. Forward passes
+//! write into a [`Workspace`] (reused, so steady-state training and acting allocate nothing);
+//! a batch of one uses plain matrix-vector loops, larger batches the `matrixmultiply` gemm.
+
+use rand::Rng as _;
+
+use crate::rng::Rng;
+
+/// Where one layer's parameters sit in the flat vectors.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct Layer {
+    n_in: usize,
+    n_out: usize,
+    /// Offset of `W` in `params`.
+    w: usize,
+    /// Offset of the shared bias in `params` (no tasks only).
+    b: usize,
+    /// Offset of this layer's gain and bias within one task's block of `task_params`.
+    task: usize,
+}
+
+/// The network (see the module docs).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Mlp {
+    sizes: Vec<usize>,
+    n_tasks: usize,
+    layers: Vec<Layer>,
+    params: Vec<f32>,
+    grads: Vec<f32>,
+    task_params: Vec<f32>,
+    task_grads: Vec<f32>,
+    /// Length of one task's block in `task_params`.
+    task_block: usize,
+}
+
+/// Per-forward buffers: each layer's input and its pre-gain value, for the backward pass.
+#[derive(Debug, Clone, Default)]
+pub struct Workspace {
+    batch: usize,
+    /// `acts[l]`: input of layer l (`acts[0]` is the network input); `acts[L]` the output.
+    acts: Vec<Vec<f32>>,
+    /// `z[l] = b + W x` of layer l (needed for the gain gradient).
+    z: Vec<Vec<f32>>,
+    /// Gradient buffers for the backward pass.
+    delta: Vec<f32>,
+    delta_next: Vec<f32>,
+}
+
+impl Workspace {
+    /// The output of the last forward pass (`batch × out`).
+    pub fn output(&self) -> &[f32] {
+        self.acts.last().map(Vec::as_slice).unwrap_or(&[])
+    }
+
+    /// The input gradient of the last backward pass (`batch × in`).
+    pub fn input_grad(&self) -> &[f32] {
+        &self.delta
+    }
+}
+
+impl Mlp {
+    /// A network with layer widths `sizes` (`[in, hidden.., out]`), `n_tasks` sets of task
+    /// gains and biases (0 for none), initialised from `rng`.
+    pub fn new(sizes: &[usize], n_tasks: usize, rng: &mut Rng) -> Self {
+        assert!(
+            sizes.len() >= 2,
+            "an MLP needs an input and an output width"
+        );
+        assert!(
+            sizes.iter().all(|&s| s > 0),
+            "layer widths must be positive"
+        );
+        let mut layers = Vec::new();
+        let (mut p, mut t) = (0, 0);
+        for w in sizes.windows(2) {
+            let (n_in, n_out) = (w[0], w[1]);
+            let layer = Layer {
+                n_in,
+                n_out,
+                w: p,
+                b: p + n_in * n_out,
+                task: t,
+            };
+            p += n_in * n_out + if n_tasks == 0 { n_out } else { 0 };
+            t += 2 * n_out;
+            layers.push(layer);
+        }
+        let task_block = if n_tasks == 0 { 0 } else { t };
+        let mut net = Self {
+            sizes: sizes.to_vec(),
+            n_tasks,
+            layers,
+            params: vec![0.0; p],
+            grads: vec![0.0; p],
+            task_params: vec![0.0; task_block * n_tasks],
+            task_grads: vec![0.0; task_block * n_tasks],
+            task_block,
+        };
+        for l in net.layers.clone() {
+            let bound = 1.0 / (l.n_in as f32).sqrt();
+            for v in &mut net.params[l.w..l.w + l.n_in * l.n_out] {
+                *v = rng.random_range(-bound..bound);
+            }
+            if n_tasks == 0 {
+                for v in &mut net.params[l.b..l.b + l.n_out] {
+                    *v = rng.random_range(-bound..bound);
+                }
+            }
+            for c in 0..n_tasks {
+                let base = c * task_block + l.task;
+                net.task_params[base..base + l.n_out].fill(1.0);
+                for v in &mut net.task_params[base + l.n_out..base + 2 * l.n_out] {
+                    *v = rng.random_range(-bound..bound);
+                }
+            }
+        }
+        net
+    }
+
+    /// Layer widths `[in, hidden.., out]`.
+    pub fn sizes(&self) -> &[usize] {
+        &self.sizes
+    }
+
+    /// Input width.
+    pub fn n_in(&self) -> usize {
+        self.sizes[0]
+    }
+
+    /// Output width.
+    pub fn n_out(&self) -> usize {
+        *self.sizes.last().expect("non-empty")
+    }
+
+    /// Number of task-specific gain/bias sets (0: none).
+    pub fn n_tasks(&self) -> usize {
+        self.n_tasks
+    }
+
+    /// The shared parameters (weights, and biases when there are no tasks).
+    pub fn params(&self) -> &[f32] {
+        &self.params
+    }
+
+    /// The shared parameters, mutable.
+    pub fn params_mut(&mut self) -> &mut [f32] {
+        &mut self.params
+    }
+
+    /// Gradients of the shared parameters (accumulated by [`Mlp::backward`]).
+    pub fn grads(&self) -> &[f32] {
+        &self.grads
+    }
+
+    /// Shared parameters and their gradients together (for an optimiser step).
+    pub fn params_and_grads(&mut self) -> (&mut [f32], &[f32]) {
+        (&mut self.params, &self.grads)
+    }
+
+    /// The task-specific gains and biases of every task.
+    pub fn task_params(&self) -> &[f32] {
+        &self.task_params
+    }
+
+    /// The task-specific parameters, mutable.
+    pub fn task_params_mut(&mut self) -> &mut [f32] {
+        &mut self.task_params
+    }
+
+    /// Task parameters and their gradients together (for an optimiser step).
+    pub fn task_params_and_grads(&mut self) -> (&mut [f32], &[f32]) {
+        (&mut self.task_params, &self.task_grads)
+    }
+
+    /// Gradients of the task-specific parameters.
+    pub fn task_grads(&self) -> &[f32] {
+        &self.task_grads
+    }
+
+    /// Zero all gradients.
+    pub fn zero_grad(&mut self) {
+        self.grads.fill(0.0);
+        self.task_grads.fill(0.0);
+    }
+
+    /// Forward a batch `x` (`batch × in`) for task `task` (ignored without tasks); the output
+    /// (`batch × out`) is returned and kept in `ws` for [`Mlp::backward`].
+    pub fn forward<'w>(
+        &self,
+        x: &[f32],
+        batch: usize,
+        task: usize,
+        ws: &'w mut Workspace,
+    ) -> &'w [f32] {
+        assert_eq!(x.len(), batch * self.n_in(), "input must be batch × in");
+        assert!(
+            self.n_tasks == 0 || task < self.n_tasks,
+            "task {task} out of range"
+        );
+        self.prepare(ws, batch);
+        ws.acts[0].copy_from_slice(x);
+        let last = self.layers.len() - 1;
+        for (li, l) in self.layers.iter().enumerate() {
+            let (before, after) = ws.acts.split_at_mut(li + 1);
+            let input = &before[li];
+            let out = &mut after[0];
+            let z = &mut ws.z[li];
+            // z = W x (+ shared bias)
+            if batch == 1 {
+                matvec(
+                    &self.params[l.w..l.w + l.n_in * l.n_out],
+                    input,
+                    z,
+                    l.n_out,
+                    l.n_in,
+                );
+            } else {
+                gemm_xwt(
+                    input,
+                    &self.params[l.w..l.w + l.n_in * l.n_out],
+                    z,
+                    batch,
+                    l.n_in,
+                    l.n_out,
+                );
+            }
+            if self.n_tasks == 0 {
+                let b = &self.params[l.b..l.b + l.n_out];
+                for row in z.chunks_exact_mut(l.n_out) {
+                    for (v, bi) in row.iter_mut().zip(b) {
+                        *v += bi;
+                    }
+                }
+                for (o, &v) in out.iter_mut().zip(z.iter()) {
+                    *o = if li < last { v.max(0.0) } else { v };
+                }
+            } else {
+                let base = task * self.task_block + l.task;
+                let g = &self.task_params[base..base + l.n_out];
+                let b = &self.task_params[base + l.n_out..base + 2 * l.n_out];
+                for (zrow, orow) in z
+                    .chunks_exact_mut(l.n_out)
+                    .zip(out.chunks_exact_mut(l.n_out))
+                {
+                    for i in 0..l.n_out {
+                        zrow[i] += b[i];
+                        let y = g[i] * zrow[i];
+                        orow[i] = if li < last { y.max(0.0) } else { y };
+                    }
+                }
+            }
+        }
+        ws.output()
+    }
+
+    /// Backward pass for the last forward in `ws`: given `d_out = ∂L/∂output`
+    /// (`batch × out`), accumulate `∂L/∂params` (and task params of `task`) into the
+    /// gradients, and leave `∂L/∂input` in [`Workspace::input_grad`].
+    pub fn backward(&mut self, d_out: &[f32], task: usize, ws: &mut Workspace) {
+        let mut grads = std::mem::take(&mut self.grads);
+        let mut task_grads = std::mem::take(&mut self.task_grads);
+        self.backward_impl(d_out, task, ws, Some((&mut grads, &mut task_grads)));
+        self.grads = grads;
+        self.task_grads = task_grads;
+    }
+
+    /// `∂L/∂input` only, for the last forward in `ws` (parameter gradients untouched) — e.g.
+    /// `∂Q/∂a` for an actor's loss. The result is in [`Workspace::input_grad`].
+    pub fn input_grad(&self, d_out: &[f32], task: usize, ws: &mut Workspace) {
+        self.backward_impl(d_out, task, ws, None);
+    }
+
+    fn backward_impl(
+        &self,
+        d_out: &[f32],
+        task: usize,
+        ws: &mut Workspace,
+        mut grads: Option<(&mut Vec<f32>, &mut Vec<f32>)>,
+    ) {
+        let batch = ws.batch;
+        assert_eq!(
+            d_out.len(),
+            batch * self.n_out(),
+            "d_out must be batch × out"
+        );
+        ws.delta.clear();
+        ws.delta.extend_from_slice(d_out);
+        let last = self.layers.len() - 1;
+        for li in (0..self.layers.len()).rev() {
+            let l = self.layers[li];
+            let input = &ws.acts[li];
+            let output = &ws.acts[li + 1];
+            let z = &ws.z[li];
+            let delta = &mut ws.delta;
+            // Through the ReLU: zero where the output was clipped.
+            if li < last {
+                for (d, &y) in delta.iter_mut().zip(output.iter()) {
+                    if y <= 0.0 {
+                        *d = 0.0;
+                    }
+                }
+            }
+            // Through the gain: ∂L/∂g = Σ δ z, ∂L/∂z = δ g.
+            if self.n_tasks > 0 {
+                let base = task * self.task_block + l.task;
+                let g = &self.task_params[base..base + l.n_out];
+                if let Some((_, tg)) = grads.as_mut() {
+                    for (drow, zrow) in delta.chunks_exact(l.n_out).zip(z.chunks_exact(l.n_out)) {
+                        for i in 0..l.n_out {
+                            tg[base + i] += drow[i] * zrow[i];
+                            tg[base + l.n_out + i] += drow[i] * g[i];
+                        }
+                    }
+                }
+                for drow in delta.chunks_exact_mut(l.n_out) {
+                    for (d, gi) in drow.iter_mut().zip(g) {
+                        *d *= gi;
+                    }
+                }
+            }
+            if let Some((pg, _)) = grads.as_mut() {
+                if self.n_tasks == 0 {
+                    let gb = &mut pg[l.b..l.b + l.n_out];
+                    for drow in delta.chunks_exact(l.n_out) {
+                        for (g, d) in gb.iter_mut().zip(drow) {
+                            *g += d;
+                        }
+                    }
+                }
+                // ∂L/∂W += δᵀ x
+                let gw = &mut pg[l.w..l.w + l.n_in * l.n_out];
+                if batch == 1 {
+                    for (o, &d) in delta.iter().enumerate() {
+                        if d != 0.0 {
+                            for (g, &xi) in gw[o * l.n_in..(o + 1) * l.n_in]
+                                .iter_mut()
+                                .zip(input.iter())
+                            {
+                                *g += d * xi;
+                            }
+                        }
+                    }
+                } else {
+                    gemm_dtx(delta, input, gw, batch, l.n_out, l.n_in);
+                }
+            }
+            // ∂L/∂x = δ W
+            let w = &self.params[l.w..l.w + l.n_in * l.n_out];
+            ws.delta_next.clear();
+            ws.delta_next.resize(batch * l.n_in, 0.0);
+            if batch == 1 {
+                for (o, &d) in delta.iter().enumerate() {
+                    if d != 0.0 {
+                        for (dx, &wi) in ws
+                            .delta_next
+                            .iter_mut()
+                            .zip(&w[o * l.n_in..(o + 1) * l.n_in])
+                        {
+                            *dx += d * wi;
+                        }
+                    }
+                }
+            } else {
+                gemm_dw(delta, w, &mut ws.delta_next, batch, l.n_out, l.n_in);
+            }
+            std::mem::swap(&mut ws.delta, &mut ws.delta_next);
+        }
+    }
+
+    fn prepare(&self, ws: &mut Workspace, batch: usize) {
+        ws.batch = batch;
+        ws.acts.resize_with(self.sizes.len(), Vec::new);
+        ws.z.resize_with(self.layers.len(), Vec::new);
+        for (a, &s) in ws.acts.iter_mut().zip(&self.sizes) {
+            a.resize(batch * s, 0.0);
+        }
+        for (z, l) in ws.z.iter_mut().zip(&self.layers) {
+            z.resize(batch * l.n_out, 0.0);
+        }
+    }
+}
+
+/// `y = W x` for row-major `W` (`rows × cols`).
+#[inline]
+fn matvec(w: &[f32], x: &[f32], y: &mut [f32], rows: usize, cols: usize) {
+    for (o, yo) in y.iter_mut().enumerate().take(rows) {
+        let row = &w[o * cols..(o + 1) * cols];
+        // Eight partial sums so the compiler can vectorise the reduction.
+        let mut acc = [0.0f32; 8];
+        let chunks = cols / 8;
+        for c in 0..chunks {
+            for k in 0..8 {
+                acc[k] += row[c * 8 + k] * x[c * 8 + k];
+            }
+        }
+        let mut s: f32 = acc.iter().sum();
+        for k in chunks * 8..cols {
+            s += row[k] * x[k];
+        }
+        *yo = s;
+    }
+}
+
+/// `Z = X Wᵀ` with `X` (`m × k`), `W` (`n × k`), `Z` (`m × n`), all row-major.
+fn gemm_xwt(x: &[f32], w: &[f32], z: &mut [f32], m: usize, k: usize, n: usize) {
+    // SAFETY: the slices hold exactly the elements addressed by these dimensions and strides.
+    unsafe {
+        matrixmultiply::sgemm(
+            m,
+            k,
+            n,
+            1.0,
+            x.as_ptr(),
+            k as isize,
+            1,
+            w.as_ptr(),
+            1,
+            k as isize,
+            0.0,
+            z.as_mut_ptr(),
+            n as isize,
+            1,
+        );
+    }
+}
+
+/// `G += Dᵀ X` with `D` (`b × n`), `X` (`b × k`), `G` (`n × k`).
+fn gemm_dtx(d: &[f32], x: &[f32], g: &mut [f32], b: usize, n: usize, k: usize) {
+    // SAFETY: as above.
+    unsafe {
+        matrixmultiply::sgemm(
+            n,
+            b,
+            k,
+            1.0,
+            d.as_ptr(),
+            1,
+            n as isize,
+            x.as_ptr(),
+            k as isize,
+            1,
+            1.0,
+            g.as_mut_ptr(),
+            k as isize,
+            1,
+        );
+    }
+}
+
+/// `DX = D W` with `D` (`b × n`), `W` (`n × k`), `DX` (`b × k`).
+fn gemm_dw(d: &[f32], w: &[f32], dx: &mut [f32], b: usize, n: usize, k: usize) {
+    // SAFETY: as above.
+    unsafe {
+        matrixmultiply::sgemm(
+            b,
+            n,
+            k,
+            1.0,
+            d.as_ptr(),
+            n as isize,
+            1,
+            w.as_ptr(),
+            k as isize,
+            1,
+            0.0,
+            dx.as_mut_ptr(),
+            k as isize,
+            1,
+        );
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// L = ½ Σ (y − t)², so ∂L/∂y = y − t.
+    fn loss(net: &Mlp, x: &[f32], t: &[f32], batch: usize, task: usize) -> f64 {
+        let mut ws = Workspace::default();
+        let y = net.forward(x, batch, task, &mut ws);
+        y.iter()
+            .zip(t)
+            .map(|(a, b)| 0.5 * ((a - b) as f64).powi(2))
+            .sum()
+    }
+
+    fn check_gradients(n_tasks: usize, batch: usize) {
+        let mut rng = crate::rng::stream(5, "gradcheck");
+        let mut net = Mlp::new(&[3, 7, 5, 2], n_tasks, &mut rng);
+        let task = n_tasks.saturating_sub(1);
+        let x: Vec<f32> = (0..batch * 3)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
+        let t: Vec<f32> = (0..batch * 2)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
+        let mut ws = Workspace::default();
+        let y = net.forward(&x, batch, task, &mut ws).to_vec();
+        let d: Vec<f32> = y.iter().zip(&t).map(|(a, b)| a - b).collect();
+        net.zero_grad();
+        net.backward(&d, task, &mut ws);
+        let dx = ws.input_grad().to_vec();
+        let eps = 1e-2f32;
+        let mut worst = 0.0f64;
+        let mut compare = |analytic: f32, numeric: f64| {
+            let err = (analytic as f64 - numeric).abs()
+                / (numeric.abs().max(analytic.abs() as f64)).max(1e-2);
+            worst = worst.max(err);
+        };
+        for i in 0..net.params.len() {
+            let mut p = net.clone();
+            p.params[i] += eps;
+            let up = loss(&p, &x, &t, batch, task);
+            p.params[i] -= 2.0 * eps;
+            let down = loss(&p, &x, &t, batch, task);
+            compare(net.grads[i], (up - down) / (2.0 * eps as f64));
+        }
+        for i in 0..net.task_params.len() {
+            let mut p = net.clone();
+            p.task_params[i] += eps;
+            let up = loss(&p, &x, &t, batch, task);
+            p.task_params[i] -= 2.0 * eps;
+            let down = loss(&p, &x, &t, batch, task);
+            compare(net.task_grads[i], (up - down) / (2.0 * eps as f64));
+        }
+        for i in 0..x.len() {
+            let mut xp = x.clone();
+            xp[i] += eps;
+            let up = loss(&net, &xp, &t, batch, task);
+            xp[i] -= 2.0 * eps;
+            let down = loss(&net, &xp, &t, batch, task);
+            compare(dx[i], (up - down) / (2.0 * eps as f64));
+        }
+        assert!(worst < 2e-2, "worst relative gradient error {worst}");
+    }
+
+    #[test]
+    fn gradients_match_finite_differences() {
+        for (tasks, batch) in [(0, 1), (0, 4), (2, 1), (2, 5)] {
+            check_gradients(tasks, batch);
+        }
+    }
+
+    #[test]
+    fn batch_of_one_equals_gemm_path() {
+        let mut rng = crate::rng::stream(1, "t");
+        let net = Mlp::new(&[9, 17, 4], 0, &mut rng);
+        let x: Vec<f32> = (0..27).map(|i| (i as f32 * 0.37).sin()).collect();
+        let mut ws = Workspace::default();
+        let batched = net.forward(&x, 3, 0, &mut ws).to_vec();
+        for b in 0..3 {
+            let one = net.forward(&x[b * 9..(b + 1) * 9], 1, 0, &mut ws).to_vec();
+            for (a, c) in one.iter().zip(&batched[b * 4..(b + 1) * 4]) {
+                assert!((a - c).abs() < 1e-5);
+            }
+        }
+    }
+
+    #[test]
+    fn task_gains_switch_the_function() {
+        let mut rng = crate::rng::stream(2, "t");
+        let mut net = Mlp::new(&[2, 4, 1], 2, &mut rng);
+        let n = net.task_params().len() / 2;
+        net.task_params_mut()[n..]
+            .iter_mut()
+            .for_each(|v| *v *= 3.0);
+        let mut ws = Workspace::default();
+        let a = net.forward(&[0.3, -0.2], 1, 0, &mut ws)[0];
+        let b = net.forward(&[0.3, -0.2], 1, 1, &mut ws)[0];
+        assert_ne!(a, b);
+        // Shared parameters exclude the task-specific gains and biases.
+        assert_eq!(net.params().len(), 2 * 4 + 4);
+    }
+
+    #[test]
+    fn initialisation_matches_pytorch_bounds() {
+        let mut rng = crate::rng::stream(3, "t");
+        let net = Mlp::new(&[400, 200], 0, &mut rng);
+        let bound = 1.0 / 20.0;
+        assert!(net.params().iter().all(|v| v.abs() <= bound));
+        let mean_sq: f32 =
+            net.params().iter().map(|v| v * v).sum::<f32>() / net.params().len() as f32;
+        assert!((mean_sq - bound * bound / 3.0).abs() < 1e-4);
+    }
+}
