@@ -10,6 +10,7 @@
 
 pub mod adam;
 pub mod mlp;
+pub mod squashed_gaussian;
 
 pub use adam::{Adam, AdamParams, soft_update};
 pub use mlp::{Mlp, Workspace};
