@@ -615,9 +615,9 @@ mod tests {
             let out = pi.forward(&data[0], n, 0, &mut ws).to_vec();
             let eps: Vec<f32> = (0..n * ad).map(|_| StandardNormal.sample(&mut r)).collect();
             let mut g = 0.0f64;
-            for k in 0..n * ad {
+            for (k, &e) in eps.iter().enumerate() {
                 let (row, j) = (k / ad, k % ad);
-                g += irm_term(out[row * 2 * ad + j], out[row * 2 * ad + ad + j], eps[k]).h as f64;
+                g += irm_term(out[row * 2 * ad + j], out[row * 2 * ad + ad + j], e).h as f64;
             }
             let g = alpha as f64 * g / n as f64;
             0.7 * 0.5 * g * g
@@ -629,15 +629,14 @@ mod tests {
         let grads = agent.pi.grads().to_vec();
         let h = 1e-3f32;
         let mut worst = 0.0f64;
-        for i in 0..pi0.params().len() {
+        for (i, &gi) in grads.iter().enumerate() {
             let mut q = pi0.clone();
             q.params_mut()[i] += h;
             let up = penalty(&q);
             q.params_mut()[i] -= 2.0 * h;
             let down = penalty(&q);
             let num = (up - down) / (2.0 * h as f64);
-            let err =
-                (grads[i] as f64 - num).abs() / num.abs().max(grads[i].abs() as f64).max(1e-3);
+            let err = (gi as f64 - num).abs() / num.abs().max(gi.abs() as f64).max(1e-3);
             worst = worst.max(err);
         }
         assert!(worst < 5e-2, "worst relative error {worst}");

@@ -13,7 +13,10 @@ pub mod pendulum;
 pub mod schedule;
 pub mod wrappers;
 
+pub use cart_pole::CartPole;
+pub use catcher::Catcher;
 pub use grid_world::{Corner, GridWorld};
+pub use pendulum::Pendulum;
 pub use wrappers::TimeLimit;
 
 /// An observation or action space.

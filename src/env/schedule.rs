@@ -42,3 +42,106 @@ mod tests {
         assert_eq!(s.epoch(8), 2);
     }
 }
+
+/// How a dynamics parameter (gravity, §5.4) moves over training.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ScheduleKind {
+    /// Constant at `from`.
+    Fixed,
+    /// From `from` to `to` linearly over `steps`, then held at `to`.
+    Linear,
+    /// Between `from` and `to` as a sine with period `steps`, starting at `from`:
+    /// `from + (to − from) · (1 − cos(2π t / steps)) / 2`.
+    Sine,
+}
+
+/// A value that changes with the environment step, updated every `interval` steps
+/// (Fig 5.3: fixed −9.81; linear −7 → −17 over 5 M steps; sine between −7 and −17 with
+/// period 4 M; updated every 1000 steps). Values are in the convention of the environment's
+/// own gravity setter.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ValueSchedule {
+    /// The shape.
+    pub kind: ScheduleKind,
+    /// Start value (the constant, for `fixed`).
+    pub from: f64,
+    /// End value (`linear`) or the other extreme (`sine`); unused for `fixed`.
+    #[serde(default)]
+    pub to: f64,
+    /// Ramp length (`linear`) or period (`sine`) in environment steps.
+    #[serde(default = "default_schedule_steps")]
+    pub steps: u64,
+    /// The value is recomputed every `interval` steps and held in between (Table 5.1: 1000).
+    #[serde(default = "default_interval")]
+    pub interval: u64,
+}
+
+fn default_schedule_steps() -> u64 {
+    1
+}
+
+fn default_interval() -> u64 {
+    1000
+}
+
+impl ValueSchedule {
+    /// A constant.
+    pub fn fixed(value: f64) -> Self {
+        Self {
+            kind: ScheduleKind::Fixed,
+            from: value,
+            to: value,
+            steps: 1,
+            interval: 1,
+        }
+    }
+
+    /// The value in force at environment step `t` (0-based).
+    pub fn value_at(&self, t: u64) -> f64 {
+        let t = (t / self.interval.max(1)) * self.interval.max(1);
+        let steps = self.steps.max(1) as f64;
+        match self.kind {
+            ScheduleKind::Fixed => self.from,
+            ScheduleKind::Linear => {
+                let f = (t as f64 / steps).min(1.0);
+                self.from + (self.to - self.from) * f
+            }
+            ScheduleKind::Sine => {
+                let phase = 2.0 * std::f64::consts::PI * t as f64 / steps;
+                self.from + (self.to - self.from) * 0.5 * (1.0 - phase.cos())
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod value_tests {
+    use super::*;
+
+    #[test]
+    fn thesis_gravity_settings() {
+        let lin = ValueSchedule {
+            kind: ScheduleKind::Linear,
+            from: -7.0,
+            to: -17.0,
+            steps: 5_000_000,
+            interval: 1000,
+        };
+        assert_eq!(lin.value_at(0), -7.0);
+        assert_eq!(lin.value_at(2_500_999), -12.0);
+        assert_eq!(lin.value_at(5_000_000), -17.0);
+        assert_eq!(lin.value_at(9_000_000), -17.0);
+        let sine = ValueSchedule {
+            kind: ScheduleKind::Sine,
+            steps: 4_000_000,
+            ..lin
+        };
+        assert_eq!(sine.value_at(0), -7.0);
+        assert!((sine.value_at(2_000_000) + 17.0).abs() < 1e-12);
+        assert!((sine.value_at(4_000_000) + 7.0).abs() < 1e-12);
+        assert_eq!(sine.value_at(1_000_500), sine.value_at(1_000_000));
+        assert_eq!(ValueSchedule::fixed(-9.81).value_at(123), -9.81);
+    }
+}

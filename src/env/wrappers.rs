@@ -63,3 +63,97 @@ impl<E: Env> Env for TimeLimit<E> {
         step
     }
 }
+
+/// An environment whose gravity can be changed between steps (§5.4).
+pub trait Gravity {
+    /// The gravity currently in force, in the environment's own convention.
+    fn gravity(&self) -> f64;
+    /// Change the gravity; takes effect from the next step.
+    fn set_gravity(&mut self, g: f64);
+}
+
+impl<E: Gravity> Gravity for TimeLimit<E> {
+    fn gravity(&self) -> f64 {
+        self.env.gravity()
+    }
+
+    fn set_gravity(&mut self, g: f64) {
+        self.env.set_gravity(g)
+    }
+}
+
+/// Appends the current gravity to every observation (§5.4: "the value of the gravity setting
+/// was appended to the state vector of the agent").
+#[derive(Debug, Clone)]
+pub struct AppendGravity<E> {
+    env: E,
+}
+
+impl<E> AppendGravity<E> {
+    /// Wrap `env`.
+    pub fn new(env: E) -> Self {
+        Self { env }
+    }
+
+    /// The wrapped environment.
+    pub fn inner(&self) -> &E {
+        &self.env
+    }
+
+    /// The wrapped environment, mutable.
+    pub fn inner_mut(&mut self) -> &mut E {
+        &mut self.env
+    }
+}
+
+impl<E: Gravity> Gravity for AppendGravity<E> {
+    fn gravity(&self) -> f64 {
+        self.env.gravity()
+    }
+
+    fn set_gravity(&mut self, g: f64) {
+        self.env.set_gravity(g)
+    }
+}
+
+impl<E: Env<Obs = Vec<f64>> + Gravity> Env for AppendGravity<E> {
+    type Obs = Vec<f64>;
+    type Action = E::Action;
+
+    fn observation_space(&self) -> Space {
+        match self.env.observation_space() {
+            Space::Box { mut low, mut high } => {
+                low.push(f64::NEG_INFINITY);
+                high.push(f64::INFINITY);
+                Space::Box { low, high }
+            }
+            other => other,
+        }
+    }
+
+    fn action_space(&self) -> Space {
+        self.env.action_space()
+    }
+
+    fn reset(&mut self, seed: Option<u64>) -> Vec<f64> {
+        let mut obs = self.env.reset(seed);
+        obs.push(self.env.gravity());
+        obs
+    }
+
+    fn step(&mut self, action: &E::Action) -> Step<Vec<f64>> {
+        let mut step = self.env.step(action);
+        step.obs.push(self.env.gravity());
+        step
+    }
+}
+
+impl Gravity for super::pendulum::Pendulum {
+    fn gravity(&self) -> f64 {
+        super::pendulum::Pendulum::gravity(self)
+    }
+
+    fn set_gravity(&mut self, g: f64) {
+        super::pendulum::Pendulum::set_gravity(self, g)
+    }
+}

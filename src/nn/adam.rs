@@ -71,11 +71,23 @@ impl Adam {
         let bc2_sqrt = (1.0 - beta2.powi(self.t.min(i32::MAX as u64) as i32)).sqrt();
         let step = lr / bc1;
         for (((w, &g), m), v) in w.iter_mut().zip(g).zip(&mut self.m).zip(&mut self.v) {
-            *m = beta1 * *m + (1.0 - beta1) * g;
-            *v = beta2 * *v + (1.0 - beta2) * g * g;
+            *m = flush(beta1 * *m + (1.0 - beta1) * g);
+            *v = flush(beta2 * *v + (1.0 - beta2) * g * g);
             *w -= step * *m / (v.sqrt() / bc2_sqrt + eps);
         }
     }
+}
+
+/// Moments below this magnitude are set to zero. A parameter whose gradient stays zero (a
+/// dead ReLU unit) would otherwise see its first moment decay into subnormal floats within
+/// about 800 steps, and arithmetic on subnormals is about 100× slower on x86 (measured: a
+/// 400-200 network's Adam step went from ~40 µs to 1.2 ms). The effect on any step is below
+/// `lr · 1e-30 / eps`.
+pub const MOMENT_FLOOR: f32 = 1e-30;
+
+#[inline(always)]
+fn flush(x: f32) -> f32 {
+    if x.abs() < MOMENT_FLOOR { 0.0 } else { x }
 }
 
 /// Polyak averaging `target ← τ · source + (1 − τ) · target` (soft target updates).

@@ -395,19 +395,19 @@ impl Mlp {
 /// `y = W x` for row-major `W` (`rows × cols`).
 #[inline]
 fn matvec(w: &[f32], x: &[f32], y: &mut [f32], rows: usize, cols: usize) {
-    for (o, yo) in y.iter_mut().enumerate().take(rows) {
-        let row = &w[o * cols..(o + 1) * cols];
-        // Eight partial sums so the compiler can vectorise the reduction.
-        let mut acc = [0.0f32; 8];
-        let chunks = cols / 8;
-        for c in 0..chunks {
-            for k in 0..8 {
-                acc[k] += row[c * 8 + k] * x[c * 8 + k];
+    debug_assert_eq!(w.len(), rows * cols);
+    for (yo, row) in y.iter_mut().zip(w.chunks_exact(cols)) {
+        // Sixteen partial sums over fixed-size chunks, so the reduction vectorises.
+        let mut acc = [0.0f32; 16];
+        for (rc, xc) in row.chunks_exact(16).zip(x.chunks_exact(16)) {
+            for k in 0..16 {
+                acc[k] += rc[k] * xc[k];
             }
         }
+        let tail = cols - cols % 16;
         let mut s: f32 = acc.iter().sum();
-        for k in chunks * 8..cols {
-            s += row[k] * x[k];
+        for (r, xi) in row[tail..].iter().zip(&x[tail..]) {
+            s += r * xi;
         }
         *yo = s;
     }

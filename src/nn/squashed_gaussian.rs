@@ -164,7 +164,10 @@ mod tests {
         ] {
             let d = draw(mu, ls, eps);
             let (m, l, e) = (mu as f64, ls as f64, eps as f64);
-            assert!((d.log_prob as f64 - log_prob64(m, l, e)).abs() < 1e-4 * log_prob64(m, l, e).abs().max(1.0));
+            assert!(
+                (d.log_prob as f64 - log_prob64(m, l, e)).abs()
+                    < 1e-4 * log_prob64(m, l, e).abs().max(1.0)
+            );
             let close = |a: f32, b: f64| (a as f64 - b).abs() < 2e-3 * b.abs().max(1.0);
             assert!(close(d.dlogp_dmu, num(|x| log_prob64(x, l, e), m)));
             assert!(close(d.dlogp_dls, num(|x| log_prob64(m, x, e), l)));
