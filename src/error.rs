@@ -35,6 +35,10 @@ pub enum Error {
     /// A run diverged or hit an internal inconsistency.
     #[error("{0}")]
     Run(String),
+    /// An environment could not be made or driven: an unknown id, an action of the wrong shape,
+    /// or MuJoCo not set up (the message names the fix).
+    #[error("{0}")]
+    Env(String),
 }
 
 /// `Result` with [`Error`].

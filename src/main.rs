@@ -51,6 +51,83 @@ enum Command {
     },
     /// List the figures `reproduce` knows.
     List,
+    /// Inspect the environments: list them, or roll one out as JSON lines.
+    #[command(subcommand)]
+    Env(EnvCommand),
+}
+
+#[derive(Debug, Subcommand)]
+enum EnvCommand {
+    /// Every environment id with its observation and action spaces and episode limit.
+    List,
+    /// Roll an environment out, printing one JSON object per reset and per step (obs, reward,
+    /// terminated, truncated).
+    Rollout {
+        /// The env id (`cascade env list` shows them all).
+        id: String,
+        /// Seed of the first reset and of the random actions.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Episodes to run.
+        #[arg(long, default_value_t = 1)]
+        episodes: u64,
+        /// Stop after this many steps in all.
+        #[arg(long)]
+        max_steps: Option<u64>,
+        /// Actions to take, one JSON value per line (an integer or a list of numbers; `-` reads
+        /// stdin); the roll-out ends when they run out. Default: uniformly random actions.
+        #[arg(long)]
+        actions: Option<PathBuf>,
+        /// Set the gravity first, in the env's own convention (MuJoCo: z, -9.81).
+        #[arg(long, allow_hyphen_values = true)]
+        gravity: Option<f64>,
+    },
+}
+
+fn env_command(cmd: &EnvCommand) -> Result<(), Error> {
+    use cascade_rl::env::registry::{self, RolloutOptions};
+    use std::io::BufRead;
+    match cmd {
+        EnvCommand::List => {
+            print!("{}", registry::list_table());
+            Ok(())
+        }
+        EnvCommand::Rollout {
+            id,
+            seed,
+            episodes,
+            max_steps,
+            actions,
+            gravity,
+        } => {
+            let mut env = registry::make(id)?;
+            let opts = RolloutOptions {
+                seed: *seed,
+                episodes: *episodes,
+                max_steps: *max_steps,
+                gravity: *gravity,
+            };
+            let mut given: Option<Box<dyn Iterator<Item = Result<_, Error>>>> = match actions {
+                None => None,
+                Some(p) if p.as_os_str() == "-" => Some(Box::new(registry::actions_from_lines(
+                    std::io::stdin().lock().lines(),
+                    "<stdin>",
+                ))),
+                Some(p) => {
+                    let f = std::fs::File::open(p).map_err(|e| Error::io(p, e))?;
+                    Some(Box::new(registry::actions_from_lines(
+                        std::io::BufReader::new(f).lines(),
+                        &p.display().to_string(),
+                    )))
+                }
+            };
+            let mut out = std::io::BufWriter::new(std::io::stdout().lock());
+            let given = given
+                .as_mut()
+                .map(|g| g.as_mut() as &mut dyn Iterator<Item = _>);
+            registry::rollout(env.as_mut(), &opts, given, &mut out).map(|_| ())
+        }
+    }
 }
 
 #[derive(Debug, Args)]
@@ -127,6 +204,7 @@ fn main() -> ExitCode {
             println!("{}", run_dir.display());
         }),
         Command::Plot { run_dir } => run::replot(run_dir),
+        Command::Env(cmd) => env_command(cmd),
         Command::List => {
             for e in catalog::CATALOG {
                 println!("{:<9} {}  [{}]", e.figure, e.about, e.file);

@@ -3,9 +3,11 @@
 //! | module | thesis | what |
 //! | --- | --- | --- |
 //! | [`q_lambda`] | §3.2.2, §3.3.1 | tabular naive Q(λ): control, Benna-Fusi and modified Benna-Fusi |
+//! | [`soft_q`] | §3.2.2, §3.3.2–3.3.3 | soft Q-learning with task gains/biases: control and Benna-Fusi deep agents |
 //! | [`sac`] | §5.2.1, §5.3.2 | soft actor-critic, with the MTR-IRM policy penalty |
 
 pub mod q_lambda;
 pub mod sac;
+pub mod soft_q;
 
 pub use q_lambda::{Consolidation, QLambda, QLambdaParams};

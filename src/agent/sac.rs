@@ -309,13 +309,37 @@ impl Sac {
         }
         concat_rows(&mut s.sa, batch.obs, od, batch.action, ad);
 
-        // Forward passes with the pre-update parameters.
-        let q1 = self.q1.forward(&s.sa, n, 0, &mut s.ws_q1);
-        let q2 = self.q2.forward(&s.sa, n, 0, &mut s.ws_q2);
-        let q1_pi = self.q1.forward(&s.sa_pi, n, 0, &mut s.ws_q1_pi);
-        let q2_pi = self.q2.forward(&s.sa_pi, n, 0, &mut s.ws_q2_pi);
-        let v = self.v.forward(batch.obs, n, 0, &mut s.ws_v);
-        let v_next = self.v_target.forward(batch.next_obs, n, 0, &mut s.ws_vt);
+        // Forward passes with the pre-update parameters, on two threads.
+        {
+            let (q1n, q2n, vn, vtn) = (&self.q1, &self.q2, &self.v, &self.v_target);
+            let Scratch {
+                ws_q1,
+                ws_q2,
+                ws_q1_pi,
+                ws_q2_pi,
+                ws_v,
+                ws_vt,
+                sa,
+                sa_pi,
+                ..
+            } = &mut *s;
+            let (sa, sa_pi) = (&*sa, &*sa_pi);
+            rayon::join(
+                || {
+                    q1n.forward(sa, n, 0, ws_q1);
+                    q1n.forward(sa_pi, n, 0, ws_q1_pi);
+                    vn.forward(batch.obs, n, 0, ws_v);
+                },
+                || {
+                    q2n.forward(sa, n, 0, ws_q2);
+                    q2n.forward(sa_pi, n, 0, ws_q2_pi);
+                    vtn.forward(batch.next_obs, n, 0, ws_vt);
+                },
+            );
+        }
+        let (q1, q2) = (s.ws_q1.output(), s.ws_q2.output());
+        let (q1_pi, q2_pi) = (s.ws_q1_pi.output(), s.ws_q2_pi.output());
+        let (v, v_next) = (s.ws_v.output(), s.ws_vt.output());
 
         let inv_n = 1.0 / n as f32;
         let mut stats = SacStats {
@@ -358,77 +382,98 @@ impl Sac {
                 s.d_pi[b * 2 * ad + ad + j] = alpha * d.dlogp_dls * inv_n + g * d.da_dls;
             }
         }
-        self.pi.zero_grad();
-        self.pi.backward(&s.d_pi, 0, &mut s.ws_pi);
-
-        // eq. 5.12: the IRM penalty, one batch per cascade sub-buffer.
-        if !irm.is_empty() {
-            stats.irm_penalty = self.irm_penalty_grad(irm, alpha);
+        // Backward passes, on two threads: [Q1, Q2] and [π (+ IRM), V].
+        {
+            let Sac {
+                q1,
+                q2,
+                v,
+                pi,
+                rng,
+                params,
+                act_dim,
+                ..
+            } = &mut *self;
+            let Scratch {
+                ws_q1,
+                ws_q2,
+                ws_v,
+                ws_pi,
+                d1,
+                d2,
+                d_v,
+                d_pi,
+                ..
+            } = &mut *s;
+            let (lambda, ad) = (params.lambda_irm, *act_dim);
+            rayon::join(
+                || {
+                    q1.zero_grad();
+                    q1.backward(d1, 0, ws_q1);
+                    q2.zero_grad();
+                    q2.backward(d2, 0, ws_q2);
+                },
+                || {
+                    pi.zero_grad();
+                    pi.backward(d_pi, 0, ws_pi);
+                    // eq. 5.12: the IRM penalty, one batch per cascade sub-buffer.
+                    if !irm.is_empty() {
+                        stats.irm_penalty = irm_penalty_grad(pi, rng, ad, lambda, irm, alpha);
+                    }
+                    v.zero_grad();
+                    v.backward(d_v, 0, ws_v);
+                },
+            );
         }
-
-        // Value networks.
-        self.q1.zero_grad();
-        self.q1.backward(&s.d1, 0, &mut s.ws_q1);
-        self.q2.zero_grad();
-        self.q2.backward(&s.d2, 0, &mut s.ws_q2);
-        self.v.zero_grad();
-        self.v.backward(&s.d_v, 0, &mut s.ws_v);
 
         // Entropy coefficient: ∂/∂logα of −E[logα (logp + H)] = −E[logp + H].
         let g_alpha = -s.logp.iter().map(|lp| lp + h).sum::<f32>() * inv_n;
 
-        // Apply every step.
-        let (p, g) = self.pi.params_and_grads();
-        self.opt_pi.step(p, g);
-        let (p, g) = self.q1.params_and_grads();
-        self.opt_q1.step(p, g);
-        let (p, g) = self.q2.params_and_grads();
-        self.opt_q2.step(p, g);
-        let (p, g) = self.v.params_and_grads();
-        self.opt_v.step(p, g);
-        let mut la = [self.log_alpha];
-        self.opt_alpha.step(&mut la, &[g_alpha]);
-        self.log_alpha = la[0];
-        soft_update(self.v_target.params_mut(), self.v.params(), self.params.tau);
+        // Apply every step, on two threads.
+        {
+            let Sac {
+                q1,
+                q2,
+                v,
+                v_target,
+                pi,
+                opt_q1,
+                opt_q2,
+                opt_v,
+                opt_pi,
+                opt_alpha,
+                log_alpha,
+                params,
+                ..
+            } = &mut *self;
+            rayon::join(
+                || {
+                    let (p, g) = q1.params_and_grads();
+                    opt_q1.step(p, g);
+                    let (p, g) = q2.params_and_grads();
+                    opt_q2.step(p, g);
+                },
+                || {
+                    let (p, g) = pi.params_and_grads();
+                    opt_pi.step(p, g);
+                    let (p, g) = v.params_and_grads();
+                    opt_v.step(p, g);
+                    let mut la = [*log_alpha];
+                    opt_alpha.step(&mut la, &[g_alpha]);
+                    *log_alpha = la[0];
+                    soft_update(v_target.params_mut(), v.params(), params.tau);
+                },
+            );
+        }
         self.scratch = scratch;
         stats
     }
 
     /// Adds `∂/∂φ [λ Σ_i w_i g_i²]` to the policy's gradients and returns the penalty.
+    #[cfg(test)]
     fn irm_penalty_grad(&mut self, irm: &[(f32, BatchRef<'_>)], alpha: f32) -> f32 {
-        let ad = self.act_dim;
-        let lambda = self.params.lambda_irm;
-        let mut penalty = 0.0;
-        let mut ws = Workspace::default();
-        for (weight, b) in irm {
-            let n = b.len();
-            if n == 0 {
-                continue;
-            }
-            let out = self.pi.forward(b.obs, n, 0, &mut ws).to_vec();
-            let eps: Vec<f32> = (0..n * ad)
-                .map(|_| StandardNormal.sample(&mut self.rng))
-                .collect();
-            let terms: Vec<_> = (0..n * ad)
-                .map(|k| {
-                    let (row, j) = (k / ad, k % ad);
-                    irm_term(out[row * 2 * ad + j], out[row * 2 * ad + ad + j], eps[k])
-                })
-                .collect();
-            // g_i = α · mean over samples of Σ_j h
-            let g = alpha * terms.iter().map(|t| t.h).sum::<f32>() / n as f32;
-            penalty += lambda * weight * g * g;
-            // ∂(λ w g²)/∂(μ, ls) = 2 λ w g · α/n · ∂h/∂(μ, ls)
-            let c = 2.0 * lambda * weight * g * alpha / n as f32;
-            let mut d = vec![0.0f32; n * 2 * ad];
-            for (k, t) in terms.iter().enumerate() {
-                let (row, j) = (k / ad, k % ad);
-                d[row * 2 * ad + j] = c * t.dh_dmu;
-                d[row * 2 * ad + ad + j] = c * t.dh_dls;
-            }
-            self.pi.backward(&d, 0, &mut ws);
-        }
-        penalty
+        let (ad, lambda) = (self.act_dim, self.params.lambda_irm);
+        irm_penalty_grad(&mut self.pi, &mut self.rng, ad, lambda, irm, alpha)
     }
 
     /// The networks, for checkpoints and inspection: `(name, network)`.
@@ -483,6 +528,49 @@ impl Sac {
     pub fn set_rng(&mut self, rng: Rng) {
         self.rng = rng;
     }
+}
+
+/// Adds `∂/∂φ [λ Σ_i w_i g_i²]` (eq. 5.12) to the policy `pi`'s gradients and returns the
+/// penalty; `irm` holds each cascade sub-buffer's weight `|D_i| / |D_cascade|` and batch.
+fn irm_penalty_grad(
+    pi: &mut Mlp,
+    rng: &mut Rng,
+    ad: usize,
+    lambda: f32,
+    irm: &[(f32, BatchRef<'_>)],
+    alpha: f32,
+) -> f32 {
+    let mut penalty = 0.0;
+    let mut ws = Workspace::default();
+    for (weight, b) in irm {
+        let n = b.len();
+        if n == 0 {
+            continue;
+        }
+        let out = pi.forward(b.obs, n, 0, &mut ws).to_vec();
+        let eps: Vec<f32> = (0..n * ad)
+            .map(|_| StandardNormal.sample(&mut *rng))
+            .collect();
+        let terms: Vec<_> = (0..n * ad)
+            .map(|k| {
+                let (row, j) = (k / ad, k % ad);
+                irm_term(out[row * 2 * ad + j], out[row * 2 * ad + ad + j], eps[k])
+            })
+            .collect();
+        // g_i = α · mean over samples of Σ_j h
+        let g = alpha * terms.iter().map(|t| t.h).sum::<f32>() / n as f32;
+        penalty += lambda * weight * g * g;
+        // ∂(λ w g²)/∂(μ, ls) = 2 λ w g · α/n · ∂h/∂(μ, ls)
+        let c = 2.0 * lambda * weight * g * alpha / n as f32;
+        let mut d = vec![0.0f32; n * 2 * ad];
+        for (k, t) in terms.iter().enumerate() {
+            let (row, j) = (k / ad, k % ad);
+            d[row * 2 * ad + j] = c * t.dh_dmu;
+            d[row * 2 * ad + ad + j] = c * t.dh_dls;
+        }
+        pi.backward(&d, 0, &mut ws);
+    }
+    penalty
 }
 
 /// Map a squashed action in `[−1, 1]` onto `[low, high]`.

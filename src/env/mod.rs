@@ -9,14 +9,21 @@
 pub mod cart_pole;
 pub mod catcher;
 pub mod grid_world;
+#[cfg(feature = "mujoco")]
+pub mod mujoco;
 pub mod pendulum;
+pub mod registry;
 pub mod schedule;
+pub mod vector;
 pub mod wrappers;
 
 pub use cart_pole::CartPole;
 pub use catcher::Catcher;
 pub use grid_world::{Corner, GridWorld};
+#[cfg(feature = "mujoco")]
+pub use mujoco::{Body, MujocoEnv, Variant};
 pub use pendulum::Pendulum;
+pub use vector::{VecEnv, VecStep};
 pub use wrappers::TimeLimit;
 
 /// An observation or action space.

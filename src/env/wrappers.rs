@@ -148,6 +148,16 @@ impl<E: Env<Obs = Vec<f64>> + Gravity> Env for AppendGravity<E> {
     }
 }
 
+impl Gravity for super::cart_pole::CartPole {
+    fn gravity(&self) -> f64 {
+        super::cart_pole::CartPole::gravity(self)
+    }
+
+    fn set_gravity(&mut self, g: f64) {
+        super::cart_pole::CartPole::set_gravity(self, g)
+    }
+}
+
 impl Gravity for super::pendulum::Pendulum {
     fn gravity(&self) -> f64 {
         super::pendulum::Pendulum::gravity(self)

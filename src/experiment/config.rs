@@ -10,8 +10,11 @@ use std::path::Path;
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 
+use super::continual_sac::ContinualSacConfig;
+use super::deep_q::DeepQConfig;
 use super::effective_lr::EffectiveLrConfig;
 use super::gridworld::GridworldConfig;
+use super::replay_ages::ReplayAgesConfig;
 use crate::error::{Error, Result};
 
 /// A whole experiment file.
@@ -33,6 +36,15 @@ pub struct ExperimentConfig {
     /// Effective learning rates of the Benna-Fusi chain versus OGD (§3.8, Fig 3.12).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub effective_lr: Option<EffectiveLrConfig>,
+    /// Ages of stored experiences in FIFO, reservoir and MTR buffers (§5.3, Fig 5.2).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub replay_ages: Option<ReplayAgesConfig>,
+    /// Soft Q-learning agents on CartPole / Catcher (§3.3.2–3.3.3, §3.7, Fig 3.4–3.11).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub deep_q: Option<DeepQConfig>,
+    /// SAC with a replay database under changing gravity (§5.2–5.4, Fig 5.4–5.8).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub continual_sac: Option<ContinualSacConfig>,
 }
 
 fn default_seeds() -> Vec<u64> {
@@ -50,6 +62,12 @@ pub enum Kind<'a> {
     Gridworld(&'a GridworldConfig),
     /// `[effective_lr]`.
     EffectiveLr(&'a EffectiveLrConfig),
+    /// `[replay_ages]`.
+    ReplayAges(&'a ReplayAgesConfig),
+    /// `[deep_q]`.
+    DeepQ(&'a DeepQConfig),
+    /// `[continual_sac]`.
+    ContinualSac(&'a ContinualSacConfig),
 }
 
 impl ExperimentConfig {
@@ -68,11 +86,31 @@ impl ExperimentConfig {
 
     /// The experiment section.
     pub fn kind(&self) -> Kind<'_> {
-        match (&self.gridworld, &self.effective_lr) {
-            (Some(g), None) => Kind::Gridworld(g),
-            (None, Some(e)) => Kind::EffectiveLr(e),
-            _ => unreachable!("validate() ensures exactly one section"),
+        self.sections()
+            .into_iter()
+            .next()
+            .expect("validate() ensures exactly one section")
+    }
+
+    /// Every experiment section present (a valid config has exactly one).
+    fn sections(&self) -> Vec<Kind<'_>> {
+        let mut found = Vec::new();
+        if let Some(x) = &self.gridworld {
+            found.push(Kind::Gridworld(x));
         }
+        if let Some(x) = &self.effective_lr {
+            found.push(Kind::EffectiveLr(x));
+        }
+        if let Some(x) = &self.replay_ages {
+            found.push(Kind::ReplayAges(x));
+        }
+        if let Some(x) = &self.deep_q {
+            found.push(Kind::DeepQ(x));
+        }
+        if let Some(x) = &self.continual_sac {
+            found.push(Kind::ContinualSac(x));
+        }
+        found
     }
 
     /// Check every value; the error names the first offending field.
@@ -100,15 +138,18 @@ impl ExperimentConfig {
             "must not repeat a seed",
         )?;
         check.positive("scale", self.scale)?;
-        let sections = self.gridworld.is_some() as usize + self.effective_lr.is_some() as usize;
         check.ensure(
-            sections == 1,
+            self.sections().len() == 1,
             "<root>",
-            "needs exactly one experiment section: [gridworld] or [effective_lr]",
+            "needs exactly one experiment section: [gridworld], [effective_lr], [replay_ages], \
+             [deep_q] or [continual_sac]",
         )?;
         match self.kind() {
             Kind::Gridworld(g) => g.validate(&check),
             Kind::EffectiveLr(e) => e.validate(&check),
+            Kind::ReplayAges(r) => r.validate(&check, self.scale),
+            Kind::DeepQ(d) => d.validate(&check),
+            Kind::ContinualSac(c) => c.validate(&check),
         }
     }
 

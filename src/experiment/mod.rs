@@ -8,16 +8,24 @@
 //! | [`rundir`] | atomic files, resumable logs, checkpoints |
 //! | [`gridworld`], [`gridworld_figures`] | §3.3.1: Fig 3.2, Fig 3.3 |
 //! | [`effective_lr`] | §3.8: Fig 3.12 |
+//! | [`deep_q`], [`deep_q_figures`] | §3.3.2–3.3.3, §3.7: Fig 3.4–3.11 (soft Q-learning, CartPole / Catcher) |
+//! | [`replay_ages`] | §5.3: Fig 5.2 |
+//! | [`continual_sac`], [`continual_sac_figures`] | §5.2–5.4: SAC with FIFO / reservoir / MTR / MTR-IRM replay under changing gravity |
 //! | [`stats`] | mean ± s.d. over seeds |
 //! | [`plot`] | PNG + SVG figures |
 //! | [`tensorboard`] | TensorBoard scalar event files |
 
 pub mod catalog;
 pub mod config;
+pub mod continual_sac;
+pub mod continual_sac_figures;
+pub mod deep_q;
+pub mod deep_q_figures;
 pub mod effective_lr;
 pub mod gridworld;
 pub mod gridworld_figures;
 pub mod plot;
+pub mod replay_ages;
 pub mod run;
 pub mod rundir;
 pub mod stats;

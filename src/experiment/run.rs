@@ -17,7 +17,9 @@ use rayon::prelude::*;
 use super::config::{ExperimentConfig, Kind};
 use super::gridworld::{self, RunControl};
 use super::gridworld_figures;
-use super::{effective_lr, rundir};
+use super::{
+    continual_sac, continual_sac_figures, deep_q, deep_q_figures, effective_lr, replay_ages, rundir,
+};
 use crate::error::{Error, Result};
 
 /// The resolved config's file name inside a run directory.
@@ -87,6 +89,9 @@ fn report(cfg: &ExperimentConfig, root: &Path) -> Result<()> {
     match cfg.kind() {
         Kind::Gridworld(g) => gridworld_figures::report(g, cfg.scale, &cfg.seeds, root).map(|_| ()),
         Kind::EffectiveLr(e) => effective_lr::run(e, root),
+        Kind::ReplayAges(r) => replay_ages::run(r, cfg.scale, &cfg.seeds, root),
+        Kind::DeepQ(d) => deep_q_figures::report(d, cfg.scale, &cfg.seeds, root).map(|_| ()),
+        Kind::ContinualSac(c) => continual_sac_figures::report(c, cfg.scale, &cfg.seeds, root),
     }
 }
 
@@ -94,7 +99,9 @@ fn execute(cfg: &ExperimentConfig, root: &Path, opts: &RunOptions) -> Result<()>
     let started = Instant::now();
     let steps = match cfg.kind() {
         Kind::Gridworld(g) => run_gridworld(cfg, g, root, opts)?,
-        Kind::EffectiveLr(_) => 0,
+        Kind::EffectiveLr(_) | Kind::ReplayAges(_) => 0,
+        Kind::DeepQ(d) => run_deep_q(cfg, d, root, opts)?,
+        Kind::ContinualSac(c) => run_continual_sac(cfg, c, root, opts)?,
     };
     if opts.stop_after.is_none() {
         report(cfg, root)?;
@@ -111,29 +118,23 @@ fn execute(cfg: &ExperimentConfig, root: &Path, opts: &RunOptions) -> Result<()>
     )
 }
 
-fn run_gridworld(
+/// Run `job(agent, seed_index, progress)` for every agent × seed, in parallel over
+/// `opts.threads` workers (default: one per core), advancing one progress bar of `total`
+/// units; returns the summed environment steps.
+fn run_grid(
     cfg: &ExperimentConfig,
-    g: &gridworld::GridworldConfig,
-    root: &Path,
+    n_agents: usize,
+    total: u64,
     opts: &RunOptions,
+    job: impl Fn(usize, usize, &ProgressBar) -> Result<u64> + Sync,
 ) -> Result<u64> {
-    let jobs: Vec<(usize, usize)> = (0..g.agents.len())
+    let jobs: Vec<(usize, usize)> = (0..n_agents)
         .flat_map(|a| (0..cfg.seeds.len()).map(move |s| (a, s)))
         .collect();
-    let per_run = g.schedule.epochs * g.episodes_per_epoch(cfg.scale);
-    let progress = progress_bar(opts.quiet, per_run * jobs.len() as u64, &cfg.name);
-    let ctl = RunControl {
-        stop_after: opts.stop_after,
-        progress: Some(progress.clone()),
-    };
+    let progress = progress_bar(opts.quiet, total, &cfg.name);
     let work = || {
         jobs.par_iter()
-            .map(|&(a, s)| {
-                let agent = &g.agents[a];
-                let seed = cfg.seeds[s];
-                let dir = gridworld_figures::run_dir(root, &agent.name, seed);
-                gridworld::run_one(g, cfg.scale, agent, seed, s == 0, &dir, &ctl)
-            })
+            .map(|&(a, s)| job(a, s, &progress))
             .collect::<Vec<Result<u64>>>()
     };
     let results = match opts.threads {
@@ -146,6 +147,65 @@ fn run_gridworld(
     };
     progress.finish_and_clear();
     results.into_iter().sum()
+}
+
+fn run_gridworld(
+    cfg: &ExperimentConfig,
+    g: &gridworld::GridworldConfig,
+    root: &Path,
+    opts: &RunOptions,
+) -> Result<u64> {
+    let per_run = g.schedule.epochs * g.episodes_per_epoch(cfg.scale);
+    let total = per_run * (g.agents.len() * cfg.seeds.len()) as u64;
+    run_grid(cfg, g.agents.len(), total, opts, |a, s, progress| {
+        let (agent, seed) = (&g.agents[a], cfg.seeds[s]);
+        let ctl = RunControl {
+            stop_after: opts.stop_after,
+            progress: Some(progress.clone()),
+        };
+        let dir = gridworld_figures::run_dir(root, &agent.name, seed);
+        gridworld::run_one(g, cfg.scale, agent, seed, s == 0, &dir, &ctl)
+    })
+}
+
+fn run_deep_q(
+    cfg: &ExperimentConfig,
+    d: &deep_q::DeepQConfig,
+    root: &Path,
+    opts: &RunOptions,
+) -> Result<u64> {
+    let total: u64 = d
+        .agents
+        .iter()
+        .map(|a| d.schedule(a, cfg.scale).total_episodes * cfg.seeds.len() as u64)
+        .sum();
+    run_grid(cfg, d.agents.len(), total, opts, |a, s, progress| {
+        let (spec, seed) = (&d.agents[a], cfg.seeds[s]);
+        let ctl = deep_q::RunControl {
+            stop_after: opts.stop_after,
+            progress: Some(progress.clone()),
+        };
+        let dir = deep_q::run_dir(root, &spec.name, seed);
+        deep_q::run_one(d, cfg.scale, spec, seed, &dir, &ctl)
+    })
+}
+
+fn run_continual_sac(
+    cfg: &ExperimentConfig,
+    c: &continual_sac::ContinualSacConfig,
+    root: &Path,
+    opts: &RunOptions,
+) -> Result<u64> {
+    let total = c.total_steps(cfg.scale) * (c.agents.len() * cfg.seeds.len()) as u64;
+    run_grid(cfg, c.agents.len(), total, opts, |a, s, progress| {
+        let (spec, seed) = (&c.agents[a], cfg.seeds[s]);
+        let ctl = continual_sac::RunControl {
+            stop_after: opts.stop_after,
+            progress: Some(progress.clone()),
+        };
+        let dir = gridworld_figures::run_dir(root, &spec.name, seed);
+        continual_sac::run_one(c, cfg.scale, spec, seed, &dir, &ctl)
+    })
 }
 
 fn progress_bar(quiet: bool, total: u64, name: &str) -> ProgressBar {

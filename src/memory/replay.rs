@@ -498,7 +498,11 @@ impl Storage {
         self.steps[slot as usize] = step;
     }
 
-    /// Copy the records of `out.slots` into `out`.
+    /// Copy the records of `out.slots` into `out`, in two passes: whole records into the
+    /// batch's scratch rows (one plain copy per draw, so the cache misses of different draws
+    /// overlap), then each field out of the cached rows into its matrix. This runs at the
+    /// speed of the plain row copy; copying field by field straight from the slab is about
+    /// half as fast, because each small copy waits on its own miss.
     fn gather(&self, out: &mut Batch) {
         assert_eq!(
             out.dims, self.dims,
@@ -507,32 +511,32 @@ impl Storage {
         let n = out.slots.len();
         out.resize(n);
         let l = self.layout;
-        // Pass 1: load one word of every cache line of every drawn record (and its step).
-        // These loads are independent, so their cache misses overlap; the copies of pass 2
-        // then hit the cache instead of waiting for memory one record at a time.
-        let mut touch = 0u32;
-        for &slot in &out.slots {
-            let row = &self.data[slot as usize * l.words..][..l.words];
-            for w in (0..l.words).step_by(16) {
-                touch ^= row[w].to_bits();
-            }
-            touch ^= row[l.words - 1].to_bits() ^ self.steps[slot as usize] as u32;
-        }
-        std::hint::black_box(touch);
-        let d = self.dims;
-        let p = d.policy();
+        let w = l.words;
+        out.rows.resize(n * w, 0.0);
         for (k, &slot) in out.slots.iter().enumerate() {
-            let row = &self.data[slot as usize * l.words..][..l.words];
-            let get = |f: Field| &row[f.offset..f.offset + f.width];
-            out.obs[k * d.obs..(k + 1) * d.obs].copy_from_slice(get(l.obs));
-            out.next_obs[k * d.obs..(k + 1) * d.obs].copy_from_slice(get(l.next_obs));
-            out.action[k * d.action..(k + 1) * d.action].copy_from_slice(get(l.action));
-            out.reward[k] = row[l.reward.offset];
-            out.terminated[k] = row[l.terminated.offset];
-            out.mean[k * p..(k + 1) * p].copy_from_slice(get(l.mean));
-            out.log_std[k * p..(k + 1) * p].copy_from_slice(get(l.log_std));
-            out.steps[k] = self.steps[slot as usize];
+            let s = slot as usize;
+            out.rows[k * w..(k + 1) * w].copy_from_slice(&self.data[s * w..(s + 1) * w]);
+            out.steps[k] = self.steps[s];
         }
+        let rows = &out.rows;
+        let split = |f: Field, dst: &mut [f32]| {
+            if f.width == 1 {
+                for (d, row) in dst.iter_mut().zip(rows.chunks_exact(w)) {
+                    *d = row[f.offset];
+                }
+            } else if f.width > 0 {
+                for (d, row) in dst.chunks_exact_mut(f.width).zip(rows.chunks_exact(w)) {
+                    d.copy_from_slice(&row[f.offset..f.offset + f.width]);
+                }
+            }
+        };
+        split(l.obs, &mut out.obs);
+        split(l.next_obs, &mut out.next_obs);
+        split(l.action, &mut out.action);
+        split(l.reward, &mut out.reward);
+        split(l.terminated, &mut out.terminated);
+        split(l.mean, &mut out.mean);
+        split(l.log_std, &mut out.log_std);
     }
 }
 
@@ -550,6 +554,8 @@ pub struct Batch {
     mean: Vec<f32>,
     log_std: Vec<f32>,
     steps: Vec<u64>,
+    /// Scratch: the drawn records as stored, `len × record words`.
+    rows: Vec<f32>,
 }
 
 impl Batch {
@@ -568,6 +574,7 @@ impl Batch {
             mean: Vec::with_capacity(capacity * p),
             log_std: Vec::with_capacity(capacity * p),
             steps: Vec::with_capacity(capacity),
+            rows: Vec::with_capacity(capacity * dims.record_words()),
         }
     }
 
@@ -652,7 +659,8 @@ impl Batch {
             + self.reward.capacity()
             + self.terminated.capacity()
             + self.mean.capacity()
-            + self.log_std.capacity())
+            + self.log_std.capacity()
+            + self.rows.capacity())
             + 8 * self.steps.capacity()
     }
 }
@@ -992,6 +1000,17 @@ impl Ring {
         (0..self.len).map(|j| self.get(j))
     }
 
+    /// Append the slots of `n` uniform draws (with replacement) to `slots`: first the
+    /// positions, then, in a separate tight loop, the slot indices at those positions, so
+    /// that the (mostly missing) index loads overlap instead of waiting on the generator.
+    fn draw(&self, n: usize, rng: &mut Rng, slots: &mut Vec<u32>) {
+        let start = slots.len();
+        slots.extend((0..n).map(|_| self.wrap(self.head + uniform_index(rng, self.len)) as u32));
+        for s in &mut slots[start..] {
+            *s = self.buf[*s as usize];
+        }
+    }
+
     fn from_items(cap: usize, items: &[u32]) -> Self {
         let mut r = Self::new(cap);
         r.buf[..items.len()].copy_from_slice(items);
@@ -1039,7 +1058,7 @@ impl<'a> SubBuffer<'a> {
     }
 
     /// The slots, oldest first.
-    pub fn iter(&self) -> impl Iterator<Item = u32> + 'a {
+    pub fn iter(&self) -> impl Iterator<Item = u32> + use<'a> {
         let ring = self.ring;
         (0..ring.len).map(move |j| ring.get(j))
     }
@@ -1561,8 +1580,7 @@ impl Mtr {
             "cannot sample empty sub-buffer {i}"
         );
         out.slots.clear();
-        out.slots
-            .extend((0..batch_size).map(|_| ring.get(uniform_index(rng, ring.len))));
+        ring.draw(batch_size, rng, &mut out.slots);
         self.storage.gather(out);
     }
 
@@ -1652,9 +1670,7 @@ impl ReplayBuffer for Mtr {
                     } else {
                         &self.overflow
                     };
-                    for _ in 0..n {
-                        slots.push(ring.get(uniform_index(rng, ring.len)));
-                    }
+                    ring.draw(n, rng, slots);
                 },
             );
         }

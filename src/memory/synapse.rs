@@ -21,6 +21,20 @@
 //! updated values. The two orders differ by `dt · g12 · Δw / C_1` per step, which is below
 //! 1e-5 · Δw for the tabular settings of Table 3.1. [`BennaFusiChain::step_with_input`] is the
 //! literal simultaneous form of eq. 3.4 for users who want it.
+//!
+//! # The deep agent's extras (§3.3.2)
+//! - [`BennaFusiChain::init_normal`]: hidden variables drawn from normals whose variance
+//!   decays linearly with depth, `Var(u_k) = v_i · (N + 1 − k) / N` for parameter i with
+//!   visible-weight variance `v_i` (approximately the equilibrium of \[BF16\] for random
+//!   uncorrelated memories); means are zero.
+//! - Backflow gates: "flow from `u_(k+1)` to `u_k` was only enabled after `2^k / g12`
+//!   gradient updates". Decision: a closed gate k removes the coupling term
+//!   `g_(k,k+1) (u_(k+1) − u_k)` from `u_k`'s equation only, so `u_k` is not pulled by a
+//!   deeper variable that has not yet adapted, while `u_(k+1)` keeps receiving
+//!   `g_(k,k+1) (u_k − u_(k+1))` and so adapts to the agent's experience (mass is not
+//!   conserved while a gate is closed). All gates start open; [`BennaFusiChain::set_backflow`]
+//!   sets one, [`BennaFusiChain::open_backflow_at`] applies the thesis' schedule. The leak of
+//!   `u_N` is never gated.
 
 use num_traits::Float;
 use thiserror::Error;
@@ -155,6 +169,9 @@ pub struct BennaFusiChain<T> {
     /// Per-variable `dt / C_k` and `g_(k,k+1)` in `T`, cached for the hot loop.
     dt_over_c: Vec<T>,
     g: Vec<T>,
+    /// Per variable k (index k-1): 1 when `u_(k+1)` flows back into `u_k`, 0 when that
+    /// backflow gate is closed (§3.3.2); the last entry (the leak) is always 1.
+    back: Vec<T>,
     /// Scratch: the flow into the current variable from the one above, per parameter.
     carry: Vec<T>,
 }
@@ -173,9 +190,66 @@ impl<T: Float> BennaFusiChain<T> {
             hidden: vec![T::zero(); n * len],
             dt_over_c,
             g,
+            back: vec![T::one(); n],
             carry: vec![T::zero(); len],
             params,
         }
+    }
+
+    /// Draw every hidden variable from a zero-mean normal whose variance decays linearly
+    /// with depth (§3.3.2): `u_k` of parameter i has variance
+    /// `variance(i) · (N + 1 − k) / N`, where `variance(i)` is that of the visible weight.
+    pub fn init_normal<R: rand::Rng + ?Sized>(
+        &mut self,
+        rng: &mut R,
+        variance: impl Fn(usize) -> f64,
+    ) {
+        let n = self.params.n_variables();
+        let sd: Vec<f64> = (0..self.len).map(|i| variance(i).max(0.0).sqrt()).collect();
+        for k in 2..=n {
+            let depth = ((n + 1 - k) as f64 / n as f64).sqrt();
+            for (v, s) in self.hidden_mut(k).iter_mut().zip(&sd) {
+                let z: f64 = rng.sample(rand_distr::StandardNormal);
+                *v = T::from(z * s * depth).expect("finite initial value");
+            }
+        }
+    }
+
+    /// Open or close backflow gate `k` (1-based, `1..N`): whether `u_(k+1)` flows back into
+    /// `u_k` (see the module docs).
+    pub fn set_backflow(&mut self, k: usize, enabled: bool) {
+        assert!(
+            (1..self.params.n_variables()).contains(&k),
+            "backflow gate {k} out of 1..N"
+        );
+        self.back[k - 1] = if enabled { T::one() } else { T::zero() };
+    }
+
+    /// Whether backflow gate `k` (1-based, `1..N`) is open.
+    pub fn backflow(&self, k: usize) -> bool {
+        assert!(
+            (1..self.params.n_variables()).contains(&k),
+            "backflow gate {k} out of 1..N"
+        );
+        self.back[k - 1] != T::zero()
+    }
+
+    /// The schedule of §3.3.2: gate k is open iff `updates ≥ 2^k / g12`, with `updates` the
+    /// number of gradient updates so far. Returns the number of open gates.
+    pub fn open_backflow_at(&mut self, updates: f64) -> usize {
+        let g12 = self.params.conductance(1);
+        let mut open = 0;
+        for k in 1..self.params.n_variables() {
+            let enabled = updates >= 2f64.powi(k as i32) / g12;
+            self.set_backflow(k, enabled);
+            open += enabled as usize;
+        }
+        open
+    }
+
+    /// The update count at which backflow gate `k` opens under [`Self::open_backflow_at`].
+    pub fn backflow_opens_at(&self, k: usize) -> f64 {
+        2f64.powi(k as i32) / self.params.conductance(1)
     }
 
     /// The constants of this chain.
@@ -249,50 +323,87 @@ impl<T: Float> BennaFusiChain<T> {
 
     fn step_impl(&mut self, u1: &mut [T], dw: Option<&[T]>, scale: Option<&[T]>) {
         assert_eq!(u1.len(), self.len, "u1 must have one entry per parameter");
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2 (checked just above).
+            unsafe { self.step_blocks_avx2(u1, dw, scale) };
+            return;
+        }
+        self.step_blocks(u1, dw, scale);
+    }
+
+    /// [`Self::step_blocks`] compiled for AVX2 (same arithmetic, no fused multiply-adds, so
+    /// the same results as the portable build, 8 lanes at a time).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn step_blocks_avx2(&mut self, u1: &mut [T], dw: Option<&[T]>, scale: Option<&[T]>) {
+        self.step_blocks(u1, dw, scale);
+    }
+
+    /// The Euler step, [`STEP_BLOCK`] parameters at a time: each block walks down the whole
+    /// chain while its variables and flows stay in the L1 cache, so every hidden variable is
+    /// read and written once per step (each parameter's chain is independent, so blocking
+    /// does not change any result).
+    #[inline(always)]
+    fn step_blocks(&mut self, u1: &mut [T], dw: Option<&[T]>, scale: Option<&[T]>) {
         let (n, len) = (self.params.n_variables(), self.len);
-        // carry[i]: flow from u_(k-1) into u_k, g_(k-1,k) (u_(k-1) − u_k), at the old values.
-        let carry = &mut self.carry[..];
-        carry.fill(T::zero());
-        for k in 0..n {
-            // 0-based k is u_(k+1); hidden block j is u_(j+2); the last block is the leak's 0.
-            let (upper, lower) = self.hidden.split_at_mut(k * len);
-            let uk: &mut [T] = if k == 0 {
-                &mut *u1
-            } else {
-                &mut upper[(k - 1) * len..]
-            };
-            let input = if k == 0 { dw } else { None };
-            flow_pass(
-                uk,
-                &lower[..len],
-                carry,
-                self.g[k],
-                self.dt_over_c[k],
-                scale,
-                input,
-            );
+        let mut b0 = 0;
+        while b0 < len {
+            let b1 = (b0 + STEP_BLOCK).min(len);
+            // carry[i]: flow from u_(k-1) into u_k, g_(k-1,k) (u_(k-1) − u_k), at the old
+            // values.
+            let carry = &mut self.carry[..b1 - b0];
+            carry.fill(T::zero());
+            for k in 0..n {
+                // 0-based k is u_(k+1); hidden block j is u_(j+2); the last block is the
+                // leak's 0.
+                let (upper, lower) = self.hidden.split_at_mut(k * len);
+                let uk: &mut [T] = if k == 0 {
+                    &mut u1[b0..b1]
+                } else {
+                    &mut upper[(k - 1) * len + b0..(k - 1) * len + b1]
+                };
+                let input = if k == 0 { dw.map(|d| &d[b0..b1]) } else { None };
+                flow_pass(
+                    uk,
+                    &lower[b0..b1],
+                    carry,
+                    (self.g[k], self.dt_over_c[k], self.back[k]),
+                    scale.map(|s| &s[b0..b1]),
+                    input,
+                );
+            }
+            b0 = b1;
         }
     }
 }
 
-/// One variable's Euler update, `u_k += dt/C_k · (in + input − out)` with
-/// `out = s · g_(k,k+1) · (u_k − u_(k+1))`; then `in ← out` for the next variable down.
+/// Parameters per block of [`BennaFusiChain::step`]: two variables' worth of a block plus its
+/// flows (3 × 2 KiB in f32) fit in any L1 data cache.
+const STEP_BLOCK: usize = 512;
+
+/// One variable's Euler update, `u_k += dt/C_k · (in + input − back · out)` with
+/// `out = s · g_(k,k+1) · (u_k − u_(k+1))` and `back` the backflow gate (1 open, 0 closed);
+/// then `in ← out` for the next variable down.
 #[inline(always)]
 fn flow_pass<T: Float>(
     uk: &mut [T],
     below: &[T],
     carry: &mut [T],
-    g: T,
-    dt_c: T,
+    (g, dt_c, back): (T, T, T),
     scale: Option<&[T]>,
     input: Option<&[T]>,
 ) {
-    for i in 0..uk.len() {
+    let n = uk.len();
+    let (below, carry) = (&below[..n], &mut carry[..n]);
+    let scale = scale.map(|s| &s[..n]);
+    let input = input.map(|d| &d[..n]);
+    for i in 0..n {
         let mut out = g * (uk[i] - below[i]);
         if let Some(s) = scale {
             out = out * s[i];
         }
-        let mut delta = carry[i] - out;
+        let mut delta = carry[i] - back * out;
         if let Some(dw) = input {
             delta = delta + dw[i];
         }
@@ -474,5 +585,58 @@ mod tests {
             (slope + 0.5).abs() < 0.1,
             "log-log slope {slope}, expected ≈ -0.5"
         );
+    }
+
+    #[test]
+    fn closed_backflow_gate_makes_the_coupling_one_way() {
+        let p = ChainParams::new(3, 0.2, 1.0, true, 1.0).unwrap();
+        let mut chain = BennaFusiChain::<f64>::zeros(p, 1);
+        chain.hidden_mut(2)[0] = 1.0;
+        chain.set_backflow(1, false);
+        assert!(!chain.backflow(1) && chain.backflow(2));
+        let mut u1 = vec![0.0];
+        chain.step(&mut u1);
+        // u1 feels nothing from u2; u2 still drains into u1's direction (towards 0) and u3.
+        assert_eq!(u1[0], 0.0);
+        // u2 += dt/C2 · (g12 (u1 − u2) − g23 (u2 − u3)) = 0.5 · (−0.2 − 0.1) = −0.15
+        assert!((chain.hidden(2)[0] - 0.85).abs() < 1e-12);
+        chain.set_backflow(1, true);
+        chain.step(&mut u1);
+        assert!(u1[0] > 0.0);
+    }
+
+    #[test]
+    fn backflow_schedule_opens_gate_k_after_2_pow_k_over_g12_updates() {
+        let p = ChainParams::new(30, 0.001625, 64.0, true, 1.0).unwrap();
+        let mut chain = BennaFusiChain::<f32>::zeros(p, 2);
+        assert_eq!(chain.open_backflow_at(0.0), 0);
+        // Gate 1 opens at 2 / 0.001625 ≈ 1230.8 updates.
+        assert_eq!(chain.open_backflow_at(1230.0), 0);
+        assert_eq!(chain.open_backflow_at(1231.0), 1);
+        assert!(chain.backflow(1) && !chain.backflow(2));
+        // 40 epochs × 20,000 episodes × 64 updates open gates 1..=16 only.
+        assert_eq!(chain.open_backflow_at(40.0 * 20_000.0 * 64.0), 16);
+        assert!((chain.backflow_opens_at(3) - 8.0 / 0.001625).abs() < 1e-9);
+    }
+
+    #[test]
+    fn normal_initialisation_has_linearly_decaying_variance() {
+        let n = 5;
+        let p = ChainParams::new(n, 0.01, 1.0, true, 1.0).unwrap();
+        let len = 40_000;
+        let mut chain = BennaFusiChain::<f64>::zeros(p, len);
+        let mut rng = crate::rng::stream(9, "init");
+        chain.init_normal(&mut rng, |_| 4.0);
+        for k in 2..=n {
+            let h = chain.hidden(k);
+            let mean = h.iter().sum::<f64>() / len as f64;
+            let var = h.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / len as f64;
+            let want = 4.0 * (n + 1 - k) as f64 / n as f64;
+            assert!(mean.abs() < 0.05, "u_{k} mean {mean}");
+            assert!(
+                (var / want - 1.0).abs() < 0.05,
+                "u_{k} variance {var} vs {want}"
+            );
+        }
     }
 }

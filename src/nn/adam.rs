@@ -54,6 +54,26 @@ impl Adam {
 
     /// One update of `w` with gradient `g`.
     pub fn step(&mut self, w: &mut [f32], g: &[f32]) {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2 (checked just above).
+            unsafe { self.step_avx2(w, g) };
+            return;
+        }
+        self.step_impl(w, g);
+    }
+
+    /// [`Self::step_impl`] compiled for AVX2: the same operations (no fused multiply-adds),
+    /// so the same results as the portable build, 8 lanes at a time. The two divisions per
+    /// element (PyTorch's order) dominate the step; SSE2 does them 4 at a time.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn step_avx2(&mut self, w: &mut [f32], g: &[f32]) {
+        self.step_impl(w, g);
+    }
+
+    #[inline(always)]
+    fn step_impl(&mut self, w: &mut [f32], g: &[f32]) {
         assert_eq!(
             w.len(),
             self.m.len(),
@@ -97,6 +117,24 @@ pub fn soft_update(target: &mut [f32], source: &[f32], tau: f32) {
         source.len(),
         "target and source differ in length"
     );
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU supports AVX2 (checked just above).
+        unsafe { soft_update_avx2(target, source, tau) };
+        return;
+    }
+    soft_update_impl(target, source, tau);
+}
+
+/// [`soft_update_impl`] for AVX2 (same operations, same results).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn soft_update_avx2(target: &mut [f32], source: &[f32], tau: f32) {
+    soft_update_impl(target, source, tau);
+}
+
+#[inline(always)]
+fn soft_update_impl(target: &mut [f32], source: &[f32], tau: f32) {
     for (t, &s) in target.iter_mut().zip(source) {
         *t += tau * (s - *t);
     }

@@ -204,6 +204,27 @@ impl Mlp {
         task: usize,
         ws: &'w mut Workspace,
     ) -> &'w [f32] {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2 (checked just above).
+            unsafe { self.forward_avx2(x, batch, task, ws) };
+            return ws.output();
+        }
+        self.forward_impl(x, batch, task, ws);
+        ws.output()
+    }
+
+    /// [`Self::forward_impl`] compiled for AVX2: the same operations (no fused
+    /// multiply-adds), so the same results as the portable build, 8 lanes at a time — the
+    /// batch-1 loops of acting and single-sample training are vectorised loops, not gemm.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn forward_avx2(&self, x: &[f32], batch: usize, task: usize, ws: &mut Workspace) {
+        self.forward_impl(x, batch, task, ws);
+    }
+
+    #[inline(always)]
+    fn forward_impl(&self, x: &[f32], batch: usize, task: usize, ws: &mut Workspace) {
         assert_eq!(x.len(), batch * self.n_in(), "input must be batch × in");
         assert!(
             self.n_tasks == 0 || task < self.n_tasks,
@@ -262,7 +283,6 @@ impl Mlp {
                 }
             }
         }
-        ws.output()
     }
 
     /// Backward pass for the last forward in `ws`: given `d_out = ∂L/∂output`
@@ -283,6 +303,36 @@ impl Mlp {
     }
 
     fn backward_impl(
+        &self,
+        d_out: &[f32],
+        task: usize,
+        ws: &mut Workspace,
+        grads: Option<(&mut Vec<f32>, &mut Vec<f32>)>,
+    ) {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2 (checked just above).
+            unsafe { self.backward_avx2(d_out, task, ws, grads) };
+            return;
+        }
+        self.backward_body(d_out, task, ws, grads);
+    }
+
+    /// [`Self::backward_body`] compiled for AVX2 (same operations, same results).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn backward_avx2(
+        &self,
+        d_out: &[f32],
+        task: usize,
+        ws: &mut Workspace,
+        grads: Option<(&mut Vec<f32>, &mut Vec<f32>)>,
+    ) {
+        self.backward_body(d_out, task, ws, grads);
+    }
+
+    #[inline(always)]
+    fn backward_body(
         &self,
         d_out: &[f32],
         task: usize,
@@ -393,7 +443,7 @@ impl Mlp {
 }
 
 /// `y = W x` for row-major `W` (`rows × cols`).
-#[inline]
+#[inline(always)]
 fn matvec(w: &[f32], x: &[f32], y: &mut [f32], rows: usize, cols: usize) {
     debug_assert_eq!(w.len(), rows * cols);
     for (yo, row) in y.iter_mut().zip(w.chunks_exact(cols)) {
@@ -413,73 +463,62 @@ fn matvec(w: &[f32], x: &[f32], y: &mut [f32], rows: usize, cols: usize) {
     }
 }
 
-/// `Z = X Wᵀ` with `X` (`m × k`), `W` (`n × k`), `Z` (`m × n`), all row-major.
-fn gemm_xwt(x: &[f32], w: &[f32], z: &mut [f32], m: usize, k: usize, n: usize) {
-    // SAFETY: the slices hold exactly the elements addressed by these dimensions and strides.
+/// `C = A B` (`accumulate`: `C += A B`) for an `m × k` matrix `A` and a `k × n` matrix `B`
+/// given by their row and column strides, into row-major `C` (`m × n`). One place picks the
+/// gemm kernel: `matrixmultiply` (run-time AVX2/FMA dispatch, single-threaded). The `gemm`
+/// crate was measured beside it on this project's machine (256³ sgemm: 60 vs 85 GFLOP/s under
+/// the same load) and lost.
+#[allow(clippy::too_many_arguments)]
+#[inline]
+fn sgemm(
+    m: usize,
+    k: usize,
+    n: usize,
+    a: &[f32],
+    (rsa, csa): (usize, usize),
+    b: &[f32],
+    (rsb, csb): (usize, usize),
+    accumulate: bool,
+    c: &mut [f32],
+) {
+    debug_assert!(m == 0 || k == 0 || a.len() > (m - 1) * rsa + (k - 1) * csa);
+    debug_assert!(k == 0 || n == 0 || b.len() > (k - 1) * rsb + (n - 1) * csb);
+    debug_assert!(c.len() >= m * n);
+    // SAFETY: the debug assertions above state the bounds every caller satisfies: the slices
+    // hold every element these dimensions and strides address, and `c` does not alias them.
     unsafe {
         matrixmultiply::sgemm(
             m,
             k,
             n,
             1.0,
-            x.as_ptr(),
-            k as isize,
-            1,
-            w.as_ptr(),
-            1,
-            k as isize,
-            0.0,
-            z.as_mut_ptr(),
+            a.as_ptr(),
+            rsa as isize,
+            csa as isize,
+            b.as_ptr(),
+            rsb as isize,
+            csb as isize,
+            if accumulate { 1.0 } else { 0.0 },
+            c.as_mut_ptr(),
             n as isize,
             1,
         );
     }
+}
+
+/// `Z = X Wᵀ` with `X` (`m × k`), `W` (`n × k`), `Z` (`m × n`), all row-major.
+fn gemm_xwt(x: &[f32], w: &[f32], z: &mut [f32], m: usize, k: usize, n: usize) {
+    sgemm(m, k, n, x, (k, 1), w, (1, k), false, z);
 }
 
 /// `G += Dᵀ X` with `D` (`b × n`), `X` (`b × k`), `G` (`n × k`).
 fn gemm_dtx(d: &[f32], x: &[f32], g: &mut [f32], b: usize, n: usize, k: usize) {
-    // SAFETY: as above.
-    unsafe {
-        matrixmultiply::sgemm(
-            n,
-            b,
-            k,
-            1.0,
-            d.as_ptr(),
-            1,
-            n as isize,
-            x.as_ptr(),
-            k as isize,
-            1,
-            1.0,
-            g.as_mut_ptr(),
-            k as isize,
-            1,
-        );
-    }
+    sgemm(n, b, k, d, (1, n), x, (k, 1), true, g);
 }
 
 /// `DX = D W` with `D` (`b × n`), `W` (`n × k`), `DX` (`b × k`).
 fn gemm_dw(d: &[f32], w: &[f32], dx: &mut [f32], b: usize, n: usize, k: usize) {
-    // SAFETY: as above.
-    unsafe {
-        matrixmultiply::sgemm(
-            b,
-            n,
-            k,
-            1.0,
-            d.as_ptr(),
-            n as isize,
-            1,
-            w.as_ptr(),
-            k as isize,
-            1,
-            0.0,
-            dx.as_mut_ptr(),
-            k as isize,
-            1,
-        );
-    }
+    sgemm(b, n, k, d, (n, 1), w, (k, 1), false, dx);
 }
 
 #[cfg(test)]

@@ -9,6 +9,7 @@
 //! `design.md`, § Networks. Every loss head has a finite-difference gradient check in the tests.
 
 pub mod adam;
+pub mod checkpoint;
 pub mod mlp;
 pub mod squashed_gaussian;
 

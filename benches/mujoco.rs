@@ -1,0 +1,133 @@
+//! MuJoCo throughput (feature `mujoco`): environment steps per second of each body, against
+//! raw physics, and vectorised.
+//!
+//! Per body, each iteration runs a fixed 1000 environment steps (`Throughput::Elements`:
+//! steps/s), driven by 1000 uniformly random actions drawn once before timing:
+//! - `raw/<body>`: the physics alone — `ctrl ← action`, then `mj_step` × frame skip on the
+//!   same compiled model, from the same start state every iteration;
+//! - `env/<body>`: `MujocoEnv::step` over the very same trajectory (same model, start state
+//!   and actions, termination ignored, so the physics is bit for bit the same work): the
+//!   difference to `raw` is the env's overhead (copying the action, `mj_rnePostConstraint`,
+//!   the observation, reward and health check);
+//! - `episodes/<body>`: training-like — the env in its 1000-step `TimeLimit`, reset whenever an
+//!   episode ends (Walker2d and Humanoid fall within a few dozen random steps, so resets are
+//!   part of the cost);
+//! - `vec/<body>/<n>x<threads>t`: a `VecEnv` of `n` such copies (same-step auto-reset) on
+//!   1 or 2 threads; throughput counts the steps of all copies.
+//!
+//! Run: `cargo bench --features mujoco --bench mujoco -- --warm-up-time 1 --measurement-time 3`
+//! (append a filter such as `Humanoid` or `raw/` to run a part).
+
+use cascade_rl::env::mujoco::{Body, MujocoEnv};
+use cascade_rl::env::{Env, TimeLimit, VecEnv};
+use cascade_rl::rng;
+use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
+use mujoco_rs::prelude::MjData;
+use rand::Rng as _;
+
+/// Environment steps per iteration.
+const STEPS: usize = 1000;
+
+/// `STEPS` random actions in the env's action range.
+fn actions(env: &MujocoEnv, n: usize) -> Vec<Vec<f64>> {
+    let cascade_rl::env::Space::Box { low, high } = env.action_space() else {
+        unreachable!("MuJoCo actions are boxes")
+    };
+    let mut rng = rng::stream(0, "bench_actions");
+    (0..n)
+        .map(|_| {
+            (low.iter().zip(&high))
+                .map(|(&l, &h)| rng.random_range(l..h))
+                .collect()
+        })
+        .collect()
+}
+
+fn single(c: &mut Criterion) {
+    for body in Body::ALL {
+        let mut g = c.benchmark_group("mujoco");
+        g.throughput(Throughput::Elements(STEPS as u64));
+        let mut env = MujocoEnv::new(body).expect("MuJoCo env");
+        env.reset(Some(0));
+        let (qpos, qvel) = (env.qpos().to_vec(), env.qvel().to_vec());
+        let acts = actions(&env, STEPS);
+
+        // Raw physics on a second copy of the same model.
+        let model = Box::new(env.mj_data().model().clone());
+        let mut data = MjData::new(model);
+        let skip = body.frame_skip();
+        g.bench_function(BenchmarkId::new("raw", body.id()), |b| {
+            b.iter(|| {
+                data.reset();
+                data.qpos_mut().copy_from_slice(&qpos);
+                data.qvel_mut().copy_from_slice(&qvel);
+                data.forward();
+                for a in &acts {
+                    data.ctrl_mut().copy_from_slice(a);
+                    for _ in 0..skip {
+                        data.step();
+                    }
+                }
+                data.qpos()[0]
+            })
+        });
+
+        g.bench_function(BenchmarkId::new("env", body.id()), |b| {
+            b.iter(|| {
+                env.reset_to(&qpos, &qvel);
+                let mut r = 0.0;
+                for a in &acts {
+                    r += env.step(a).reward;
+                }
+                r
+            })
+        });
+
+        let mut limited = MujocoEnv::new(body).expect("MuJoCo env").with_time_limit();
+        limited.reset(Some(0));
+        g.bench_function(BenchmarkId::new("episodes", body.id()), |b| {
+            b.iter(|| {
+                let mut r = 0.0;
+                for a in &acts {
+                    let s = limited.step(a);
+                    r += s.reward;
+                    if s.terminated || s.truncated {
+                        limited.reset(None);
+                    }
+                }
+                r
+            })
+        });
+        g.finish();
+    }
+}
+
+fn vectorised(c: &mut Criterion) {
+    const COPIES: usize = 8;
+    for body in Body::ALL {
+        let mut g = c.benchmark_group("mujoco/vec");
+        g.throughput(Throughput::Elements((STEPS * COPIES) as u64));
+        g.sample_size(10);
+        let acts = actions(&MujocoEnv::new(body).expect("MuJoCo env"), STEPS * COPIES);
+        for threads in [1, 2] {
+            let mut v: VecEnv<TimeLimit<MujocoEnv>> = VecEnv::from_fn(COPIES, threads, |_| {
+                MujocoEnv::new(body).expect("MuJoCo env").with_time_limit()
+            });
+            v.reset(Some(0));
+            let id = format!("{}/{COPIES}x{threads}t", body.id());
+            g.bench_function(id, |b| {
+                b.iter(|| {
+                    let mut r = 0.0;
+                    for batch in acts.chunks(COPIES) {
+                        r += v.step(batch).reward.iter().sum::<f64>();
+                    }
+                    r
+                })
+            });
+        }
+        g.finish();
+    }
+}
+
+criterion_group!(benches, single, vectorised);
+criterion_main!(benches);

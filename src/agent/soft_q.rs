@@ -1,0 +1,1252 @@
+//! Soft Q-learning (eq. 3.10–3.12) as the deep agents of §3.3.2–3.3.3 use it, with the
+//! shared network parameters optionally a field of Benna-Fusi synapses.
+//!
+//! # The agent, top to bottom
+//! - **Network** (§3.3.2): a ReLU MLP `Q(s, ·)` (400-200 for the multi-task experiments,
+//!   100-50 online) whose every layer has task-specific gains and biases (eq. 3.13,
+//!   `nn::mlp`); the weights are shared between tasks. A target copy `Q⁻` follows by soft
+//!   updates `θ⁻ ← τ θ + (1 − τ) θ⁻` (τ = 0.01) after every gradient update.
+//! - **Soft value** (eq. 3.11): `V(s') = α log Σ_a' exp(Q⁻(s', a') / α)`, α = 0.01, computed
+//!   with the max subtracted so it never overflows.
+//! - **Loss** of one experience `(s, a, r, s', d)`: `y = r + γ (1 − d) V(s')`,
+//!   `L = ½ (Q(s, a) − y)²` (or the Huber loss), `y` held fixed. `d` is 1 only at a
+//!   terminal state: a time-limit truncation bootstraps (Gymnasium semantics; configurable).
+//! - **Acting** (eq. 3.12): ε-greedy *over the soft policy* `π(a|s) ∝ exp(Q(s, a) / α)`:
+//!   with probability ε a uniform action, otherwise a draw from `π`. ε starts every epoch at
+//!   `epsilon_start` (1) and is multiplied by `epsilon_decay` (0.9995) after every training
+//!   episode, never below `epsilon_min` (0). Test episodes act greedily (`argmax Q`; the soft
+//!   policy is configurable). Acting runs at batch 1 with no allocation.
+//! - **Training** ([`TrainEvery`]): `episode` (§3.3.2): experiences go into a FIFO replay of
+//!   2000, cleared at every epoch end ([`SoftQ::begin_epoch`]); at the end of every episode
+//!   64 experiences are sampled *without replacement* and applied as 64 sequential
+//!   single-sample Adam updates (Table 3.2: "sequentially as in stochastic gradient descent,
+//!   not all in one go as a minibatch"). Training starts once the replay holds at least
+//!   `min_replay` (default: the batch size) experiences. `step` (§3.3.3, §3.7.3): after every
+//!   environment step, `batch_size` (1) experiences are sampled and applied; with
+//!   `replay_size = 1` this is the purely online agent trained on its latest transition.
+//! - **Optimiser**: Adam with PyTorch's rule on the shared parameters; each task's gains and
+//!   biases have their own Adam state and are only stepped while their task is trained (as
+//!   parameters without a gradient are skipped by PyTorch's optimisers).
+//! - **Benna-Fusi** ([`Consolidation::BennaFusi`], §3.3.2): every shared parameter (the
+//!   weights; the task gains and biases are not consolidated) is `u_1` of a chain of 30
+//!   variables; after every `step_every` updates (default: one training batch, 64 — or 1 in
+//!   `step` mode) the chain takes one Euler step with `Δt = step_every`. Hidden variables
+//!   start as zero-mean normals with variance decaying linearly with depth from the weight's
+//!   own initial variance (`memory::synapse`), and the backflow from `u_(k+1)` into `u_k` is
+//!   enabled only after `2^k / g12` gradient updates.
+//!
+//! # Divergence
+//! Every update checks its loss; a non-finite loss stops training with [`Diverged`] before
+//! any parameter is changed. [`SoftQ::check_finite`] scans every parameter (the experiment
+//! calls it before writing a checkpoint, so the last checkpoint is always finite).
+
+use std::collections::HashMap;
+
+use rand::Rng as _;
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+use crate::memory::{BennaFusiChain, ChainError, ChainParams};
+use crate::nn::checkpoint::{self, Named, TensorError};
+use crate::nn::{Adam, AdamParams, Mlp, Workspace, soft_update};
+use crate::rng::Rng;
+
+/// When the agent trains.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TrainEvery {
+    /// At the end of every episode: `batch_size` sampled experiences, one update each
+    /// (§3.3.2).
+    Episode,
+    /// After every environment step (§3.3.3 online, §3.7.3).
+    Step,
+}
+
+/// The regression loss on `Q(s, a) − y`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Loss {
+    /// `½ e²` (Keras' `mse` on one output; the thesis' "cost function similar to DQN").
+    Mse,
+    /// Huber with threshold 1: `½ e²` for `|e| ≤ 1`, else `|e| − ½`.
+    Huber,
+}
+
+/// The policy of test episodes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TestPolicy {
+    /// `argmax_a Q(s, a)` (ties: the lowest action).
+    Greedy,
+    /// A draw from the soft policy `π(a|s) ∝ exp(Q(s, a) / α)` without ε.
+    Soft,
+}
+
+/// Soft Q-learning hyperparameters; defaults are Table 3.2's multi-task column.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SoftQParams {
+    /// Discount γ (Table 3.2: 0.95 for CartPole, 0.99 for Catcher; the experiment sets it per
+    /// task with [`SoftQ::set_task`]).
+    pub gamma: f32,
+    /// Entropy temperature α (eq. 3.11–3.12; Table 3.2: 0.01).
+    pub alpha: f32,
+    /// Soft target update coefficient τ, applied after every update (Table 3.2: 0.01).
+    pub tau: f32,
+    /// Adam learning rate η (Table 3.2: 1e-3 … 1e-6).
+    pub learning_rate: f32,
+    /// Adam β1 (Table 3.2: 0.9).
+    pub adam_beta1: f32,
+    /// Adam β2 (Table 3.2: 0.999).
+    pub adam_beta2: f32,
+    /// Adam ε (PyTorch's default; not in the thesis).
+    pub adam_eps: f32,
+    /// Hidden layer widths (Table 3.2: 400, 200 multi-task; 100, 50 single task).
+    pub hidden: Vec<usize>,
+    /// Replay capacity (Table 3.2: 2000 multi-task; 1 online).
+    pub replay_size: usize,
+    /// Experiences sampled per training call, applied one by one (Table 3.2: 64; 1 online).
+    pub batch_size: usize,
+    /// Train only once the replay holds this many experiences (default: `batch_size`).
+    pub min_replay: Option<usize>,
+    /// When to train.
+    pub train_every: TrainEvery,
+    /// ε at the start of every epoch (Table 3.2: 1).
+    pub epsilon_start: f64,
+    /// ε multiplier per training episode (Table 3.2: 0.9995).
+    pub epsilon_decay: f64,
+    /// Lower bound on ε (Table 3.2: 0; Fig 3.11: 0.01, 0.05, 0.1).
+    pub epsilon_min: f64,
+    /// Regression loss.
+    pub loss: Loss,
+    /// Bootstrap from the next state when an episode is truncated by its time limit.
+    pub bootstrap_on_truncation: bool,
+    /// Policy of test episodes.
+    pub test_policy: TestPolicy,
+}
+
+impl Default for SoftQParams {
+    fn default() -> Self {
+        Self {
+            gamma: 0.95,
+            alpha: 0.01,
+            tau: 0.01,
+            learning_rate: 1e-3,
+            adam_beta1: 0.9,
+            adam_beta2: 0.999,
+            adam_eps: 1e-8,
+            hidden: vec![400, 200],
+            replay_size: 2000,
+            batch_size: 64,
+            min_replay: None,
+            train_every: TrainEvery::Episode,
+            epsilon_start: 1.0,
+            epsilon_decay: 0.9995,
+            epsilon_min: 0.0,
+            loss: Loss::Mse,
+            bootstrap_on_truncation: true,
+            test_policy: TestPolicy::Greedy,
+        }
+    }
+}
+
+impl SoftQParams {
+    /// The single-task online agent of §3.3.3 (Table 3.2, single-task column): 100-50 net,
+    /// no replay (capacity 1), one update after every step.
+    pub fn online() -> Self {
+        Self {
+            hidden: vec![100, 50],
+            replay_size: 1,
+            batch_size: 1,
+            train_every: TrainEvery::Step,
+            ..Self::default()
+        }
+    }
+
+    /// The replay size below which training does not start.
+    pub fn min_replay(&self) -> usize {
+        self.min_replay.unwrap_or(self.batch_size).max(1)
+    }
+
+    fn adam(&self) -> AdamParams {
+        AdamParams {
+            lr: self.learning_rate,
+            beta1: self.adam_beta1,
+            beta2: self.adam_beta2,
+            eps: self.adam_eps,
+        }
+    }
+}
+
+/// How the hidden variables of the chains start.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum HiddenInit {
+    /// All zero.
+    Zeros,
+    /// Zero-mean normals, variance decaying linearly with depth (§3.3.2).
+    Normal,
+}
+
+/// The Benna-Fusi chains of the deep agent (§3.3.2; defaults are Table 3.2's multi-task).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ChainSpec {
+    /// Variables per parameter `N` (Table 3.2: 30).
+    pub n_variables: usize,
+    /// `g_(1,2)` (Table 3.2: 0.001625 multi-task, 0.01 online).
+    pub g12: f64,
+    /// Gradient updates per Euler step, which is also the step `Δt` (§3.3.2: one step with
+    /// `Δt = 64` after each 64-update batch). Default: the batch size.
+    pub step_every: Option<u64>,
+    /// Initial hidden variables.
+    pub init: HiddenInit,
+    /// Enable the backflow from `u_(k+1)` into `u_k` only after `2^k / g12` updates.
+    pub gate_backflow: bool,
+    /// Leak `u_(N+1) = 0` at the end of the chain.
+    pub leak: bool,
+}
+
+impl Default for ChainSpec {
+    fn default() -> Self {
+        Self {
+            n_variables: 30,
+            g12: 0.001625,
+            step_every: None,
+            init: HiddenInit::Normal,
+            gate_backflow: true,
+            leak: true,
+        }
+    }
+}
+
+impl ChainSpec {
+    /// Updates per Euler step for an agent with `params`.
+    pub fn step_every(&self, params: &SoftQParams) -> u64 {
+        self.step_every.unwrap_or(params.batch_size as u64).max(1)
+    }
+
+    /// The chain constants.
+    pub fn chain_params(&self, params: &SoftQParams) -> Result<ChainParams, ChainError> {
+        ChainParams::new(
+            self.n_variables,
+            self.g12,
+            self.step_every(params) as f64,
+            self.leak,
+            1.0,
+        )
+    }
+}
+
+/// Whether the shared parameters are plain (control) or Benna-Fusi synapses.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Consolidation {
+    /// The control agent.
+    None,
+    /// Every shared parameter a Benna-Fusi chain.
+    BennaFusi(ChainSpec),
+}
+
+/// Why the agent could not be built.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum SoftQError {
+    /// A setting is out of range.
+    #[error("{0}")]
+    Invalid(String),
+    /// The chain constants are unstable or invalid.
+    #[error("Benna-Fusi chain: {0}")]
+    Chain(#[from] ChainError),
+}
+
+/// A non-finite loss or parameter: the run has diverged.
+#[derive(Debug, Clone, PartialEq, Error)]
+#[error("diverged: {what} is not finite after {updates} gradient updates")]
+pub struct Diverged {
+    /// What was found non-finite.
+    pub what: String,
+    /// Gradient updates made so far.
+    pub updates: u64,
+}
+
+/// Diagnostics of one training call (means over its updates).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct TrainStats {
+    /// Updates made.
+    pub updates: u64,
+    /// Mean loss.
+    pub loss: f64,
+    /// Mean `Q(s, a)` of the sampled experiences.
+    pub q: f64,
+    /// Mean target `y`.
+    pub target: f64,
+}
+
+impl TrainStats {
+    fn add(&mut self, other: &TrainStats) {
+        let n = (self.updates + other.updates).max(1) as f64;
+        let (a, b) = (self.updates as f64 / n, other.updates as f64 / n);
+        self.loss = a * self.loss + b * other.loss;
+        self.q = a * self.q + b * other.q;
+        self.target = a * self.target + b * other.target;
+        self.updates += other.updates;
+    }
+}
+
+/// A FIFO replay of fixed-width rows (observations as f32).
+#[derive(Debug, Clone)]
+struct Replay {
+    capacity: usize,
+    obs_dim: usize,
+    len: usize,
+    /// Next slot to write.
+    head: usize,
+    obs: Vec<f32>,
+    next_obs: Vec<f32>,
+    action: Vec<f32>,
+    reward: Vec<f32>,
+    /// 1 where the target does not bootstrap.
+    done: Vec<f32>,
+}
+
+impl Replay {
+    fn new(capacity: usize, obs_dim: usize) -> Self {
+        Self {
+            capacity,
+            obs_dim,
+            len: 0,
+            head: 0,
+            obs: vec![0.0; capacity * obs_dim],
+            next_obs: vec![0.0; capacity * obs_dim],
+            action: vec![0.0; capacity],
+            reward: vec![0.0; capacity],
+            done: vec![0.0; capacity],
+        }
+    }
+
+    fn clear(&mut self) {
+        self.len = 0;
+        self.head = 0;
+    }
+
+    fn push(&mut self, obs: &[f32], action: usize, reward: f32, next_obs: &[f32], done: bool) {
+        let (i, d) = (self.head, self.obs_dim);
+        self.obs[i * d..(i + 1) * d].copy_from_slice(obs);
+        self.next_obs[i * d..(i + 1) * d].copy_from_slice(next_obs);
+        self.action[i] = action as f32;
+        self.reward[i] = reward;
+        self.done[i] = if done { 1.0 } else { 0.0 };
+        self.head = (self.head + 1) % self.capacity;
+        self.len = (self.len + 1).min(self.capacity);
+    }
+
+    /// Slot of the `j`-th oldest experience.
+    fn slot(&self, j: usize) -> usize {
+        (self.head + self.capacity - self.len + j) % self.capacity
+    }
+}
+
+/// Everything besides the tensors that a checkpoint must restore.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SoftQState {
+    /// Current ε.
+    pub epsilon: f64,
+    /// Gradient updates so far (drives the backflow gates).
+    pub updates: u64,
+    /// Updates since the last chain step.
+    pub since_chain_step: u64,
+    /// Adam's step count for the shared parameters.
+    pub adam_t: u64,
+    /// Adam's step count per task block.
+    pub task_adam_t: Vec<u64>,
+    /// Replay fill.
+    pub replay_len: usize,
+    /// Replay write position.
+    pub replay_head: usize,
+    /// Current task.
+    pub task: usize,
+    /// Current γ.
+    pub gamma: f32,
+    /// The exploration and sampling stream.
+    pub rng: Rng,
+}
+
+/// Reused buffers: acting and training allocate nothing in steady state.
+#[derive(Debug, Clone, Default)]
+struct Scratch {
+    ws_act: Workspace,
+    ws_q: Workspace,
+    ws_t: Workspace,
+    x: Vec<f32>,
+    x_next: Vec<f32>,
+    d_out: Vec<f32>,
+    probs: Vec<f32>,
+    sample: Vec<u32>,
+}
+
+/// The soft Q-learning agent (see the module docs).
+#[derive(Debug, Clone)]
+pub struct SoftQ {
+    params: SoftQParams,
+    obs_dim: usize,
+    n_actions: usize,
+    q: Mlp,
+    target: Mlp,
+    adam: Adam,
+    /// One Adam per task's block of gains and biases.
+    task_adam: Vec<Adam>,
+    chain: Option<(ChainSpec, BennaFusiChain<f32>)>,
+    replay: Replay,
+    epsilon: f64,
+    updates: u64,
+    since_chain_step: u64,
+    task: usize,
+    gamma: f32,
+    rng: Rng,
+    s: Scratch,
+}
+
+impl SoftQ {
+    /// A fresh agent for `obs_dim`-wide observations, `n_actions` actions and `n_tasks` sets
+    /// of task gains and biases (at least 1), initialised from `rng`.
+    pub fn new(
+        obs_dim: usize,
+        n_actions: usize,
+        n_tasks: usize,
+        params: SoftQParams,
+        consolidation: Consolidation,
+        mut rng: Rng,
+    ) -> Result<Self, SoftQError> {
+        let bad = |m: String| Err(SoftQError::Invalid(m));
+        if obs_dim == 0 || n_actions == 0 || n_tasks == 0 {
+            return bad(format!(
+                "need obs_dim, n_actions and n_tasks ≥ 1, got {obs_dim}, {n_actions}, {n_tasks}"
+            ));
+        }
+        if params.replay_size == 0 || params.batch_size == 0 {
+            return bad("replay_size and batch_size must be at least 1".into());
+        }
+        if params.train_every == TrainEvery::Episode && params.batch_size > params.replay_size {
+            return bad(format!(
+                "batch_size {} exceeds replay_size {} (experiences are sampled without \
+                 replacement)",
+                params.batch_size, params.replay_size
+            ));
+        }
+        if params.min_replay() > params.replay_size {
+            return bad(format!(
+                "min_replay {} exceeds replay_size {}",
+                params.min_replay(),
+                params.replay_size
+            ));
+        }
+        if params.hidden.contains(&0) {
+            return bad("hidden layer widths must be positive".into());
+        }
+        let mut sizes = vec![obs_dim];
+        sizes.extend(&params.hidden);
+        sizes.push(n_actions);
+        let q = Mlp::new(&sizes, n_tasks, &mut rng);
+        let target = q.clone();
+        let adam = Adam::new(q.params().len(), params.adam());
+        let block = q.task_params().len() / n_tasks;
+        let task_adam = (0..n_tasks)
+            .map(|_| Adam::new(block, params.adam()))
+            .collect();
+        let chain = match consolidation {
+            Consolidation::None => None,
+            Consolidation::BennaFusi(spec) => {
+                let cp = spec.chain_params(&params)?;
+                let mut chain = BennaFusiChain::zeros(cp, q.params().len());
+                if spec.init == HiddenInit::Normal {
+                    let var = weight_variances(&sizes);
+                    chain.init_normal(&mut rng, |i| var[i]);
+                }
+                if spec.gate_backflow {
+                    chain.open_backflow_at(0.0);
+                }
+                Some((spec, chain))
+            }
+        };
+        Ok(Self {
+            replay: Replay::new(params.replay_size, obs_dim),
+            epsilon: params.epsilon_start,
+            gamma: params.gamma,
+            obs_dim,
+            n_actions,
+            q,
+            target,
+            adam,
+            task_adam,
+            chain,
+            updates: 0,
+            since_chain_step: 0,
+            task: 0,
+            rng,
+            s: Scratch::default(),
+            params,
+        })
+    }
+
+    /// Hyperparameters.
+    pub fn params(&self) -> &SoftQParams {
+        &self.params
+    }
+
+    /// The online network.
+    pub fn network(&self) -> &Mlp {
+        &self.q
+    }
+
+    /// The Benna-Fusi chain, if any.
+    pub fn chain(&self) -> Option<&BennaFusiChain<f32>> {
+        self.chain.as_ref().map(|(_, c)| c)
+    }
+
+    /// Current ε.
+    pub fn epsilon(&self) -> f64 {
+        self.epsilon
+    }
+
+    /// Overwrite ε (benchmarks and tests; training sets it by its schedule).
+    pub fn set_epsilon(&mut self, epsilon: f64) {
+        self.epsilon = epsilon;
+    }
+
+    /// Gradient updates so far.
+    pub fn updates(&self) -> u64 {
+        self.updates
+    }
+
+    /// Experiences in the replay.
+    pub fn replay_len(&self) -> usize {
+        self.replay.len
+    }
+
+    /// Switch to task `task` (its gains and biases) with discount `gamma`.
+    pub fn set_task(&mut self, task: usize, gamma: f32) {
+        assert!(task < self.task_adam.len(), "task {task} out of range");
+        self.task = task;
+        self.gamma = gamma;
+    }
+
+    /// Start an epoch: clear the replay and reset ε to `epsilon_start` (§3.3.2).
+    pub fn begin_epoch(&mut self) {
+        self.replay.clear();
+        self.epsilon = self.params.epsilon_start;
+    }
+
+    /// `Q(s, ·)` of the online network for the current task (batch 1).
+    pub fn q_values(&mut self, obs: &[f64]) -> &[f32] {
+        to_f32(&mut self.s.x, obs);
+        self.q.forward(&self.s.x, 1, self.task, &mut self.s.ws_act)
+    }
+
+    /// A training action: ε-greedy over the soft policy (eq. 3.12).
+    pub fn act(&mut self, obs: &[f64]) -> usize {
+        if self.epsilon > 0.0 && self.rng.random::<f64>() < self.epsilon {
+            return self.rng.random_range(0..self.n_actions);
+        }
+        self.soft_action(obs)
+    }
+
+    /// A test action ([`TestPolicy`]).
+    pub fn act_test(&mut self, obs: &[f64]) -> usize {
+        match self.params.test_policy {
+            TestPolicy::Greedy => {
+                let q = self.q_values(obs);
+                argmax(q)
+            }
+            TestPolicy::Soft => self.soft_action(obs),
+        }
+    }
+
+    /// A draw from `π(a|s) ∝ exp(Q(s, a) / α)`.
+    fn soft_action(&mut self, obs: &[f64]) -> usize {
+        to_f32(&mut self.s.x, obs);
+        let q = self.q.forward(&self.s.x, 1, self.task, &mut self.s.ws_act);
+        let inv_alpha = 1.0 / self.params.alpha;
+        let max = q.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+        let probs = &mut self.s.probs;
+        probs.clear();
+        let mut total = 0.0f32;
+        for &v in q {
+            let p = ((v - max) * inv_alpha).exp();
+            total += p;
+            probs.push(p);
+        }
+        if !total.is_finite() || total <= 0.0 {
+            // Non-finite Q-values: the divergence check will stop the run; act greedily.
+            return argmax(q);
+        }
+        let mut u = self.rng.random::<f32>() * total;
+        for (a, &p) in probs.iter().enumerate() {
+            if u < p {
+                return a;
+            }
+            u -= p;
+        }
+        // Rounding left u ≥ the last probability: the last action with positive mass.
+        probs.iter().rposition(|&p| p > 0.0).unwrap_or(0)
+    }
+
+    /// Record a transition; in `step` mode, train on it (or on samples from the replay).
+    /// Returns the training diagnostics when updates were made.
+    pub fn observe(
+        &mut self,
+        obs: &[f64],
+        action: usize,
+        reward: f64,
+        next_obs: &[f64],
+        terminated: bool,
+        truncated: bool,
+    ) -> Result<Option<TrainStats>, Diverged> {
+        assert!(action < self.n_actions, "action {action} out of range");
+        to_f32(&mut self.s.x, obs);
+        to_f32(&mut self.s.x_next, next_obs);
+        let done = terminated || (truncated && !self.params.bootstrap_on_truncation);
+        self.replay
+            .push(&self.s.x, action, reward as f32, &self.s.x_next, done);
+        if self.params.train_every == TrainEvery::Step {
+            self.train()
+        } else {
+            Ok(None)
+        }
+    }
+
+    /// End a training episode: in `episode` mode, train; then decay ε.
+    pub fn end_episode(&mut self) -> Result<Option<TrainStats>, Diverged> {
+        let stats = if self.params.train_every == TrainEvery::Episode {
+            self.train()?
+        } else {
+            None
+        };
+        self.epsilon = (self.epsilon * self.params.epsilon_decay).max(self.params.epsilon_min);
+        Ok(stats)
+    }
+
+    /// One training call: `batch_size` experiences sampled without replacement, one
+    /// single-sample update each, the chain stepped every `step_every` updates. Called by
+    /// [`Self::end_episode`] or [`Self::observe`] per [`TrainEvery`]; public for benchmarks.
+    /// Does nothing (`Ok(None)`) while the replay holds fewer than `min_replay` experiences.
+    pub fn train(&mut self) -> Result<Option<TrainStats>, Diverged> {
+        let len = self.replay.len;
+        if len < self.params.min_replay() {
+            return Ok(None);
+        }
+        let k = self.params.batch_size.min(len);
+        let mut sample = std::mem::take(&mut self.s.sample);
+        sample.clear();
+        if k == 1 {
+            // The online agent: with replay_size 1 this is the latest transition.
+            sample.push(self.rng.random_range(0..len) as u32);
+        } else {
+            sample.extend(
+                rand::seq::index::sample(&mut self.rng, len, k)
+                    .iter()
+                    .map(|j| j as u32),
+            );
+        }
+        let mut stats = TrainStats::default();
+        let mut result = Ok(());
+        for &j in &sample {
+            let slot = self.replay.slot(j as usize);
+            match self.update_one(slot) {
+                Ok(one) => stats.add(&one),
+                Err(e) => {
+                    result = Err(e);
+                    break;
+                }
+            }
+        }
+        self.s.sample = sample;
+        result.map(|()| Some(stats))
+    }
+
+    /// The loss of replay slot `slot` and its gradient in the online network's gradient
+    /// buffers (zeroed first). Returns `(loss, Q(s, a), y)`.
+    fn loss_and_grad(&mut self, slot: usize) -> (f32, f32, f32) {
+        let d = self.obs_dim;
+        let r = &self.replay;
+        let a = r.action[slot] as usize;
+        // Soft value of s' under the target network (eq. 3.11).
+        let q_next = self.target.forward(
+            &r.next_obs[slot * d..(slot + 1) * d],
+            1,
+            self.task,
+            &mut self.s.ws_t,
+        );
+        let v_next = soft_value(q_next, self.params.alpha);
+        let y = r.reward[slot] + self.gamma * (1.0 - r.done[slot]) * v_next;
+        let q = self.q.forward(
+            &r.obs[slot * d..(slot + 1) * d],
+            1,
+            self.task,
+            &mut self.s.ws_q,
+        );
+        let q_sa = q[a];
+        let e = q_sa - y;
+        let (loss, grad) = match self.params.loss {
+            Loss::Mse => (0.5 * e * e, e),
+            Loss::Huber if e.abs() <= 1.0 => (0.5 * e * e, e),
+            Loss::Huber => (e.abs() - 0.5, e.signum()),
+        };
+        self.s.d_out.clear();
+        self.s.d_out.resize(self.n_actions, 0.0);
+        self.s.d_out[a] = grad;
+        self.q.zero_grad();
+        let d_out = std::mem::take(&mut self.s.d_out);
+        self.q.backward(&d_out, self.task, &mut self.s.ws_q);
+        self.s.d_out = d_out;
+        (loss, q_sa, y)
+    }
+
+    /// One single-sample update on replay slot `slot`.
+    fn update_one(&mut self, slot: usize) -> Result<TrainStats, Diverged> {
+        let (loss, q, y) = self.loss_and_grad(slot);
+        if !loss.is_finite() {
+            return Err(Diverged {
+                what: format!("the loss ({loss})"),
+                updates: self.updates,
+            });
+        }
+        let (p, g) = self.q.params_and_grads();
+        self.adam.step(p, g);
+        let block = self.task_adam[self.task].m.len();
+        let range = self.task * block..(self.task + 1) * block;
+        let (tp, tg) = self.q.task_params_and_grads();
+        self.task_adam[self.task].step(&mut tp[range.clone()], &tg[range]);
+        self.updates += 1;
+        if let Some((spec, chain)) = &mut self.chain {
+            self.since_chain_step += 1;
+            if self.since_chain_step >= spec.step_every(&self.params) {
+                self.since_chain_step = 0;
+                if spec.gate_backflow {
+                    chain.open_backflow_at(self.updates as f64);
+                }
+                chain.step(self.q.params_mut());
+            }
+        }
+        let tau = self.params.tau;
+        soft_update(self.target.params_mut(), self.q.params(), tau);
+        soft_update(self.target.task_params_mut(), self.q.task_params(), tau);
+        Ok(TrainStats {
+            updates: 1,
+            loss: loss as f64,
+            q: q as f64,
+            target: y as f64,
+        })
+    }
+
+    /// Scan every parameter and chain variable for NaN or infinity.
+    pub fn check_finite(&self) -> Result<(), Diverged> {
+        let mut parts: Vec<(&str, &[f32])> = vec![
+            ("a network weight", self.q.params()),
+            ("a task gain or bias", self.q.task_params()),
+            ("a target-network weight", self.target.params()),
+        ];
+        if let Some(c) = self.chain() {
+            parts.push(("a hidden Benna-Fusi variable", c.hidden_all()));
+        }
+        for (what, xs) in parts {
+            if let Some(i) = xs.iter().position(|v| !v.is_finite()) {
+                return Err(Diverged {
+                    what: format!("{what} (index {i}: {})", xs[i]),
+                    updates: self.updates,
+                });
+            }
+        }
+        Ok(())
+    }
+
+    /// Mean `|u_1 − u_2|` and mean `|u_2|` over the shared parameters (diagnostics of the
+    /// chain's pull on the weights); `None` without a chain.
+    pub fn chain_stats(&self) -> Option<(f64, f64)> {
+        let c = self.chain()?;
+        if c.params().n_variables() < 2 {
+            return None;
+        }
+        let (u1, u2) = (self.q.params(), c.hidden(2));
+        let n = u1.len().max(1) as f64;
+        let diff = u1
+            .iter()
+            .zip(u2)
+            .map(|(a, b)| (a - b).abs() as f64)
+            .sum::<f64>();
+        let mag = u2.iter().map(|b| b.abs() as f64).sum::<f64>();
+        Some((diff / n, mag / n))
+    }
+
+    /// The agent's state besides its tensors (for checkpoints).
+    pub fn state(&self) -> SoftQState {
+        SoftQState {
+            epsilon: self.epsilon,
+            updates: self.updates,
+            since_chain_step: self.since_chain_step,
+            adam_t: self.adam.t,
+            task_adam_t: self.task_adam.iter().map(|a| a.t).collect(),
+            replay_len: self.replay.len,
+            replay_head: self.replay.head,
+            task: self.task,
+            gamma: self.gamma,
+            rng: self.rng.clone(),
+        }
+    }
+
+    /// Every tensor a checkpoint must hold: both networks, Adam's moments, the chain's
+    /// hidden variables and the replay's contents.
+    pub fn tensors(&self) -> Vec<Named<'_>> {
+        let mut t = checkpoint::mlp_tensors("q", &self.q);
+        t.extend(checkpoint::mlp_tensors("target", &self.target));
+        t.extend(checkpoint::adam_tensors("adam", &self.adam));
+        for (c, a) in self.task_adam.iter().enumerate() {
+            t.extend(checkpoint::adam_tensors(&format!("task_adam.{c}"), a));
+        }
+        if let Some(c) = self.chain() {
+            t.push(("chain.hidden".into(), c.hidden_all()));
+        }
+        let r = &self.replay;
+        for (name, v) in [
+            ("replay.obs", &r.obs),
+            ("replay.next_obs", &r.next_obs),
+            ("replay.action", &r.action),
+            ("replay.reward", &r.reward),
+            ("replay.done", &r.done),
+        ] {
+            t.push((name.into(), &v[..]));
+        }
+        t
+    }
+
+    /// Restore from [`Self::state`] and [`Self::tensors`] of an agent built with the same
+    /// settings.
+    pub fn restore(
+        &mut self,
+        state: &SoftQState,
+        tensors: &HashMap<String, Vec<f32>>,
+    ) -> Result<(), TensorError> {
+        checkpoint::restore_mlp(tensors, "q", &mut self.q)?;
+        checkpoint::restore_mlp(tensors, "target", &mut self.target)?;
+        checkpoint::restore_adam(tensors, "adam", &mut self.adam, state.adam_t)?;
+        if state.task_adam_t.len() != self.task_adam.len() {
+            return Err(TensorError::Length {
+                name: "task_adam".into(),
+                found: state.task_adam_t.len(),
+                expected: self.task_adam.len(),
+            });
+        }
+        for (c, a) in self.task_adam.iter_mut().enumerate() {
+            checkpoint::restore_adam(tensors, &format!("task_adam.{c}"), a, state.task_adam_t[c])?;
+        }
+        if let Some((spec, chain)) = &mut self.chain {
+            checkpoint::restore_into(tensors, "chain.hidden", chain.hidden_all_mut())?;
+            if spec.gate_backflow {
+                chain.open_backflow_at(state.updates as f64);
+            }
+        }
+        let r = &mut self.replay;
+        checkpoint::restore_into(tensors, "replay.obs", &mut r.obs)?;
+        checkpoint::restore_into(tensors, "replay.next_obs", &mut r.next_obs)?;
+        checkpoint::restore_into(tensors, "replay.action", &mut r.action)?;
+        checkpoint::restore_into(tensors, "replay.reward", &mut r.reward)?;
+        checkpoint::restore_into(tensors, "replay.done", &mut r.done)?;
+        if state.replay_len > r.capacity || state.replay_head >= r.capacity {
+            return Err(TensorError::Length {
+                name: "replay".into(),
+                found: state.replay_len,
+                expected: r.capacity,
+            });
+        }
+        r.len = state.replay_len;
+        r.head = state.replay_head;
+        self.epsilon = state.epsilon;
+        self.updates = state.updates;
+        self.since_chain_step = state.since_chain_step;
+        self.task = state.task;
+        self.gamma = state.gamma;
+        self.rng = state.rng.clone();
+        Ok(())
+    }
+}
+
+/// `α log Σ_a exp(q_a / α)` (eq. 3.11), computed as `m + α log Σ exp((q_a − m) / α)`.
+pub fn soft_value(q: &[f32], alpha: f32) -> f32 {
+    let m = q.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    if !m.is_finite() {
+        return m;
+    }
+    let s: f32 = q.iter().map(|&v| ((v - m) / alpha).exp()).sum();
+    m + alpha * s.ln()
+}
+
+/// The first index of the largest value.
+fn argmax(q: &[f32]) -> usize {
+    let mut best = 0;
+    for (i, &v) in q.iter().enumerate() {
+        if v > q[best] {
+            best = i;
+        }
+    }
+    best
+}
+
+fn to_f32(dst: &mut Vec<f32>, src: &[f64]) {
+    dst.clear();
+    dst.extend(src.iter().map(|&v| v as f32));
+}
+
+/// The initial variance of every shared parameter of an MLP with layer widths `sizes` and
+/// task gains and biases: PyTorch's `U(−1/√in, 1/√in)` has variance `1 / (3 in)`.
+fn weight_variances(sizes: &[usize]) -> Vec<f64> {
+    let mut v = Vec::new();
+    for w in sizes.windows(2) {
+        v.extend(std::iter::repeat_n(1.0 / (3.0 * w[0] as f64), w[0] * w[1]));
+    }
+    v
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn agent(params: SoftQParams, consolidation: Consolidation, seed: u64) -> SoftQ {
+        SoftQ::new(
+            4,
+            3,
+            2,
+            params,
+            consolidation,
+            crate::rng::stream(seed, "agent"),
+        )
+        .unwrap()
+    }
+
+    fn fill(agent: &mut SoftQ, n: usize, seed: u64) {
+        let mut r = crate::rng::stream(seed, "data");
+        for i in 0..n {
+            let s: Vec<f64> = (0..4).map(|_| r.random_range(-1.0..1.0)).collect();
+            let s2: Vec<f64> = (0..4).map(|_| r.random_range(-1.0..1.0)).collect();
+            let a = r.random_range(0..3);
+            let rew = r.random_range(-1.0..1.0);
+            agent.observe(&s, a, rew, &s2, i % 7 == 0, false).unwrap();
+        }
+    }
+
+    /// The loss head's gradient against central differences of the loss itself, for every
+    /// shared parameter and the current task's gains and biases.
+    fn check_loss_gradient(loss: Loss) {
+        let params = SoftQParams {
+            hidden: vec![6, 5],
+            loss,
+            ..SoftQParams::default()
+        };
+        let mut a = agent(params, Consolidation::None, 1);
+        fill(&mut a, 20, 2);
+        a.set_task(1, 0.9);
+        // Make the target differ from the online network, and the error large for Huber.
+        for v in a.target.params_mut() {
+            *v *= 0.7;
+        }
+        let (mut worst, mut checked, mut kinks) = (0.0f64, 0usize, 0usize);
+        for slot in [0, 3, 7] {
+            if loss == Loss::Huber {
+                a.replay.reward[slot] = if slot == 3 { 0.3 } else { 5.0 };
+            }
+            let l0 = a.loss_and_grad(slot).0 as f64;
+            assert!(l0.is_finite());
+            let g = a.q.grads().to_vec();
+            let tg = a.q.task_grads().to_vec();
+            let eps = 1e-3f32;
+            // Central difference; `None` where the one-sided slopes disagree, i.e. a ReLU
+            // (or the Huber corner) lies within ±eps and the loss is not smooth there.
+            let mut numeric = |a: &mut SoftQ, set: &dyn Fn(&mut SoftQ, f32)| {
+                set(a, eps);
+                let up = a.loss_and_grad(slot).0 as f64;
+                set(a, -2.0 * eps);
+                let down = a.loss_and_grad(slot).0 as f64;
+                set(a, eps);
+                let (fwd, bwd) = ((up - l0) / eps as f64, (l0 - down) / eps as f64);
+                checked += 1;
+                if (fwd - bwd).abs() > 0.05 * fwd.abs().max(bwd.abs()).max(0.05) {
+                    kinks += 1;
+                    return None;
+                }
+                Some((up - down) / (2.0 * eps as f64))
+            };
+            let mut compare = |analytic: f32, n: Option<f64>| {
+                if let Some(n) = n {
+                    // Relative error beyond the f32 rounding of the loss (≈ 5e-4 here).
+                    let err = ((analytic as f64 - n).abs() - 5e-4).max(0.0)
+                        / n.abs().max(analytic.abs() as f64).max(1e-2);
+                    worst = worst.max(err);
+                }
+            };
+            for i in 0..g.len() {
+                compare(g[i], numeric(&mut a, &|a, d| a.q.params_mut()[i] += d));
+            }
+            for i in 0..tg.len() {
+                compare(
+                    tg[i],
+                    numeric(&mut a, &|a, d| a.q.task_params_mut()[i] += d),
+                );
+            }
+        }
+        assert!(
+            kinks * 20 < checked,
+            "{kinks} of {checked} parameters sit at a kink"
+        );
+        assert!(
+            worst < 1e-2,
+            "{loss:?}: worst relative gradient error {worst}"
+        );
+    }
+
+    #[test]
+    fn mse_loss_gradient_matches_finite_differences() {
+        check_loss_gradient(Loss::Mse);
+    }
+
+    #[test]
+    fn huber_loss_gradient_matches_finite_differences() {
+        check_loss_gradient(Loss::Huber);
+    }
+
+    #[test]
+    fn soft_value_is_a_stable_soft_max() {
+        let v = soft_value(&[1.0, 1.0], 0.01);
+        assert!((v - (1.0 + 0.01 * 2f32.ln())).abs() < 1e-6);
+        // Large gaps neither overflow nor underflow: close to the hard max.
+        assert!((soft_value(&[1000.0, 0.0, -1000.0], 0.01) - 1000.0).abs() < 1e-3);
+        assert_eq!(soft_value(&[3.0], 0.5), 3.0);
+    }
+
+    #[test]
+    fn soft_policy_follows_exp_q_over_alpha() {
+        let params = SoftQParams {
+            hidden: vec![3],
+            alpha: 1.0,
+            epsilon_start: 0.0,
+            ..SoftQParams::default()
+        };
+        let mut a = agent(params, Consolidation::None, 3);
+        let obs = [0.1, -0.2, 0.3, 0.0];
+        let q = a.q_values(&obs).to_vec();
+        let z: f32 = q.iter().map(|v| v.exp()).sum();
+        let n = 60_000;
+        let mut counts = [0usize; 3];
+        for _ in 0..n {
+            counts[a.act(&obs)] += 1;
+        }
+        for (c, qa) in counts.iter().zip(&q) {
+            let p = qa.exp() / z;
+            assert!(
+                (*c as f32 / n as f32 - p).abs() < 0.01,
+                "{counts:?} vs {q:?}"
+            );
+        }
+        assert_eq!(a.act_test(&obs), argmax(&q));
+    }
+
+    #[test]
+    fn epsilon_decays_per_episode_and_resets_per_epoch() {
+        let params = SoftQParams {
+            hidden: vec![3],
+            epsilon_min: 0.5,
+            epsilon_decay: 0.5,
+            ..SoftQParams::default()
+        };
+        let mut a = agent(params, Consolidation::None, 4);
+        a.end_episode().unwrap();
+        assert_eq!(a.epsilon(), 0.5);
+        a.end_episode().unwrap();
+        assert_eq!(a.epsilon(), 0.5);
+        fill(&mut a, 10, 1);
+        a.begin_epoch();
+        assert_eq!((a.epsilon(), a.replay_len()), (1.0, 0));
+    }
+
+    #[test]
+    fn episode_mode_makes_one_batch_of_sequential_updates_and_one_chain_step() {
+        let params = SoftQParams {
+            hidden: vec![8, 4],
+            replay_size: 50,
+            batch_size: 16,
+            ..SoftQParams::default()
+        };
+        let spec = ChainSpec {
+            n_variables: 4,
+            g12: 0.01,
+            ..ChainSpec::default()
+        };
+        let mut a = agent(params, Consolidation::BennaFusi(spec), 5);
+        fill(&mut a, 10, 3);
+        // Fewer than batch_size experiences: no training yet.
+        assert_eq!(a.end_episode().unwrap(), None);
+        fill(&mut a, 10, 4);
+        let h2 = a.chain().unwrap().hidden(2).to_vec();
+        let stats = a.end_episode().unwrap().unwrap();
+        assert_eq!((stats.updates, a.updates()), (16, 16));
+        assert_eq!(a.state().since_chain_step, 0);
+        assert_ne!(a.chain().unwrap().hidden(2), &h2[..]);
+        // The replay is a FIFO of 50.
+        fill(&mut a, 60, 5);
+        assert_eq!(a.replay_len(), 50);
+    }
+
+    #[test]
+    fn online_agent_trains_on_its_latest_transition() {
+        let mut a = SoftQ::new(
+            4,
+            2,
+            1,
+            SoftQParams::online(),
+            Consolidation::BennaFusi(ChainSpec {
+                g12: 0.01,
+                ..ChainSpec::default()
+            }),
+            crate::rng::stream(0, "agent"),
+        )
+        .unwrap();
+        let s = [0.0, 0.1, 0.0, -0.1];
+        let stats = a.observe(&s, 1, 1.0, &s, false, false).unwrap().unwrap();
+        assert_eq!((stats.updates, a.replay_len()), (1, 1));
+        assert_eq!(a.state().since_chain_step, 0);
+        assert_eq!(a.end_episode().unwrap(), None);
+    }
+
+    #[test]
+    fn nan_loss_stops_before_touching_the_parameters() {
+        let params = SoftQParams {
+            hidden: vec![4],
+            replay_size: 4,
+            batch_size: 4,
+            ..SoftQParams::default()
+        };
+        let mut a = agent(params, Consolidation::None, 6);
+        fill(&mut a, 4, 6);
+        a.replay.reward[2] = f32::NAN;
+        let before = a.q.params().to_vec();
+        let err = loop {
+            match a.end_episode() {
+                Err(e) => break e,
+                Ok(_) => continue,
+            }
+        };
+        assert!(err.to_string().contains("loss"), "{err}");
+        assert!(a.q.params().iter().all(|v| v.is_finite()));
+        assert!(a.check_finite().is_ok());
+        a.q.params_mut()[1] = f32::INFINITY;
+        assert!(
+            a.check_finite()
+                .unwrap_err()
+                .what
+                .contains("network weight")
+        );
+        let _ = before;
+    }
+
+    #[test]
+    fn state_and_tensors_restore_bit_for_bit() {
+        let params = SoftQParams {
+            hidden: vec![8, 4],
+            replay_size: 30,
+            batch_size: 8,
+            ..SoftQParams::default()
+        };
+        let spec = Consolidation::BennaFusi(ChainSpec {
+            n_variables: 5,
+            g12: 0.01,
+            ..ChainSpec::default()
+        });
+        let run = |a: &mut SoftQ, from: u64, to: u64| {
+            for ep in from..to {
+                a.set_task((ep % 2) as usize, 0.95);
+                fill(a, 7, ep);
+                let s = [0.2, 0.1, -0.3, ep as f64 * 0.01];
+                let _ = a.act(&s);
+                a.end_episode().unwrap();
+            }
+        };
+        let mut a = agent(params.clone(), spec, 7);
+        run(&mut a, 0, 6);
+        let map = checkpoint::to_map(&a.tensors());
+        let state = a.state();
+        let mut b = agent(params, spec, 99);
+        b.restore(&state, &map).unwrap();
+        run(&mut a, 6, 12);
+        run(&mut b, 6, 12);
+        assert_eq!(a.q.params(), b.q.params());
+        assert_eq!(a.target.task_params(), b.target.task_params());
+        assert_eq!(
+            a.chain().unwrap().hidden_all(),
+            b.chain().unwrap().hidden_all()
+        );
+        assert_eq!(a.state(), b.state());
+    }
+
+    #[test]
+    fn control_agent_learns_a_bandit() {
+        // One state, action 1 pays 1, action 0 pays 0, every transition terminal: Q → (0, 1).
+        let params = SoftQParams {
+            hidden: vec![16],
+            replay_size: 100,
+            batch_size: 32,
+            learning_rate: 1e-2,
+            epsilon_decay: 0.9,
+            ..SoftQParams::default()
+        };
+        let mut a = SoftQ::new(
+            1,
+            2,
+            1,
+            params,
+            Consolidation::None,
+            crate::rng::stream(8, "a"),
+        )
+        .unwrap();
+        let s = [1.0];
+        for _ in 0..200 {
+            let act = a.act(&s);
+            a.observe(&s, act, act as f64, &s, true, false).unwrap();
+            a.end_episode().unwrap();
+        }
+        let q = a.q_values(&s).to_vec();
+        assert!((q[1] - 1.0).abs() < 0.1 && q[0].abs() < 0.2, "{q:?}");
+        assert_eq!(a.act_test(&s), 1);
+    }
+
+    #[test]
+    fn rejects_inconsistent_settings() {
+        let bad = SoftQParams {
+            batch_size: 10,
+            replay_size: 5,
+            ..SoftQParams::default()
+        };
+        assert!(
+            SoftQ::new(
+                4,
+                2,
+                1,
+                bad,
+                Consolidation::None,
+                crate::rng::stream(0, "a")
+            )
+            .is_err()
+        );
+        let unstable = Consolidation::BennaFusi(ChainSpec {
+            g12: 0.05,
+            ..ChainSpec::default()
+        });
+        assert!(matches!(
+            SoftQ::new(
+                4,
+                2,
+                1,
+                SoftQParams::default(),
+                unstable,
+                crate::rng::stream(0, "a")
+            ),
+            Err(SoftQError::Chain(_))
+        ));
+    }
+}

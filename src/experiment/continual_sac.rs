@@ -1,0 +1,692 @@
+//! Continual SAC with a replay database under a changing gravity (chapter 5, §5.4).
+//!
+//! Each agent is SAC (`agent::sac`) with one replay database (`memory::replay`): FIFO,
+//! reservoir, half-reservoir-half-FIFO, MTR, or MTR with the IRM policy penalty. The gravity
+//! follows a [`ValueSchedule`] (fixed, linear or sine, updated every `interval` steps, Fig 5.3)
+//! and can be appended to the observation (§5.4). Every environment step is followed by one
+//! update (Table 5.1: training frequency 1, batch 256) once `learning_starts` steps have been
+//! taken with uniformly random actions.
+//!
+//! Logged per run: every training episode (`episodes.csv`: return, length, gravity); every
+//! `eval.every_episodes` episodes, one deterministic episode (`tanh(μ)`) at each evaluation
+//! gravity (`evals.csv`); every `log_every` steps the update diagnostics and the buffer
+//! occupancy (`updates.csv`, TensorBoard). Checkpoints hold the networks, Adam moments,
+//! `log α`, the whole replay database and every random stream, taken at the first episode
+//! boundary after each `checkpoint_every` steps; a resumed run continues bit-identically.
+//!
+//! `scale` multiplies `total_steps` and the schedule's `steps` together (so a shortened run
+//! sees the whole gravity schedule, compressed).
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use super::config::Check;
+use super::rundir::{self, CsvLog, Tensor};
+use super::tensorboard::EventWriter;
+use crate::agent::sac::{Act, BatchRef, Sac, SacParams, scale_action};
+use crate::env::pendulum::Pendulum;
+use crate::env::schedule::ValueSchedule;
+use crate::env::wrappers::Gravity;
+use crate::env::{Env, Space, TimeLimit};
+use crate::error::{Error, Result};
+use crate::memory::replay::{
+    AnyReplay, Batch, Dims, ReplayBuffer, ReplayConfig, ReplayKind, ReplayParts, Transition,
+};
+use crate::rng::{self, Rng};
+
+/// The environments this experiment can train on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum SacEnv {
+    /// Gymnasium's Pendulum-v1 (gravity `g`, default 10).
+    #[serde(rename = "Pendulum-v1")]
+    Pendulum,
+}
+
+/// One agent of the comparison.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SacAgentSpec {
+    /// Name (directory and legend).
+    pub name: String,
+    /// The replay database.
+    #[serde(default)]
+    pub replay: ReplayConfig,
+    /// Add the MTR-IRM policy penalty (eq. 5.12; needs an MTR database).
+    #[serde(default)]
+    pub irm: bool,
+}
+
+/// `[continual_sac.eval]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EvalConfig {
+    /// Evaluate every this many training episodes (Table 5.1: 100).
+    pub every_episodes: u64,
+    /// Gravities to evaluate at (empty: the training gravity of the moment).
+    pub gravities: Vec<f64>,
+    /// Episodes per gravity (Table 5.1: 1).
+    pub episodes: u64,
+}
+
+impl Default for EvalConfig {
+    fn default() -> Self {
+        Self {
+            every_episodes: 100,
+            gravities: Vec::new(),
+            episodes: 1,
+        }
+    }
+}
+
+/// The `[continual_sac]` section.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ContinualSacConfig {
+    /// The environment.
+    pub env: SacEnv,
+    /// Environment steps per run at scale 1.
+    pub total_steps: u64,
+    /// The gravity over training (default: the environment's own, fixed).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gravity: Option<ValueSchedule>,
+    /// Append the current gravity to the observation (§5.4).
+    #[serde(default)]
+    pub append_gravity: bool,
+    /// The agents.
+    pub agents: Vec<SacAgentSpec>,
+    /// SAC hyperparameters shared by all agents (Table 5.1).
+    #[serde(default)]
+    pub sac: SacParams,
+    /// Evaluation protocol.
+    #[serde(default)]
+    pub eval: EvalConfig,
+    /// Log update diagnostics every this many steps.
+    #[serde(default = "default_log_every")]
+    pub log_every: u64,
+    /// Checkpoint at the first episode end after every this many steps.
+    #[serde(default = "default_checkpoint_every")]
+    pub checkpoint_every: u64,
+}
+
+fn default_log_every() -> u64 {
+    1000
+}
+
+fn default_checkpoint_every() -> u64 {
+    50_000
+}
+
+impl ContinualSacConfig {
+    /// Check every value.
+    pub fn validate(&self, c: &Check<'_>) -> Result<()> {
+        c.at_least("continual_sac.total_steps", self.total_steps, 1)?;
+        c.ensure(
+            !self.agents.is_empty(),
+            "continual_sac.agents",
+            "must list at least one agent",
+        )?;
+        for (i, a) in self.agents.iter().enumerate() {
+            let f = |n: &str| format!("continual_sac.agents[{i}].{n}");
+            c.ensure(
+                !a.name.is_empty()
+                    && a.name
+                        .chars()
+                        .all(|ch| ch.is_ascii_alphanumeric() || "_-".contains(ch)),
+                &f("name"),
+                "must be a non-empty name of letters, digits, '_' or '-'",
+            )?;
+            c.ensure(
+                self.agents.iter().filter(|b| b.name == a.name).count() == 1,
+                &f("name"),
+                &format!("agent name '{}' is used twice", a.name),
+            )?;
+            a.replay
+                .check()
+                .map_err(|e| Error::config(c.file, f("replay"), e.to_string()))?;
+            c.ensure(
+                !a.irm || a.replay.kind == ReplayKind::Mtr,
+                &f("irm"),
+                "the IRM penalty needs replay.kind = \"mtr\"",
+            )?;
+        }
+        let s = &self.sac;
+        c.in_range("continual_sac.sac.gamma", s.gamma as f64, 0.0, 1.0)?;
+        c.in_range("continual_sac.sac.tau", s.tau as f64, 0.0, 1.0)?;
+        c.positive("continual_sac.sac.learning_rate", s.learning_rate as f64)?;
+        c.at_least("continual_sac.sac.batch_size", s.batch_size as u64, 1)?;
+        c.ensure(
+            !s.hidden.is_empty() && s.hidden.iter().all(|&h| h > 0),
+            "continual_sac.sac.hidden",
+            "must list one or more positive layer widths",
+        )?;
+        c.positive("continual_sac.sac.initial_alpha", s.initial_alpha as f64)?;
+        c.ensure(
+            s.lambda_irm.is_finite() && s.lambda_irm >= 0.0,
+            "continual_sac.sac.lambda_irm",
+            "must be a finite number ≥ 0",
+        )?;
+        if let Some(g) = &self.gravity {
+            c.ensure(
+                g.from.is_finite() && g.to.is_finite(),
+                "continual_sac.gravity",
+                "from and to must be finite",
+            )?;
+            c.at_least("continual_sac.gravity.steps", g.steps, 1)?;
+            c.at_least("continual_sac.gravity.interval", g.interval, 1)?;
+        }
+        c.at_least(
+            "continual_sac.eval.every_episodes",
+            self.eval.every_episodes,
+            1,
+        )?;
+        c.at_least("continual_sac.log_every", self.log_every, 1)?;
+        c.at_least("continual_sac.checkpoint_every", self.checkpoint_every, 1)
+    }
+
+    /// Steps per run at `scale`.
+    pub fn total_steps(&self, scale: f64) -> u64 {
+        ((self.total_steps as f64 * scale).round() as u64).max(1)
+    }
+
+    /// The gravity schedule at `scale`.
+    pub fn schedule(&self, scale: f64) -> ValueSchedule {
+        match self.gravity {
+            Some(mut g) => {
+                g.steps = ((g.steps as f64 * scale).round() as u64).max(1);
+                g
+            }
+            None => ValueSchedule::fixed(self.default_gravity()),
+        }
+    }
+
+    fn default_gravity(&self) -> f64 {
+        match self.env {
+            SacEnv::Pendulum => crate::env::pendulum::DEFAULT_GRAVITY,
+        }
+    }
+}
+
+/// An environment SAC can drive: continuous observations and actions, a gravity knob, and a
+/// random stream that checkpoints can save.
+pub trait ContinuousEnv: Env<Obs = Vec<f64>, Action = Vec<f64>> + Gravity + Send {
+    /// The environment's random stream.
+    fn rng_state(&self) -> Rng;
+    /// Restore the random stream.
+    fn set_rng_state(&mut self, rng: Rng);
+}
+
+impl ContinuousEnv for TimeLimit<Pendulum> {
+    fn rng_state(&self) -> Rng {
+        self.inner().rng().clone()
+    }
+    fn set_rng_state(&mut self, rng: Rng) {
+        self.inner_mut().set_rng(rng);
+    }
+}
+
+/// Make an environment.
+pub fn make_env(env: SacEnv) -> Box<dyn ContinuousEnv> {
+    match env {
+        SacEnv::Pendulum => {
+            Box::new(Pendulum::new(crate::env::pendulum::DEFAULT_GRAVITY).with_time_limit())
+        }
+    }
+}
+
+fn bounds(space: &Space) -> (Vec<f64>, Vec<f64>) {
+    match space {
+        Space::Box { low, high } => (low.clone(), high.clone()),
+        Space::Discrete(_) => unreachable!("SAC environments have box action spaces"),
+    }
+}
+
+/// File names in a run directory.
+pub mod files {
+    /// Training episodes.
+    pub const EPISODES: &str = "episodes.csv";
+    /// Evaluation episodes.
+    pub const EVALS: &str = "evals.csv";
+    /// Update diagnostics.
+    pub const UPDATES: &str = "updates.csv";
+    /// The checkpoint.
+    pub const CHECKPOINT: &str = "checkpoint.safetensors";
+    /// TensorBoard.
+    pub const TB_DIR: &str = "tb";
+}
+
+const EPISODE_COLUMNS: [&str; 5] = ["episode", "step", "return", "length", "gravity"];
+const EVAL_COLUMNS: [&str; 4] = ["episode", "step", "gravity", "return"];
+const UPDATE_COLUMNS: [&str; 10] = [
+    "step",
+    "q_loss",
+    "v_loss",
+    "policy_loss",
+    "irm_penalty",
+    "alpha",
+    "entropy",
+    "q_mean",
+    "v_mean",
+    "buffer_len",
+];
+
+/// Scalar state of a run, saved in the checkpoint beside the tensors.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct RunState {
+    step: u64,
+    episode: u64,
+    agent_rng: Rng,
+    env_rng: Rng,
+    eval_rng: Rng,
+    replay_rng: Rng,
+    log_alpha: f32,
+    adam_t: Vec<u64>,
+    replay: ReplayParts,
+    episodes_len: u64,
+    evals_len: u64,
+    updates_len: u64,
+    tb_path: String,
+    tb_len: u64,
+    finished: bool,
+}
+
+/// Options of one run that are not part of the config.
+#[derive(Debug, Clone, Default)]
+pub struct RunControl {
+    /// Stop (as if killed) after this many episodes of this invocation (resume tests).
+    pub stop_after: Option<u64>,
+    /// Progress bar, advanced by environment steps.
+    pub progress: Option<indicatif::ProgressBar>,
+}
+
+fn obs_f32(obs: &[f64], gravity: Option<f64>, out: &mut Vec<f32>) {
+    out.clear();
+    out.extend(obs.iter().map(|&v| v as f32));
+    if let Some(g) = gravity {
+        out.push(g as f32);
+    }
+}
+
+/// Run (or resume) one agent with one seed in `dir`; returns the environment steps taken.
+pub fn run_one(
+    cfg: &ContinualSacConfig,
+    scale: f64,
+    spec: &SacAgentSpec,
+    seed: u64,
+    dir: &Path,
+    ctl: &RunControl,
+) -> Result<u64> {
+    let total = cfg.total_steps(scale);
+    let schedule = cfg.schedule(scale);
+    let mut env = make_env(cfg.env);
+    let mut eval_env = make_env(cfg.env);
+    let (low, high) = bounds(&env.action_space());
+    let base_obs = match env.observation_space() {
+        Space::Box { low, .. } => low.len(),
+        Space::Discrete(_) => unreachable!("SAC environments have box observations"),
+    };
+    let obs_dim = base_obs + cfg.append_gravity as usize;
+    let act_dim = low.len();
+    let mut agent = Sac::new(
+        obs_dim,
+        act_dim,
+        cfg.sac.clone(),
+        rng::stream(seed, "agent"),
+    );
+    let dims = Dims::new(obs_dim, act_dim);
+    let mut replay = spec
+        .replay
+        .build(dims)
+        .map_err(|e| Error::Run(format!("{}: {e}", spec.name)))?;
+    let mut replay_rng = rng::stream(seed, "replay");
+    let mut eval_rng = rng::stream(seed, "eval");
+    let env_seed = rng::derive_seed(seed, "env");
+    let ck_path = dir.join(files::CHECKPOINT);
+
+    let (mut st, mut episodes, mut evals, mut updates, mut tb) =
+        match rundir::load_checkpoint::<RunState>(&ck_path)? {
+            Some(ck) => {
+                let st = ck.state;
+                if st.finished {
+                    return Ok(0);
+                }
+                restore_agent(&mut agent, &ck.f32s, &st, &ck_path)?;
+                replay = restore_replay(st.replay.clone(), &ck.f32s, &ck_path)?;
+                env.set_rng_state(st.env_rng.clone());
+                replay_rng = st.replay_rng.clone();
+                eval_rng = st.eval_rng.clone();
+                let e = CsvLog::resume(&dir.join(files::EPISODES), st.episodes_len)?;
+                let v = CsvLog::resume(&dir.join(files::EVALS), st.evals_len)?;
+                let u = CsvLog::resume(&dir.join(files::UPDATES), st.updates_len)?;
+                let tb = EventWriter::resume(Path::new(&st.tb_path), st.tb_len)?;
+                (st, e, v, u, tb)
+            }
+            None => {
+                let e = CsvLog::create(&dir.join(files::EPISODES), &EPISODE_COLUMNS)?;
+                let v = CsvLog::create(&dir.join(files::EVALS), &EVAL_COLUMNS)?;
+                let u = CsvLog::create(&dir.join(files::UPDATES), &UPDATE_COLUMNS)?;
+                let tb = EventWriter::create(&dir.join(files::TB_DIR))?;
+                let st = RunState {
+                    step: 0,
+                    episode: 0,
+                    agent_rng: agent.rng().clone(),
+                    env_rng: env.rng_state(),
+                    eval_rng: eval_rng.clone(),
+                    replay_rng: replay_rng.clone(),
+                    log_alpha: agent.log_alpha(),
+                    adam_t: Vec::new(),
+                    replay: replay.to_parts(),
+                    episodes_len: 0,
+                    evals_len: 0,
+                    updates_len: 0,
+                    tb_path: tb.path().display().to_string(),
+                    tb_len: 0,
+                    finished: false,
+                };
+                (st, e, v, u, tb)
+            }
+        };
+    if let Some(p) = &ctl.progress {
+        p.inc(st.step);
+    }
+
+    let mut batch = Batch::new(dims, cfg.sac.batch_size);
+    let nb = replay.as_mtr().map(|m| m.nb()).unwrap_or(0);
+    let mut irm_batches: Vec<Batch> = (0..if spec.irm { nb } else { 0 })
+        .map(|_| Batch::new(dims, cfg.sac.batch_size))
+        .collect();
+    let (mut obs, mut next) = (Vec::with_capacity(obs_dim), Vec::with_capacity(obs_dim));
+    let mut steps_this_call = 0u64;
+    let mut episodes_this_call = 0u64;
+    let mut next_checkpoint = (st.step / cfg.checkpoint_every + 1) * cfg.checkpoint_every;
+    let append = cfg.append_gravity;
+
+    while st.step < total {
+        // One episode (the environment is seeded on the run's first reset only).
+        let g = schedule.value_at(st.step);
+        env.set_gravity(g);
+        let raw = env.reset((st.step == 0).then_some(env_seed));
+        obs_f32(&raw, append.then_some(g), &mut obs);
+        let (mut ret, mut len) = (0.0f64, 0u64);
+        loop {
+            let g = schedule.value_at(st.step);
+            if g != env.gravity() {
+                env.set_gravity(g);
+            }
+            let Act {
+                action,
+                mean,
+                log_std,
+            } = if st.step < cfg.sac.learning_starts {
+                agent.random_act(&obs)
+            } else {
+                agent.act(&obs, false)
+            };
+            let step = env.step(&scale_action(&action, &low, &high));
+            obs_f32(&step.obs, append.then_some(env.gravity()), &mut next);
+            replay.push(
+                &Transition {
+                    obs: &obs,
+                    action: &action,
+                    reward: step.reward as f32,
+                    next_obs: &next,
+                    terminated: step.terminated,
+                    mean: &mean,
+                    log_std: &log_std,
+                },
+                &mut replay_rng,
+            );
+            st.step += 1;
+            steps_this_call += 1;
+            ret += step.reward;
+            len += 1;
+            std::mem::swap(&mut obs, &mut next);
+
+            if st.step > cfg.sac.learning_starts {
+                replay.sample(cfg.sac.batch_size, &mut replay_rng, &mut batch);
+                let mut irm = Vec::new();
+                if let (true, Some(mtr)) = (spec.irm, replay.as_mtr()) {
+                    let cascade = mtr.cascade_len().max(1) as f32;
+                    for (i, b) in irm_batches.iter_mut().enumerate() {
+                        let sub = mtr.sub_buffer(i).len();
+                        if sub > 0 {
+                            mtr.sample_from(i, cfg.sac.batch_size, &mut replay_rng, b);
+                            irm.push((sub as f32 / cascade, i));
+                        }
+                    }
+                }
+                let irm_refs: Vec<(f32, BatchRef<'_>)> = irm
+                    .iter()
+                    .map(|&(w, i)| (w, batch_ref(&irm_batches[i])))
+                    .collect();
+                let stats = agent.update(&batch_ref(&batch), &irm_refs);
+                if !(stats.q_loss.is_finite()
+                    && stats.v_loss.is_finite()
+                    && stats.policy_loss.is_finite())
+                {
+                    return Err(Error::Run(format!(
+                        "{}: run diverged at step {} (q_loss {}, v_loss {}, policy_loss {}); the last good checkpoint is kept at {}",
+                        spec.name,
+                        st.step,
+                        stats.q_loss,
+                        stats.v_loss,
+                        stats.policy_loss,
+                        ck_path.display()
+                    )));
+                }
+                if st.step % cfg.log_every == 0 {
+                    let row = [
+                        st.step as f64,
+                        stats.q_loss as f64,
+                        stats.v_loss as f64,
+                        stats.policy_loss as f64,
+                        stats.irm_penalty as f64,
+                        stats.alpha as f64,
+                        stats.entropy as f64,
+                        stats.q_mean as f64,
+                        stats.v_mean as f64,
+                        replay.len() as f64,
+                    ];
+                    updates.row(&row.map(Some))?;
+                    for (name, v) in UPDATE_COLUMNS.iter().zip(row).skip(1) {
+                        tb.add_scalar(&format!("update/{name}"), v as f32, st.step as i64)?;
+                    }
+                    for (label, n) in replay.occupancy_labels().iter().zip(replay.occupancy()) {
+                        tb.add_scalar(&format!("replay/{label}"), n as f32, st.step as i64)?;
+                    }
+                }
+            }
+            if step.done() || st.step >= total {
+                break;
+            }
+        }
+        if let Some(p) = &ctl.progress {
+            p.inc(len);
+        }
+        episodes.row(&[
+            Some(st.episode as f64),
+            Some(st.step as f64),
+            Some(ret),
+            Some(len as f64),
+            Some(env.gravity()),
+        ])?;
+        tb.add_scalar("episode/return", ret as f32, st.step as i64)?;
+        st.episode += 1;
+        episodes_this_call += 1;
+
+        if st.episode % cfg.eval.every_episodes == 0 {
+            let gravities = if cfg.eval.gravities.is_empty() {
+                vec![env.gravity()]
+            } else {
+                cfg.eval.gravities.clone()
+            };
+            for g in gravities {
+                for _ in 0..cfg.eval.episodes {
+                    let r = evaluate(
+                        &mut agent,
+                        eval_env.as_mut(),
+                        g,
+                        append,
+                        &low,
+                        &high,
+                        &mut eval_rng,
+                    );
+                    evals.row(&[
+                        Some(st.episode as f64),
+                        Some(st.step as f64),
+                        Some(g),
+                        Some(r),
+                    ])?;
+                    tb.add_scalar(&format!("eval/return_g{g}"), r as f32, st.step as i64)?;
+                }
+            }
+        }
+        let finished = st.step >= total;
+        if finished || st.step >= next_checkpoint {
+            next_checkpoint = (st.step / cfg.checkpoint_every + 1) * cfg.checkpoint_every;
+            st.finished = finished;
+            st.episodes_len = episodes.flush()?;
+            st.evals_len = evals.flush()?;
+            st.updates_len = updates.flush()?;
+            st.tb_len = tb.flush()?;
+            save(
+                &mut st,
+                &mut agent,
+                &replay,
+                env.as_ref(),
+                &replay_rng,
+                &eval_rng,
+                &ck_path,
+            )?;
+        }
+        if ctl.stop_after.is_some_and(|n| episodes_this_call >= n) && !finished {
+            return Ok(steps_this_call);
+        }
+    }
+    Ok(steps_this_call)
+}
+
+fn batch_ref(b: &Batch) -> BatchRef<'_> {
+    BatchRef {
+        obs: b.obs(),
+        action: b.action(),
+        reward: b.reward(),
+        next_obs: b.next_obs(),
+        terminated: b.terminated(),
+    }
+}
+
+/// One deterministic episode at gravity `g` (seeded from the evaluation stream).
+fn evaluate(
+    agent: &mut Sac,
+    env: &mut dyn ContinuousEnv,
+    g: f64,
+    append: bool,
+    low: &[f64],
+    high: &[f64],
+    rng: &mut Rng,
+) -> f64 {
+    use rand::Rng as _;
+    env.set_gravity(g);
+    let raw = env.reset(Some(rng.random()));
+    let mut obs = Vec::new();
+    obs_f32(&raw, append.then_some(g), &mut obs);
+    let mut ret = 0.0;
+    loop {
+        let a = agent.act(&obs, true);
+        let step = env.step(&scale_action(&a.action, low, high));
+        ret += step.reward;
+        if step.done() {
+            return ret;
+        }
+        obs_f32(&step.obs, append.then_some(g), &mut obs);
+    }
+}
+
+fn save(
+    st: &mut RunState,
+    agent: &mut Sac,
+    replay: &AnyReplay,
+    env: &dyn ContinuousEnv,
+    replay_rng: &Rng,
+    eval_rng: &Rng,
+    path: &Path,
+) -> Result<()> {
+    st.agent_rng = agent.rng().clone();
+    st.env_rng = env.rng_state();
+    st.replay_rng = replay_rng.clone();
+    st.eval_rng = eval_rng.clone();
+    st.log_alpha = agent.log_alpha();
+    st.replay = replay.to_parts();
+    let mut named: Vec<(String, Vec<f32>)> = Vec::new();
+    for (name, net) in agent.networks() {
+        named.push((format!("{name}.params"), net.params().to_vec()));
+    }
+    st.adam_t.clear();
+    for (name, opt) in agent.optimisers_mut() {
+        st.adam_t.push(opt.t);
+        named.push((format!("adam.{name}.m"), opt.m.clone()));
+        named.push((format!("adam.{name}.v"), opt.v.clone()));
+    }
+    // The replay slab is large: store it as a tensor rather than inside the JSON state.
+    let data = std::mem::take(&mut st.replay.data);
+    named.push(("replay.data".into(), data));
+    let tensors: Vec<(&str, Tensor<'_>)> = named
+        .iter()
+        .map(|(n, v)| (n.as_str(), Tensor::F32(v)))
+        .collect();
+    rundir::save_checkpoint(path, &tensors, st)
+}
+
+fn restore_agent(
+    agent: &mut Sac,
+    f32s: &std::collections::HashMap<String, Vec<f32>>,
+    st: &RunState,
+    path: &Path,
+) -> Result<()> {
+    let get = |name: &str, len: usize| -> Result<&Vec<f32>> {
+        let v = f32s.get(name).ok_or_else(|| Error::Invalid {
+            path: path.to_owned(),
+            message: format!("checkpoint lacks {name}"),
+        })?;
+        if v.len() != len {
+            return Err(Error::Invalid {
+                path: path.to_owned(),
+                message: format!("checkpoint {name} does not match the config's networks"),
+            });
+        }
+        Ok(v)
+    };
+    for (name, net) in agent.networks_mut() {
+        let len = net.params().len();
+        net.params_mut()
+            .copy_from_slice(get(&format!("{name}.params"), len)?);
+    }
+    for ((name, opt), &t) in agent.optimisers_mut().into_iter().zip(&st.adam_t) {
+        let len = opt.m.len();
+        opt.m.copy_from_slice(get(&format!("adam.{name}.m"), len)?);
+        opt.v.copy_from_slice(get(&format!("adam.{name}.v"), len)?);
+        opt.t = t;
+    }
+    agent.set_log_alpha(st.log_alpha);
+    agent.set_rng(st.agent_rng.clone());
+    Ok(())
+}
+
+fn restore_replay(
+    mut parts: ReplayParts,
+    f32s: &std::collections::HashMap<String, Vec<f32>>,
+    path: &Path,
+) -> Result<AnyReplay> {
+    parts.data = f32s
+        .get("replay.data")
+        .cloned()
+        .ok_or_else(|| Error::Invalid {
+            path: path.to_owned(),
+            message: "checkpoint lacks replay.data".into(),
+        })?;
+    AnyReplay::from_parts(parts).map_err(|e| Error::Invalid {
+        path: path.to_owned(),
+        message: format!("checkpoint replay database: {e}"),
+    })
+}

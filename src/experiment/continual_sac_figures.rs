@@ -1,0 +1,241 @@
+//! Figures and `summary.json` of a continual-SAC run directory: training return and mean
+//! evaluation return over environment steps (mean ± 1 s.d. over seeds, episodes binned by
+//! the step they ended at), evaluation return per gravity, and a table of final rewards per
+//! agent (mean of the last tenth of the run).
+
+use std::path::Path;
+
+use serde::Serialize;
+
+use super::continual_sac::{ContinualSacConfig, files};
+use super::gridworld_figures::{run_dir, scale_note};
+use super::plot::{self, Figure, Panel, Series};
+use super::rundir;
+use super::stats::{self, AcrossSeeds};
+use crate::error::Result;
+
+/// Step bins per curve.
+const BINS: usize = 50;
+
+/// One agent's curves.
+#[derive(Debug, Clone, Serialize)]
+pub struct AgentCurves {
+    /// Agent name.
+    pub name: String,
+    /// Bin centres (environment steps) of the training curve.
+    pub steps: Vec<f64>,
+    /// Bin centres of the evaluation curves.
+    pub eval_steps: Vec<f64>,
+    /// Training episode return per bin.
+    pub train_return: AcrossSeeds,
+    /// Evaluation return averaged over the evaluation gravities, per bin.
+    pub eval_return: AcrossSeeds,
+    /// Evaluation return per gravity: `(gravity, curve)`.
+    pub eval_by_gravity: Vec<(f64, AcrossSeeds)>,
+    /// Mean training return over the last tenth of the run, per seed.
+    pub final_train: Vec<Option<f64>>,
+    /// Mean evaluation return over the last tenth of the run, per seed.
+    pub final_eval: Vec<Option<f64>>,
+}
+
+/// Mean of `value` per step bin, for rows `(step, value)`: [`BINS`] bins, or one per row
+/// when there are fewer rows (so sparse evaluations do not leave empty bins).
+fn binned(rows: &[(f64, f64)], total: f64) -> Vec<Option<f64>> {
+    let bins = bins_for(rows.len());
+    let mut sum = vec![0.0; bins];
+    let mut n = vec![0usize; bins];
+    for &(step, v) in rows {
+        let b = (((step - 1.0).max(0.0) / total) * bins as f64) as usize;
+        let b = b.min(bins - 1);
+        sum[b] += v;
+        n[b] += 1;
+    }
+    sum.iter()
+        .zip(&n)
+        .map(|(s, &k)| (k > 0).then(|| s / k as f64))
+        .collect()
+}
+
+fn bins_for(rows: usize) -> usize {
+    rows.clamp(1, BINS)
+}
+
+fn bin_centres(bins: usize, total: f64) -> Vec<f64> {
+    (0..bins)
+        .map(|b| (b as f64 + 0.5) * total / bins as f64)
+        .collect()
+}
+
+fn last_tenth(rows: &[(f64, f64)], total: f64) -> Option<f64> {
+    let tail: Vec<f64> = rows
+        .iter()
+        .filter(|(s, _)| *s > 0.9 * total)
+        .map(|&(_, v)| v)
+        .collect();
+    (!tail.is_empty()).then(|| tail.iter().sum::<f64>() / tail.len() as f64)
+}
+
+/// Summarise every run under `root` and draw the figures.
+pub fn report(cfg: &ContinualSacConfig, scale: f64, seeds: &[u64], root: &Path) -> Result<()> {
+    let total = cfg.total_steps(scale) as f64;
+    let mut agents = Vec::new();
+    for a in &cfg.agents {
+        let (mut train, mut eval, mut final_train, mut final_eval) =
+            (vec![], vec![], vec![], vec![]);
+        let mut per_g: Vec<(f64, Vec<Vec<Option<f64>>>)> = Vec::new();
+        let (mut train_bins, mut eval_bins) = (1, 1);
+        for &seed in seeds {
+            let dir = run_dir(root, &a.name, seed);
+            let ep = rundir::read_csv(&dir.join(files::EPISODES))?;
+            let rows: Vec<(f64, f64)> = ep
+                .rows
+                .iter()
+                .filter_map(|r| Some((r.get(1).copied()??, r.get(2).copied()??)))
+                .collect();
+            train_bins = train_bins.max(bins_for(rows.len()));
+            train.push(binned(&rows, total));
+            final_train.push(last_tenth(&rows, total));
+            let ev = rundir::read_csv(&dir.join(files::EVALS))?;
+            let erows: Vec<(f64, f64, f64)> = ev
+                .rows
+                .iter()
+                .filter_map(|r| {
+                    Some((
+                        r.get(1).copied()??,
+                        r.get(2).copied()??,
+                        r.get(3).copied()??,
+                    ))
+                })
+                .collect();
+            // Mean over gravities per evaluation point (rows sharing a step).
+            let mut by_step: Vec<(f64, f64, usize)> = Vec::new();
+            for &(step, g, ret) in &erows {
+                match by_step.last_mut() {
+                    Some(last) if last.0 == step => {
+                        last.1 += ret;
+                        last.2 += 1;
+                    }
+                    _ => by_step.push((step, ret, 1)),
+                }
+                if !per_g.iter().any(|(pg, _)| *pg == g) {
+                    per_g.push((g, Vec::new()));
+                }
+            }
+            let means: Vec<(f64, f64)> =
+                by_step.iter().map(|&(s, r, k)| (s, r / k as f64)).collect();
+            eval_bins = eval_bins.max(bins_for(means.len()));
+            eval.push(binned(&means, total));
+            final_eval.push(last_tenth(&means, total));
+            for (g, curves) in per_g.iter_mut() {
+                let rows: Vec<(f64, f64)> = erows
+                    .iter()
+                    .filter(|r| r.1 == *g)
+                    .map(|r| (r.0, r.2))
+                    .collect();
+                curves.push(binned(&rows, total));
+            }
+        }
+        agents.push(AgentCurves {
+            name: a.name.clone(),
+            steps: bin_centres(train_bins, total),
+            eval_steps: bin_centres(eval_bins, total),
+            train_return: stats::across_seeds(train),
+            eval_return: stats::across_seeds(eval),
+            eval_by_gravity: per_g
+                .into_iter()
+                .map(|(g, c)| (g, stats::across_seeds(c)))
+                .collect(),
+            final_train,
+            final_eval,
+        });
+    }
+    let table: Vec<_> = agents
+        .iter()
+        .map(|a| {
+            serde_json::json!({
+                "agent": a.name,
+                "final_train_return": stats::mean_sd(&a.final_train),
+                "final_eval_return": stats::mean_sd(&a.final_eval),
+            })
+        })
+        .collect();
+    rundir::write_json_atomic(
+        &root.join("summary.json"),
+        &serde_json::json!({
+            "scale": scale,
+            "total_steps": total,
+            "seeds": seeds,
+            "final_rewards": table,
+            "agents": &agents,
+        }),
+    )?;
+    let series = |name: &str, steps: &[f64], c: &AcrossSeeds| Series {
+        label: name.to_string(),
+        x: steps.to_vec(),
+        y: c.mean.iter().map(|v| v.unwrap_or(f64::NAN)).collect(),
+        err: Some(c.sd.iter().map(|v| v.unwrap_or(f64::NAN)).collect()),
+    };
+    let panel = |title: &str, pick: &dyn Fn(&AgentCurves) -> (&[f64], &AcrossSeeds)| Panel {
+        title: title.into(),
+        x_label: "environment steps".into(),
+        y_label: "return".into(),
+        series: agents
+            .iter()
+            .map(|a| {
+                let (steps, curve) = pick(a);
+                series(&a.name, steps, curve)
+            })
+            .collect(),
+        log_x: false,
+        log_y: false,
+    };
+    let note = scale_note(scale, &format!("{} steps per run", total as u64));
+    plot::write_line_figure(
+        &root.join("returns"),
+        &Figure {
+            title: format!(
+                "SAC on {:?}: training and evaluation return (mean ± 1 s.d., {} seeds)",
+                cfg.env,
+                seeds.len()
+            ),
+            note: note.clone(),
+            rows: 2,
+            cols: 1,
+            panels: vec![
+                panel("training episode return", &|a| (&a.steps, &a.train_return)),
+                panel("evaluation return (mean over evaluation gravities)", &|a| {
+                    (&a.eval_steps, &a.eval_return)
+                }),
+            ],
+        },
+    )?;
+    let n_g = agents.first().map(|a| a.eval_by_gravity.len()).unwrap_or(0);
+    if n_g > 1 {
+        let panels = agents
+            .iter()
+            .map(|a| Panel {
+                title: format!("{}: evaluation return per gravity", a.name),
+                x_label: "environment steps".into(),
+                y_label: "return".into(),
+                series: a
+                    .eval_by_gravity
+                    .iter()
+                    .map(|(g, c)| series(&format!("g = {g}"), &a.eval_steps, c))
+                    .collect(),
+                log_x: false,
+                log_y: false,
+            })
+            .collect::<Vec<_>>();
+        plot::write_line_figure(
+            &root.join("eval_by_gravity"),
+            &Figure {
+                title: "Evaluation return at each gravity".into(),
+                note,
+                rows: panels.len(),
+                cols: 1,
+                panels,
+            },
+        )?;
+    }
+    Ok(())
+}

@@ -1,0 +1,1151 @@
+//! Chapter 3's deep experiments (§3.3.2–3.3.3, §3.7): soft Q-learning agents, control and
+//! Benna-Fusi, trained on CartPole, CartPoleLong and Catcher, in rotation or alone.
+//!
+//! One config section `[deep_q]` describes every figure: the task rotation, the epoch
+//! schedule, the shared agent hyperparameters (Table 3.2), the agents compared (each may
+//! override its learning rate, replay size, minimum ε or schedule), the metrics and which
+//! figure the report draws. `experiments/fig3_4_*.toml` … `fig3_11_*.toml` are the thesis'
+//! figures.
+//!
+//! # What is measured (precisely)
+//! - **Test episodes**: after every `test_every` (10) training episodes *of the epoch* (after
+//!   training episode `i` of the epoch, 0-based, whenever `(i + 1) % test_every == 0`), one
+//!   test episode on the epoch's task with the test policy (greedy, no learning, no ε), in a
+//!   separate copy of the environment with its own random stream, so testing never changes
+//!   what the agent trains on.
+//! - **Time to (re)learn** (Fig 3.4, 3.6–3.8): the number of training episodes into the epoch
+//!   at the first test episode where the mean of the last `window` (10) test returns *of this
+//!   epoch* is strictly above the task's threshold (450 CartPole and CartPoleLong, 10
+//!   Catcher). With `full_window` (default) the mean only counts once the epoch has had
+//!   `window` test episodes, so the earliest possible value is `window · test_every` = 100;
+//!   without it, partial windows count from the first test. Empty in `epochs.csv` (∞ in the
+//!   figures) if it never happens within the epoch.
+//! - **Mean reward per epoch** (Fig 3.4, bottom): the mean return of the epoch's training
+//!   episodes (`reward_measure = "train"`, default; the thesis' "reward per episode averaged
+//!   over each epoch") or of its test episodes (`"test"`). Both are in `epochs.csv`.
+//! - **Learning curves** (Fig 3.5, 3.9–3.11): the trailing moving average of the last
+//!   `curve_window` test returns (1000 for Fig 3.5, 100 for the others; fewer at the start
+//!   of the run), against the training episode after which the test ran; mean ± 1 s.d. over
+//!   seeds.
+//!
+//! # Scale
+//! `scale_mode = "epochs"` (multi-task figures): every epoch has `scale ·
+//! episodes_per_epoch` episodes (rounded, at least 1), the number of epochs is kept, and ε's
+//! decay per episode becomes `decay^(1/scale)` so that ε follows the thesis' curve as a
+//! fraction of the epoch. `scale_mode = "truncate"` (single-task figures): the run is the
+//! first `scale` fraction of the thesis' run — the same episodes, ε schedule and curve
+//! window, stopped early — so a reduced figure is the beginning of the full one.
+//!
+//! # Decisions where the thesis is silent
+//! - Catcher observations are PLE's raw game state (pixels and pixels per frame);
+//!   `env.catcher_obs_scale` multiplies them (1 = raw). PLE's game-over reward is 0 here
+//!   (the thesis states only the +1 / −1 of catching and missing).
+//! - Each task's environment keeps one random stream across its epochs; the test copies have
+//!   their own.
+//! - Several tasks share the network with one set of task gains and biases per distinct task;
+//!   a task's γ comes from `[deep_q.gamma]`.
+//!
+//! A run diverging (a non-finite loss, or a non-finite weight found when a checkpoint is
+//! due) stops with an error naming the agent, seed and episode; its last checkpoint, which
+//! was finite, stays in place.
+
+use std::collections::VecDeque;
+use std::path::Path;
+
+use indicatif::ProgressBar;
+use serde::{Deserialize, Serialize};
+
+use super::config::Check;
+use super::rundir::{self, CsvLog, Tensor};
+use super::tensorboard::EventWriter;
+use crate::agent::soft_q::{
+    ChainSpec, Consolidation, Diverged, SoftQ, SoftQParams, SoftQState, TrainEvery, TrainStats,
+};
+use crate::env::{CartPole, Catcher, Env, Step, TimeLimit, cart_pole};
+use crate::error::{Error, Result};
+use crate::rng::{self, Rng};
+
+/// A task of the rotation.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TaskKind {
+    /// CartPole-v1.
+    CartPole,
+    /// CartPole with the pole doubled (§3.7.2).
+    CartPoleLong,
+    /// PLE's Catcher.
+    Catcher,
+}
+
+impl TaskKind {
+    /// Its name in files and figures.
+    pub fn name(self) -> &'static str {
+        match self {
+            TaskKind::CartPole => "cart_pole",
+            TaskKind::CartPoleLong => "cart_pole_long",
+            TaskKind::Catcher => "catcher",
+        }
+    }
+
+    /// Its name as the thesis writes it.
+    pub fn title(self) -> &'static str {
+        match self {
+            TaskKind::CartPole => "Cart-Pole",
+            TaskKind::CartPoleLong => "Cart-PoleLong",
+            TaskKind::Catcher => "Catcher",
+        }
+    }
+}
+
+/// How `--scale` shortens the experiment (see the module docs).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ScaleMode {
+    /// Shorter epochs, same number of epochs, ε decay rescaled.
+    Epochs,
+    /// The first `scale` fraction of the run.
+    Truncate,
+}
+
+/// Which figure the report draws.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ReportKind {
+    /// Fig 3.4 / 3.8: time to (re)learn per task (top), mean reward per epoch (bottom).
+    Relearn,
+    /// Fig 3.6 / 3.7: time to (re)learn, one panel per agent group, one figure per task.
+    EpochLengths,
+    /// Fig 3.5, 3.9–3.11: moving average of test reward against training episodes.
+    Curve,
+}
+
+/// Per-epoch reward measure of the relearn figure's bottom row.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RewardMeasure {
+    /// Mean return of the training episodes.
+    Train,
+    /// Mean return of the test episodes.
+    Test,
+}
+
+/// A value per task kind.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PerTask {
+    /// CartPole-v1.
+    pub cart_pole: f64,
+    /// CartPoleLong.
+    pub cart_pole_long: f64,
+    /// Catcher.
+    pub catcher: f64,
+}
+
+impl PerTask {
+    /// The value for `task`.
+    pub fn get(&self, task: TaskKind) -> f64 {
+        match task {
+            TaskKind::CartPole => self.cart_pole,
+            TaskKind::CartPoleLong => self.cart_pole_long,
+            TaskKind::Catcher => self.catcher,
+        }
+    }
+}
+
+fn default_gamma() -> PerTask {
+    PerTask {
+        cart_pole: 0.95,
+        cart_pole_long: 0.95,
+        catcher: 0.99,
+    }
+}
+
+fn default_thresholds() -> PerTask {
+    PerTask {
+        cart_pole: 450.0,
+        cart_pole_long: 450.0,
+        catcher: 10.0,
+    }
+}
+
+/// `[deep_q.env]`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DeepEnvConfig {
+    /// Multiplies every Catcher observation (1: PLE's raw state).
+    pub catcher_obs_scale: f64,
+    /// Catcher's game-over reward (PLE: −5; the thesis states none, so 0).
+    pub catcher_loss_reward: f64,
+    /// CartPoleLong's pole half-length (CartPole-v1: 0.5).
+    pub long_half_length: f64,
+}
+
+impl Default for DeepEnvConfig {
+    fn default() -> Self {
+        Self {
+            catcher_obs_scale: 1.0,
+            catcher_loss_reward: 0.0,
+            long_half_length: cart_pole::LONG_HALF_LENGTH,
+        }
+    }
+}
+
+/// `[deep_q.metrics]`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DeepMetrics {
+    /// Test episodes in the time-to-(re)learn moving average (Fig 3.4: 10).
+    pub window: usize,
+    /// Only count full windows (see the module docs).
+    pub full_window: bool,
+    /// "Learnt" thresholds on the moving average (strictly above).
+    pub threshold: PerTask,
+    /// Bottom row of the relearn figure.
+    pub reward_measure: RewardMeasure,
+    /// Test episodes in the learning-curve moving average (Fig 3.5: 1000; Fig 3.9–3.11: 100).
+    pub curve_window: usize,
+    /// Points per plotted learning curve (the CSV keeps every test).
+    pub curve_points: usize,
+}
+
+impl Default for DeepMetrics {
+    fn default() -> Self {
+        Self {
+            window: 10,
+            full_window: true,
+            threshold: default_thresholds(),
+            reward_measure: RewardMeasure::Train,
+            curve_window: 1000,
+            curve_points: 200,
+        }
+    }
+}
+
+/// `[deep_q.report]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DeepReport {
+    /// Which figure.
+    pub kind: ReportKind,
+    /// File stems: one for `relearn` and `curve`, one per task for `epoch_lengths`.
+    pub figures: Vec<String>,
+    /// The figure's title (the stem's figure number is prefixed).
+    #[serde(default)]
+    pub title: String,
+}
+
+/// How an agent's shared parameters consolidate.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DeepConsolidation {
+    /// The control.
+    None,
+    /// Benna-Fusi chains.
+    BennaFusi,
+}
+
+/// `[[deep_q.agents]]`: one agent of the comparison.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DeepAgentSpec {
+    /// Name (a directory name).
+    pub name: String,
+    /// Legend label (default: the name).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub label: Option<String>,
+    /// `none` or `benna_fusi`.
+    pub consolidation: DeepConsolidation,
+    /// The chains (Benna-Fusi agents).
+    #[serde(default)]
+    pub chain: ChainSpec,
+    /// Overrides `agent.learning_rate`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub learning_rate: Option<f32>,
+    /// Overrides `agent.replay_size`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub replay_size: Option<usize>,
+    /// Overrides `agent.epsilon_min`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub epsilon_min: Option<f64>,
+    /// Overrides `deep_q.episodes_per_epoch`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub episodes_per_epoch: Option<u64>,
+    /// Overrides `deep_q.epochs`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub epochs: Option<u64>,
+    /// Panel of the `epoch_lengths` figure.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub group: Option<String>,
+}
+
+impl DeepAgentSpec {
+    /// The legend label.
+    pub fn label(&self) -> &str {
+        self.label.as_deref().unwrap_or(&self.name)
+    }
+
+    /// The agent's consolidation.
+    pub fn consolidation(&self) -> Consolidation {
+        match self.consolidation {
+            DeepConsolidation::None => Consolidation::None,
+            DeepConsolidation::BennaFusi => Consolidation::BennaFusi(self.chain),
+        }
+    }
+}
+
+/// The `[deep_q]` section. Defaults are Table 3.2 (multi-task column) and §3.3.2.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DeepQConfig {
+    /// The task rotation, one task per epoch.
+    #[serde(default = "default_tasks")]
+    pub tasks: Vec<TaskKind>,
+    /// Number of epochs (Table 3.2: 40).
+    #[serde(default = "default_epochs")]
+    pub epochs: u64,
+    /// Training episodes per epoch at scale 1 (Table 3.2: 20,000).
+    #[serde(default = "default_episodes_per_epoch")]
+    pub episodes_per_epoch: u64,
+    /// Step limit per episode (Table 3.2: 500), a truncation.
+    #[serde(default = "default_max_steps")]
+    pub max_steps: u64,
+    /// Training episodes between test episodes (Table 3.2: 10).
+    #[serde(default = "default_test_every")]
+    pub test_every: u64,
+    /// How `--scale` shortens the run.
+    #[serde(default = "default_scale_mode")]
+    pub scale_mode: ScaleMode,
+    /// Environment settings.
+    #[serde(default)]
+    pub env: DeepEnvConfig,
+    /// Discount per task (Table 3.2: 0.95 CartPole, 0.99 Catcher).
+    #[serde(default = "default_gamma")]
+    pub gamma: PerTask,
+    /// Hyperparameters shared by every agent.
+    #[serde(default)]
+    pub agent: SoftQParams,
+    /// The agents to compare.
+    pub agents: Vec<DeepAgentSpec>,
+    /// Metrics.
+    #[serde(default)]
+    pub metrics: DeepMetrics,
+    /// The figure.
+    pub report: DeepReport,
+    /// Checkpoint every this many episodes (and at every epoch end); default 2000.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub checkpoint_every: Option<u64>,
+}
+
+fn default_tasks() -> Vec<TaskKind> {
+    vec![TaskKind::CartPole, TaskKind::Catcher]
+}
+fn default_epochs() -> u64 {
+    40
+}
+fn default_episodes_per_epoch() -> u64 {
+    20_000
+}
+fn default_max_steps() -> u64 {
+    500
+}
+fn default_test_every() -> u64 {
+    10
+}
+fn default_scale_mode() -> ScaleMode {
+    ScaleMode::Epochs
+}
+
+/// One agent's schedule at a given scale.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Schedule {
+    /// Episodes per epoch.
+    pub episodes_per_epoch: u64,
+    /// Epochs begun (the last may be partial when truncated).
+    pub epochs: u64,
+    /// Training episodes in the whole run.
+    pub total_episodes: u64,
+    /// ε decay per episode.
+    pub epsilon_decay: f64,
+}
+
+impl DeepQConfig {
+    /// Check every value (see [`Check`]).
+    pub fn validate(&self, c: &Check<'_>) -> Result<()> {
+        c.ensure(
+            !self.tasks.is_empty(),
+            "deep_q.tasks",
+            "must list at least one task",
+        )?;
+        c.at_least("deep_q.epochs", self.epochs, 1)?;
+        c.at_least("deep_q.episodes_per_epoch", self.episodes_per_epoch, 1)?;
+        c.at_least("deep_q.max_steps", self.max_steps, 1)?;
+        c.at_least("deep_q.test_every", self.test_every, 1)?;
+        let e = &self.env;
+        c.positive("deep_q.env.catcher_obs_scale", e.catcher_obs_scale)?;
+        c.ensure(
+            e.catcher_loss_reward.is_finite(),
+            "deep_q.env.catcher_loss_reward",
+            "must be a finite number",
+        )?;
+        c.positive("deep_q.env.long_half_length", e.long_half_length)?;
+        for (name, g) in [
+            ("cart_pole", self.gamma.cart_pole),
+            ("cart_pole_long", self.gamma.cart_pole_long),
+            ("catcher", self.gamma.catcher),
+        ] {
+            c.in_range(&format!("deep_q.gamma.{name}"), g, 0.0, 1.0)?;
+        }
+        let a = &self.agent;
+        c.positive("deep_q.agent.alpha", a.alpha as f64)?;
+        c.in_range("deep_q.agent.tau", a.tau as f64, 0.0, 1.0)?;
+        c.positive("deep_q.agent.learning_rate", a.learning_rate as f64)?;
+        c.in_range(
+            "deep_q.agent.adam_beta1",
+            a.adam_beta1 as f64,
+            0.0,
+            0.999_999,
+        )?;
+        c.in_range(
+            "deep_q.agent.adam_beta2",
+            a.adam_beta2 as f64,
+            0.0,
+            0.999_999_9,
+        )?;
+        c.positive("deep_q.agent.adam_eps", a.adam_eps as f64)?;
+        c.ensure(
+            !a.hidden.is_empty() && a.hidden.iter().all(|&h| h > 0),
+            "deep_q.agent.hidden",
+            "must list at least one positive layer width",
+        )?;
+        c.at_least("deep_q.agent.replay_size", a.replay_size as u64, 1)?;
+        c.at_least("deep_q.agent.batch_size", a.batch_size as u64, 1)?;
+        c.in_range("deep_q.agent.epsilon_start", a.epsilon_start, 0.0, 1.0)?;
+        c.in_range("deep_q.agent.epsilon_decay", a.epsilon_decay, 0.0, 1.0)?;
+        c.in_range("deep_q.agent.epsilon_min", a.epsilon_min, 0.0, 1.0)?;
+        c.ensure(
+            !self.agents.is_empty(),
+            "deep_q.agents",
+            "must list at least one agent",
+        )?;
+        for (i, s) in self.agents.iter().enumerate() {
+            let f = |name: &str| format!("deep_q.agents[{i}].{name}");
+            c.ensure(
+                !s.name.is_empty()
+                    && s.name
+                        .chars()
+                        .all(|ch| ch.is_ascii_alphanumeric() || "_-".contains(ch)),
+                &f("name"),
+                "must be a non-empty name of letters, digits, '_' or '-'",
+            )?;
+            c.ensure(
+                self.agents.iter().filter(|b| b.name == s.name).count() == 1,
+                &f("name"),
+                &format!("agent name '{}' is used twice", s.name),
+            )?;
+            if let Some(lr) = s.learning_rate {
+                c.positive(&f("learning_rate"), lr as f64)?;
+            }
+            if let Some(r) = s.replay_size {
+                c.at_least(&f("replay_size"), r as u64, 1)?;
+            }
+            if let Some(e) = s.epsilon_min {
+                c.in_range(&f("epsilon_min"), e, 0.0, 1.0)?;
+            }
+            if let Some(n) = s.episodes_per_epoch {
+                c.at_least(&f("episodes_per_epoch"), n, 1)?;
+            }
+            if let Some(n) = s.epochs {
+                c.at_least(&f("epochs"), n, 1)?;
+            }
+            let params = self.agent_params(s);
+            if s.consolidation == DeepConsolidation::BennaFusi {
+                c.at_least(&f("chain.n_variables"), s.chain.n_variables as u64, 2)?;
+                c.positive(&f("chain.g12"), s.chain.g12)?;
+                if let Some(k) = s.chain.step_every {
+                    c.at_least(&f("chain.step_every"), k, 1)?;
+                }
+                s.chain
+                    .chain_params(&params)
+                    .map_err(|err| Error::config(c.file, f("chain.g12"), err.to_string()))?;
+            }
+            c.ensure(
+                params.train_every == TrainEvery::Step || params.batch_size <= params.replay_size,
+                &f("replay_size"),
+                &format!(
+                    "must be at least agent.batch_size ({}): experiences are sampled \
+                     without replacement",
+                    params.batch_size
+                ),
+            )?;
+            c.ensure(
+                params.min_replay() <= params.replay_size,
+                "deep_q.agent.min_replay",
+                &format!(
+                    "must not exceed the replay size ({}) of agent '{}'",
+                    params.replay_size, s.name
+                ),
+            )?;
+            if self.report.kind == ReportKind::EpochLengths {
+                c.ensure(
+                    s.group.is_some(),
+                    &f("group"),
+                    "every agent needs a group (its panel) for report.kind = \"epoch_lengths\"",
+                )?;
+            }
+        }
+        let m = &self.metrics;
+        c.at_least("deep_q.metrics.window", m.window as u64, 1)?;
+        c.at_least("deep_q.metrics.curve_window", m.curve_window as u64, 1)?;
+        c.at_least("deep_q.metrics.curve_points", m.curve_points as u64, 2)?;
+        for (name, t) in [
+            ("cart_pole", m.threshold.cart_pole),
+            ("cart_pole_long", m.threshold.cart_pole_long),
+            ("catcher", m.threshold.catcher),
+        ] {
+            c.ensure(
+                t.is_finite(),
+                &format!("deep_q.metrics.threshold.{name}"),
+                "must be a finite number",
+            )?;
+        }
+        let r = &self.report;
+        let want = match r.kind {
+            ReportKind::EpochLengths => self.distinct_tasks().len(),
+            _ => 1,
+        };
+        c.ensure(
+            r.figures.len() == want,
+            "deep_q.report.figures",
+            &format!(
+                "must name {want} figure file stem(s) for this report kind, got {}",
+                r.figures.len()
+            ),
+        )?;
+        for stem in &r.figures {
+            c.ensure(
+                !stem.is_empty()
+                    && stem
+                        .chars()
+                        .all(|ch| ch.is_ascii_alphanumeric() || "_-.".contains(ch)),
+                "deep_q.report.figures",
+                &format!("'{stem}' must be a file stem of letters, digits, '_', '-' or '.'"),
+            )?;
+        }
+        if let Some(k) = self.checkpoint_every {
+            c.at_least("deep_q.checkpoint_every", k, 1)?;
+        }
+        Ok(())
+    }
+
+    /// The distinct tasks in order of first appearance (one set of gains and biases each).
+    pub fn distinct_tasks(&self) -> Vec<TaskKind> {
+        let mut out = Vec::new();
+        for &t in &self.tasks {
+            if !out.contains(&t) {
+                out.push(t);
+            }
+        }
+        out
+    }
+
+    /// The agent's hyperparameters: the shared ones with its overrides.
+    pub fn agent_params(&self, spec: &DeepAgentSpec) -> SoftQParams {
+        let mut p = self.agent.clone();
+        if let Some(lr) = spec.learning_rate {
+            p.learning_rate = lr;
+        }
+        if let Some(r) = spec.replay_size {
+            p.replay_size = r;
+        }
+        if let Some(e) = spec.epsilon_min {
+            p.epsilon_min = e;
+        }
+        p
+    }
+
+    /// The agent's schedule at `scale` (see the module docs).
+    pub fn schedule(&self, spec: &DeepAgentSpec, scale: f64) -> Schedule {
+        let epe = spec.episodes_per_epoch.unwrap_or(self.episodes_per_epoch);
+        let epochs = spec.epochs.unwrap_or(self.epochs);
+        let decay = self.agent.epsilon_decay;
+        match self.scale_mode {
+            ScaleMode::Epochs => {
+                let scaled = ((epe as f64 * scale).round() as u64).max(1);
+                Schedule {
+                    episodes_per_epoch: scaled,
+                    epochs,
+                    total_episodes: scaled * epochs,
+                    epsilon_decay: decay.powf(epe as f64 / scaled as f64),
+                }
+            }
+            ScaleMode::Truncate => {
+                let total = (((epe * epochs) as f64 * scale).round() as u64).max(1);
+                Schedule {
+                    episodes_per_epoch: epe,
+                    epochs: total.div_ceil(epe),
+                    total_episodes: total,
+                    epsilon_decay: decay,
+                }
+            }
+        }
+    }
+
+    /// Test episodes in the learning-curve moving average.
+    pub fn curve_window(&self) -> usize {
+        self.metrics.curve_window
+    }
+}
+
+/// A task's environment: CartPole(-Long) or Catcher inside the step limit.
+#[derive(Debug, Clone)]
+enum TaskEnv {
+    CartPole(TimeLimit<CartPole>),
+    Catcher(TimeLimit<Catcher>, f64),
+}
+
+impl TaskEnv {
+    fn new(task: TaskKind, cfg: &DeepQConfig, rng: Rng) -> Self {
+        match task {
+            TaskKind::CartPole | TaskKind::CartPoleLong => {
+                let mut env = CartPole::new();
+                if task == TaskKind::CartPoleLong {
+                    env.set_half_length(cfg.env.long_half_length);
+                }
+                env.set_rng(rng);
+                TaskEnv::CartPole(TimeLimit::new(env, cfg.max_steps))
+            }
+            TaskKind::Catcher => {
+                let mut env = Catcher::new();
+                env.set_loss_reward(cfg.env.catcher_loss_reward);
+                env.set_rng(rng);
+                TaskEnv::Catcher(
+                    TimeLimit::new(env, cfg.max_steps),
+                    cfg.env.catcher_obs_scale,
+                )
+            }
+        }
+    }
+
+    fn rng(&self) -> &Rng {
+        match self {
+            TaskEnv::CartPole(e) => e.inner().rng(),
+            TaskEnv::Catcher(e, _) => e.inner().rng(),
+        }
+    }
+
+    fn set_rng(&mut self, rng: Rng) {
+        match self {
+            TaskEnv::CartPole(e) => e.inner_mut().set_rng(rng),
+            TaskEnv::Catcher(e, _) => e.inner_mut().set_rng(rng),
+        }
+    }
+
+    fn reset(&mut self) -> Vec<f64> {
+        match self {
+            TaskEnv::CartPole(e) => e.reset(None),
+            TaskEnv::Catcher(e, s) => scaled(e.reset(None), *s),
+        }
+    }
+
+    fn step(&mut self, a: usize) -> Step<Vec<f64>> {
+        match self {
+            TaskEnv::CartPole(e) => e.step(&a),
+            TaskEnv::Catcher(e, s) => {
+                let mut st = e.step(&a);
+                st.obs = scaled(st.obs, *s);
+                st
+            }
+        }
+    }
+}
+
+fn scaled(mut obs: Vec<f64>, s: f64) -> Vec<f64> {
+    if s != 1.0 {
+        obs.iter_mut().for_each(|v| *v *= s);
+    }
+    obs
+}
+
+/// CartPole and Catcher both observe 4 numbers and take 2 actions (the thesis trains both on
+/// one network for this reason).
+const OBS_DIM: usize = 4;
+/// Actions of every task.
+const N_ACTIONS: usize = 2;
+
+/// Column names of `episodes.csv` (one row per training episode).
+pub const EPISODE_COLUMNS: [&str; 10] = [
+    "episode",
+    "epoch",
+    "task",
+    "length",
+    "return",
+    "epsilon",
+    "updates",
+    "loss",
+    "q_mean",
+    "total_steps",
+];
+/// Column names of `tests.csv` (one row per test episode).
+pub const TEST_COLUMNS: [&str; 7] = [
+    "episode",
+    "epoch",
+    "task",
+    "episode_in_epoch",
+    "length",
+    "return",
+    "window_mean",
+];
+/// Column names of `epochs.csv`.
+pub const EPOCH_COLUMNS: [&str; 7] = [
+    "epoch",
+    "task",
+    "time_to_learn",
+    "mean_train_return",
+    "mean_test_return",
+    "episodes",
+    "tests",
+];
+
+/// File names inside a run's directory.
+pub mod files {
+    /// Per training episode.
+    pub const EPISODES: &str = "episodes.csv";
+    /// Per test episode.
+    pub const TESTS: &str = "tests.csv";
+    /// Per epoch.
+    pub const EPOCHS: &str = "epochs.csv";
+    /// The checkpoint.
+    pub const CHECKPOINT: &str = "checkpoint.safetensors";
+    /// TensorBoard event files.
+    pub const TB_DIR: &str = "tb";
+}
+
+/// Running per-epoch measurements.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+struct EpochTracker {
+    episodes: u64,
+    train_return_sum: f64,
+    tests: u64,
+    test_return_sum: f64,
+    window: VecDeque<f64>,
+    time_to_learn: Option<u64>,
+}
+
+impl EpochTracker {
+    /// Record a test after `episodes` training episodes of the epoch; returns the window mean
+    /// when it counts.
+    fn test(&mut self, ret: f64, m: &DeepMetrics, threshold: f64) -> Option<f64> {
+        self.tests += 1;
+        self.test_return_sum += ret;
+        self.window.push_back(ret);
+        if self.window.len() > m.window {
+            self.window.pop_front();
+        }
+        if m.full_window && self.window.len() < m.window {
+            return None;
+        }
+        let mean = self.window.iter().sum::<f64>() / self.window.len() as f64;
+        if self.time_to_learn.is_none() && mean > threshold {
+            self.time_to_learn = Some(self.episodes);
+        }
+        Some(mean)
+    }
+
+    fn row(&self, epoch: u64, task: usize) -> [Option<f64>; 7] {
+        let mean = |s: f64, n: u64| (n > 0).then(|| s / n as f64);
+        [
+            Some(epoch as f64),
+            Some(task as f64),
+            self.time_to_learn.map(|v| v as f64),
+            mean(self.train_return_sum, self.episodes),
+            mean(self.test_return_sum, self.tests),
+            Some(self.episodes as f64),
+            Some(self.tests as f64),
+        ]
+    }
+}
+
+/// Everything besides the agent's tensors that a checkpoint restores.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct RunState {
+    /// The next training episode (global, 0-based).
+    episode: u64,
+    total_steps: u64,
+    agent: SoftQState,
+    env_rngs: Vec<Rng>,
+    test_env_rngs: Vec<Rng>,
+    tracker: EpochTracker,
+    episodes_csv_len: u64,
+    tests_csv_len: u64,
+    epochs_csv_len: u64,
+    tb_path: String,
+    tb_len: u64,
+    finished: bool,
+}
+
+/// Options of one run that are not part of the config.
+#[derive(Debug, Clone, Default)]
+pub struct RunControl {
+    /// Stop (as if killed) after this many episodes of this invocation, without a final
+    /// checkpoint. For resume tests.
+    pub stop_after: Option<u64>,
+    /// Progress bar to advance by one per training episode.
+    pub progress: Option<ProgressBar>,
+}
+
+/// The directory of one agent's run with one seed.
+pub fn run_dir(root: &Path, agent: &str, seed: u64) -> std::path::PathBuf {
+    root.join(agent).join(format!("seed_{seed}"))
+}
+
+/// Build the agent of `spec` for `seed`.
+pub fn build_agent(
+    cfg: &DeepQConfig,
+    spec: &DeepAgentSpec,
+    sched: &Schedule,
+    seed: u64,
+) -> Result<SoftQ> {
+    let mut params = cfg.agent_params(spec);
+    params.epsilon_decay = sched.epsilon_decay;
+    SoftQ::new(
+        OBS_DIM,
+        N_ACTIONS,
+        cfg.distinct_tasks().len(),
+        params,
+        spec.consolidation(),
+        rng::stream(seed, "agent"),
+    )
+    .map_err(|e| Error::Run(format!("agent {}: {e}", spec.name)))
+}
+
+/// Run (or resume) one agent with one seed in `dir`. Returns the environment steps taken by
+/// this invocation (training and test).
+pub fn run_one(
+    cfg: &DeepQConfig,
+    scale: f64,
+    spec: &DeepAgentSpec,
+    seed: u64,
+    dir: &Path,
+    ctl: &RunControl,
+) -> Result<u64> {
+    let sched = cfg.schedule(spec, scale);
+    let epe = sched.episodes_per_epoch;
+    let distinct = cfg.distinct_tasks();
+    let task_index = |t: TaskKind| distinct.iter().position(|&d| d == t).expect("distinct");
+    let ck_every = cfg.checkpoint_every.unwrap_or(2000);
+    let mut agent = build_agent(cfg, spec, &sched, seed)?;
+    let mut envs: Vec<TaskEnv> = distinct
+        .iter()
+        .map(|&t| TaskEnv::new(t, cfg, rng::stream(seed, &format!("env.{}", t.name()))))
+        .collect();
+    let mut test_envs: Vec<TaskEnv> = distinct
+        .iter()
+        .map(|&t| TaskEnv::new(t, cfg, rng::stream(seed, &format!("test_env.{}", t.name()))))
+        .collect();
+    let who = format!("agent {} seed {seed}", spec.name);
+
+    let ck_path = dir.join(files::CHECKPOINT);
+    let (mut state, mut logs, mut tb) = match rundir::load_checkpoint::<RunState>(&ck_path)? {
+        Some(ck) => {
+            let st = ck.state;
+            if st.finished {
+                return Ok(0);
+            }
+            agent
+                .restore(&st.agent, &ck.f32s)
+                .map_err(|e| Error::Invalid {
+                    path: ck_path.clone(),
+                    message: format!("{e} (was the config changed?)"),
+                })?;
+            if st.env_rngs.len() != envs.len() || st.test_env_rngs.len() != test_envs.len() {
+                return Err(Error::Invalid {
+                    path: ck_path.clone(),
+                    message: "checkpoint tasks do not match the config's".into(),
+                });
+            }
+            for (e, r) in envs.iter_mut().zip(&st.env_rngs) {
+                e.set_rng(r.clone());
+            }
+            for (e, r) in test_envs.iter_mut().zip(&st.test_env_rngs) {
+                e.set_rng(r.clone());
+            }
+            let logs = Logs {
+                episodes: CsvLog::resume(&dir.join(files::EPISODES), st.episodes_csv_len)?,
+                tests: CsvLog::resume(&dir.join(files::TESTS), st.tests_csv_len)?,
+                epochs: CsvLog::resume(&dir.join(files::EPOCHS), st.epochs_csv_len)?,
+            };
+            let tb = EventWriter::resume(Path::new(&st.tb_path), st.tb_len)?;
+            (st, logs, tb)
+        }
+        None => {
+            let logs = Logs {
+                episodes: CsvLog::create(&dir.join(files::EPISODES), &EPISODE_COLUMNS)?,
+                tests: CsvLog::create(&dir.join(files::TESTS), &TEST_COLUMNS)?,
+                epochs: CsvLog::create(&dir.join(files::EPOCHS), &EPOCH_COLUMNS)?,
+            };
+            let tb = EventWriter::create(&dir.join(files::TB_DIR))?;
+            let st = RunState {
+                episode: 0,
+                total_steps: 0,
+                agent: agent.state(),
+                env_rngs: envs.iter().map(|e| e.rng().clone()).collect(),
+                test_env_rngs: test_envs.iter().map(|e| e.rng().clone()).collect(),
+                tracker: EpochTracker::default(),
+                episodes_csv_len: 0,
+                tests_csv_len: 0,
+                epochs_csv_len: 0,
+                tb_path: tb.path().display().to_string(),
+                tb_len: 0,
+                finished: false,
+            };
+            (st, logs, tb)
+        }
+    };
+    if let Some(p) = &ctl.progress {
+        p.inc(state.episode);
+    }
+
+    let diverged = |d: Diverged, episode: u64| {
+        Error::Run(format!(
+            "{who}: {d} (training episode {episode}); the last good checkpoint {} is kept",
+            ck_path.display()
+        ))
+    };
+    let mut steps_this_call = 0u64;
+    let mut episodes_this_call = 0u64;
+    let mut tb_acc = TbAccumulator::default();
+
+    while state.episode < sched.total_episodes {
+        let ep = state.episode;
+        let epoch = ep / epe;
+        let in_epoch = ep % epe;
+        let kind = cfg.tasks[(epoch % cfg.tasks.len() as u64) as usize];
+        let ti = task_index(kind);
+        if in_epoch == 0 {
+            agent.begin_epoch();
+            state.tracker = EpochTracker::default();
+        }
+        agent.set_task(ti, cfg.gamma.get(kind) as f32);
+
+        // One training episode.
+        let env = &mut envs[ti];
+        let mut obs = env.reset();
+        let (mut length, mut ret) = (0u64, 0.0);
+        let mut stats = TrainStats::default();
+        loop {
+            let a = agent.act(&obs);
+            let step = env.step(a);
+            if let Some(s) = agent
+                .observe(
+                    &obs,
+                    a,
+                    step.reward,
+                    &step.obs,
+                    step.terminated,
+                    step.truncated,
+                )
+                .map_err(|d| diverged(d, ep))?
+            {
+                merge(&mut stats, &s);
+            }
+            length += 1;
+            ret += step.reward;
+            let done = step.done();
+            obs = step.obs;
+            if done {
+                break;
+            }
+        }
+        let epsilon = agent.epsilon();
+        if let Some(s) = agent.end_episode().map_err(|d| diverged(d, ep))? {
+            merge(&mut stats, &s);
+        }
+        state.total_steps += length;
+        steps_this_call += length;
+        state.tracker.episodes += 1;
+        state.tracker.train_return_sum += ret;
+        let has_stats = stats.updates > 0;
+        logs.episodes.row(&[
+            Some(ep as f64),
+            Some(epoch as f64),
+            Some(ti as f64),
+            Some(length as f64),
+            Some(ret),
+            Some(epsilon),
+            Some(agent.updates() as f64),
+            has_stats.then_some(stats.loss),
+            has_stats.then_some(stats.q),
+            Some(state.total_steps as f64),
+        ])?;
+        tb_acc.add(ret, length, &stats);
+        if tb_acc.episodes == 100 {
+            tb_acc.write(&mut tb, ep as i64, epsilon)?;
+        }
+
+        // A test episode every `test_every` training episodes of the epoch.
+        if (in_epoch + 1) % cfg.test_every == 0 {
+            let env = &mut test_envs[ti];
+            let mut obs = env.reset();
+            let (mut tlen, mut tret) = (0u64, 0.0);
+            loop {
+                let a = agent.act_test(&obs);
+                let step = env.step(a);
+                tlen += 1;
+                tret += step.reward;
+                let done = step.done();
+                obs = step.obs;
+                if done {
+                    break;
+                }
+            }
+            steps_this_call += tlen;
+            let mean = state
+                .tracker
+                .test(tret, &cfg.metrics, cfg.metrics.threshold.get(kind));
+            logs.tests.row(&[
+                Some((ep + 1) as f64),
+                Some(epoch as f64),
+                Some(ti as f64),
+                Some((in_epoch + 1) as f64),
+                Some(tlen as f64),
+                Some(tret),
+                mean,
+            ])?;
+            tb.add_scalar(
+                &format!("test/return_{}", kind.name()),
+                tret as f32,
+                ep as i64,
+            )?;
+        }
+
+        state.episode += 1;
+        episodes_this_call += 1;
+        let epoch_done = state.episode % epe == 0 || state.episode == sched.total_episodes;
+        if epoch_done {
+            let row = state.tracker.row(epoch, ti);
+            logs.epochs.row(&row)?;
+            let step = epoch as i64;
+            if let Some(t) = state.tracker.time_to_learn {
+                tb.add_scalar("epoch/time_to_learn", t as f32, step)?;
+            }
+            if let Some(r) = row[3] {
+                tb.add_scalar("epoch/mean_train_return", r as f32, step)?;
+            }
+            if let Some((diff, mag)) = agent.chain_stats() {
+                tb.add_scalar("chain/mean_abs_u1_minus_u2", diff as f32, step)?;
+                tb.add_scalar("chain/mean_abs_u2", mag as f32, step)?;
+            }
+        }
+        let finished = state.episode == sched.total_episodes;
+        if finished || epoch_done || state.episode % ck_every == 0 {
+            agent
+                .check_finite()
+                .map_err(|d| diverged(d, state.episode - 1))?;
+            state.finished = finished;
+            state.agent = agent.state();
+            state.env_rngs = envs.iter().map(|e| e.rng().clone()).collect();
+            state.test_env_rngs = test_envs.iter().map(|e| e.rng().clone()).collect();
+            state.episodes_csv_len = logs.episodes.flush()?;
+            state.tests_csv_len = logs.tests.flush()?;
+            state.epochs_csv_len = logs.epochs.flush()?;
+            state.tb_len = tb.flush()?;
+            let named = agent.tensors();
+            let tensors: Vec<(&str, Tensor<'_>)> = named
+                .iter()
+                .map(|(n, t)| (n.as_str(), Tensor::F32(t)))
+                .collect();
+            rundir::save_checkpoint(&ck_path, &tensors, &state)?;
+        }
+        if let Some(p) = &ctl.progress {
+            p.inc(1);
+        }
+        if ctl.stop_after.is_some_and(|n| episodes_this_call >= n) && !finished {
+            return Ok(steps_this_call);
+        }
+    }
+    Ok(steps_this_call)
+}
+
+struct Logs {
+    episodes: CsvLog,
+    tests: CsvLog,
+    epochs: CsvLog,
+}
+
+fn merge(total: &mut TrainStats, s: &TrainStats) {
+    let n = (total.updates + s.updates).max(1) as f64;
+    let (a, b) = (total.updates as f64 / n, s.updates as f64 / n);
+    total.loss = a * total.loss + b * s.loss;
+    total.q = a * total.q + b * s.q;
+    total.target = a * total.target + b * s.target;
+    total.updates += s.updates;
+}
+
+/// Means over 100 episodes for TensorBoard (not checkpointed: TensorBoard is diagnostics).
+#[derive(Debug, Default)]
+struct TbAccumulator {
+    episodes: u64,
+    ret: f64,
+    length: f64,
+    stats: TrainStats,
+}
+
+impl TbAccumulator {
+    fn add(&mut self, ret: f64, length: u64, s: &TrainStats) {
+        self.episodes += 1;
+        self.ret += ret;
+        self.length += length as f64;
+        merge(&mut self.stats, s);
+    }
+
+    fn write(&mut self, tb: &mut EventWriter, step: i64, epsilon: f64) -> Result<()> {
+        let n = self.episodes as f64;
+        tb.add_scalar("episode/return_mean100", (self.ret / n) as f32, step)?;
+        tb.add_scalar("episode/length_mean100", (self.length / n) as f32, step)?;
+        tb.add_scalar("train/epsilon", epsilon as f32, step)?;
+        if self.stats.updates > 0 {
+            tb.add_scalar("train/loss", self.stats.loss as f32, step)?;
+            tb.add_scalar("train/q_mean", self.stats.q as f32, step)?;
+            tb.add_scalar("train/target_mean", self.stats.target as f32, step)?;
+        }
+        *self = Self::default();
+        Ok(())
+    }
+}
+
+/// Per-epoch results of one run, read back from its `epochs.csv`.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct EpochSeries {
+    /// Task index (into the distinct tasks) per epoch.
+    pub task: Vec<usize>,
+    /// Time to (re)learn per epoch (`None`: never within the epoch).
+    pub time_to_learn: Vec<Option<f64>>,
+    /// Mean training return per epoch.
+    pub mean_train_return: Vec<Option<f64>>,
+    /// Mean test return per epoch.
+    pub mean_test_return: Vec<Option<f64>>,
+}
+
+/// Read a run's per-epoch results.
+pub fn read_epochs(dir: &Path) -> Result<EpochSeries> {
+    let rows = rundir::read_csv(&dir.join(files::EPOCHS))?.rows;
+    let col = |i: usize| rows.iter().map(|r| r.get(i).copied().flatten()).collect();
+    Ok(EpochSeries {
+        task: rows
+            .iter()
+            .map(|r| r.get(1).copied().flatten().unwrap_or(0.0) as usize)
+            .collect(),
+        time_to_learn: col(2),
+        mean_train_return: col(3),
+        mean_test_return: col(4),
+    })
+}
+
+/// A run's test episodes: `(training episodes completed, return)`.
+pub fn read_tests(dir: &Path) -> Result<Vec<(f64, f64)>> {
+    let rows = rundir::read_csv(&dir.join(files::TESTS))?.rows;
+    Ok(rows
+        .iter()
+        .filter_map(|r| Some((r.first().copied().flatten()?, r.get(5).copied().flatten()?)))
+        .collect())
+}

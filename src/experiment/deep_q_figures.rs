@@ -1,0 +1,521 @@
+//! The figures of chapter 3's deep experiments (Fig 3.4–3.11) from a `deep_q` run directory,
+//! and the `summary.json` behind them.
+//!
+//! - `relearn` (Fig 3.4, 3.8): top row, per task, the time to (re)learn at each of the task's
+//!   epochs; bottom row the mean reward per epoch (mean ± 1 s.d. over seeds).
+//! - `epoch_lengths` (Fig 3.6, 3.7): one figure per task, one panel per agent group (epoch
+//!   length), time to (re)learn per epoch.
+//! - `curve` (Fig 3.5, 3.9–3.11): the moving average of test reward against training
+//!   episodes, mean ± 1 s.d. over seeds.
+//!
+//! Times to (re)learn are summarised over seeds by the **median**, with "never relearnt"
+//! counted as infinite, so a point is drawn at ∞ (▲) when most runs never relearnt within
+//! the epoch; `summary.json` has every run's value and the count that relearnt.
+
+use std::path::Path;
+
+use serde::Serialize;
+
+use super::deep_q::{self, DeepQConfig, ReportKind, RewardMeasure, ScaleMode};
+use super::gridworld_figures::scale_note;
+use super::plot::{self, Figure, Panel, Series};
+use super::rundir;
+use super::stats::{self, AcrossSeeds};
+use crate::error::Result;
+
+/// One task's per-epoch results for one agent (the epochs where the task was trained).
+#[derive(Debug, Clone, Serialize)]
+pub struct TaskSummary {
+    /// Task name.
+    pub task: String,
+    /// The run's epoch numbers (0-based) of this task.
+    pub epochs: Vec<u64>,
+    /// Time to (re)learn in training episodes, per epoch, over seeds (`None`: never).
+    pub time_to_learn: AcrossSeeds,
+    /// Median over seeds with "never" as +∞; `None` means the median run never relearnt.
+    pub time_to_learn_median: Vec<Option<f64>>,
+    /// Seeds that relearnt, per epoch.
+    pub relearnt: Vec<usize>,
+    /// Mean training return per epoch.
+    pub mean_train_return: AcrossSeeds,
+    /// Mean test return per epoch.
+    pub mean_test_return: AcrossSeeds,
+}
+
+/// A learning curve: the trailing moving average of test returns.
+#[derive(Debug, Clone, Serialize)]
+pub struct Curve {
+    /// Test episodes in the moving average.
+    pub window: usize,
+    /// Training episodes completed at each plotted point.
+    pub episodes: Vec<f64>,
+    /// Mean over seeds.
+    pub mean: Vec<f64>,
+    /// Sample s.d. over seeds (0 for one seed).
+    pub sd: Vec<f64>,
+    /// Each seed's curve at the plotted points.
+    pub per_seed: Vec<Vec<f64>>,
+    /// Mean test return over the last fifth of the run, per seed.
+    pub last_fifth_mean: Vec<f64>,
+    /// Fraction of the last fifth's test episodes that reached the maximum return seen in
+    /// any test (500 for CartPole), per seed.
+    pub last_fifth_perfect: Vec<f64>,
+}
+
+/// One agent's results.
+#[derive(Debug, Clone, Serialize)]
+pub struct AgentSummary {
+    /// Agent name.
+    pub name: String,
+    /// Legend label.
+    pub label: String,
+    /// Panel group.
+    pub group: Option<String>,
+    /// Episodes per epoch at this scale.
+    pub episodes_per_epoch: u64,
+    /// Training episodes of the run.
+    pub total_episodes: u64,
+    /// Per distinct task.
+    pub tasks: Vec<TaskSummary>,
+    /// The learning curve (curve reports).
+    pub curve: Option<Curve>,
+}
+
+/// Everything the figures plot.
+#[derive(Debug, Clone, Serialize)]
+pub struct DeepQSummary {
+    /// Figure files drawn from these numbers.
+    pub figures: Vec<String>,
+    /// The experiment's scale.
+    pub scale: f64,
+    /// How the scale shortened it.
+    pub scale_mode: ScaleMode,
+    /// Seeds.
+    pub seeds: Vec<u64>,
+    /// The task rotation.
+    pub rotation: Vec<String>,
+    /// Per agent.
+    pub agents: Vec<AgentSummary>,
+}
+
+/// Summarise every run under `root`, write `summary.json` and the figures.
+pub fn report(cfg: &DeepQConfig, scale: f64, seeds: &[u64], root: &Path) -> Result<DeepQSummary> {
+    let distinct = cfg.distinct_tasks();
+    let mut agents = Vec::new();
+    for spec in &cfg.agents {
+        let sched = cfg.schedule(spec, scale);
+        let mut runs = Vec::new();
+        for &seed in seeds {
+            runs.push(deep_q::read_epochs(&deep_q::run_dir(
+                root, &spec.name, seed,
+            ))?);
+        }
+        let mut tasks = Vec::new();
+        for (ti, t) in distinct.iter().enumerate() {
+            let epochs: Vec<u64> = runs
+                .first()
+                .map(|r| {
+                    r.task
+                        .iter()
+                        .enumerate()
+                        .filter(|&(_, &k)| k == ti)
+                        .map(|(e, _)| e as u64)
+                        .collect()
+                })
+                .unwrap_or_default();
+            let pick = |f: fn(&deep_q::EpochSeries) -> &Vec<Option<f64>>| -> Vec<Vec<Option<f64>>> {
+                runs.iter()
+                    .map(|r| {
+                        epochs
+                            .iter()
+                            .map(|&e| f(r).get(e as usize).copied().flatten())
+                            .collect()
+                    })
+                    .collect()
+            };
+            let ttl = pick(|r| &r.time_to_learn);
+            let n_ep = epochs.len();
+            let median = (0..n_ep)
+                .map(|e| median_with_never(&ttl.iter().map(|s| s[e]).collect::<Vec<_>>()))
+                .collect();
+            let relearnt = (0..n_ep)
+                .map(|e| ttl.iter().filter(|s| s[e].is_some()).count())
+                .collect();
+            let mean_train_return = stats::across_seeds(pick(|r| &r.mean_train_return));
+            let mean_test_return = stats::across_seeds(pick(|r| &r.mean_test_return));
+            tasks.push(TaskSummary {
+                task: t.name().to_string(),
+                epochs,
+                time_to_learn: stats::across_seeds(ttl),
+                time_to_learn_median: median,
+                relearnt,
+                mean_train_return,
+                mean_test_return,
+            });
+        }
+        let curve = if cfg.report.kind == ReportKind::Curve {
+            let mut tests = Vec::new();
+            for &seed in seeds {
+                tests.push(deep_q::read_tests(&deep_q::run_dir(
+                    root, &spec.name, seed,
+                ))?);
+            }
+            Some(curve(&tests, cfg.curve_window(), cfg.metrics.curve_points))
+        } else {
+            None
+        };
+        agents.push(AgentSummary {
+            name: spec.name.clone(),
+            label: spec.label().to_string(),
+            group: spec.group.clone(),
+            episodes_per_epoch: sched.episodes_per_epoch,
+            total_episodes: sched.total_episodes,
+            tasks,
+            curve,
+        });
+    }
+    let summary = DeepQSummary {
+        figures: cfg.report.figures.clone(),
+        scale,
+        scale_mode: cfg.scale_mode,
+        seeds: seeds.to_vec(),
+        rotation: cfg.tasks.iter().map(|t| t.name().to_string()).collect(),
+        agents,
+    };
+    rundir::write_json_atomic(&root.join("summary.json"), &summary)?;
+    match cfg.report.kind {
+        ReportKind::Relearn => plot_relearn(cfg, &summary, root)?,
+        ReportKind::EpochLengths => plot_epoch_lengths(cfg, &summary, root)?,
+        ReportKind::Curve => plot_curve(cfg, &summary, root)?,
+    }
+    Ok(summary)
+}
+
+/// The median with `None` ("never") as +∞; `None` if the median is +∞.
+pub fn median_with_never(values: &[Option<f64>]) -> Option<f64> {
+    if values.is_empty() {
+        return None;
+    }
+    let mut v: Vec<f64> = values.iter().map(|x| x.unwrap_or(f64::INFINITY)).collect();
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    let m = if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    };
+    m.is_finite().then_some(m)
+}
+
+/// Trailing moving averages (window `w`, partial at the start) of each seed's test returns,
+/// sampled at about `points` test indices shared by every seed.
+fn curve(tests: &[Vec<(f64, f64)>], w: usize, points: usize) -> Curve {
+    let n = tests.iter().map(Vec::len).min().unwrap_or(0);
+    let ma: Vec<Vec<f64>> = tests
+        .iter()
+        .map(|t| {
+            let mut out = Vec::with_capacity(n);
+            let mut sum = 0.0;
+            for i in 0..n {
+                sum += t[i].1;
+                if i >= w {
+                    sum -= t[i - w].1;
+                }
+                out.push(sum / (i + 1).min(w) as f64);
+            }
+            out
+        })
+        .collect();
+    let idx: Vec<usize> = if n == 0 {
+        vec![]
+    } else if n <= points {
+        (0..n).collect()
+    } else {
+        let mut v: Vec<usize> = (0..points)
+            .map(|j| ((j as f64 + 1.0) * n as f64 / points as f64).ceil() as usize - 1)
+            .collect();
+        v.dedup();
+        v
+    };
+    let mut c = Curve {
+        window: w,
+        episodes: idx.iter().map(|&i| tests[0][i].0).collect(),
+        mean: Vec::new(),
+        sd: Vec::new(),
+        per_seed: ma
+            .iter()
+            .map(|m| idx.iter().map(|&i| m[i]).collect())
+            .collect(),
+        last_fifth_mean: Vec::new(),
+        last_fifth_perfect: Vec::new(),
+    };
+    for j in 0..idx.len() {
+        let col: Vec<Option<f64>> = c.per_seed.iter().map(|s| Some(s[j])).collect();
+        let m = stats::mean_sd(&col);
+        c.mean.push(m.mean.unwrap_or(f64::NAN));
+        c.sd.push(m.sd.unwrap_or(0.0));
+    }
+    let best = tests
+        .iter()
+        .flat_map(|t| t.iter().map(|x| x.1))
+        .fold(f64::NEG_INFINITY, f64::max);
+    for t in tests {
+        let tail = &t[(n - n / 5).min(n)..n];
+        let k = tail.len().max(1) as f64;
+        c.last_fifth_mean
+            .push(tail.iter().map(|x| x.1).sum::<f64>() / k);
+        c.last_fifth_perfect
+            .push(tail.iter().filter(|x| x.1 >= best).count() as f64 / k);
+    }
+    c
+}
+
+fn title(cfg: &DeepQConfig, stem: &str, what: &str) -> String {
+    let fig = stem
+        .split('_')
+        .take(2)
+        .collect::<Vec<_>>()
+        .join(".")
+        .replace("fig", "Fig ");
+    if cfg.report.title.is_empty() {
+        format!("{fig}: {what}")
+    } else {
+        format!("{fig}: {}", cfg.report.title)
+    }
+}
+
+fn note(cfg: &DeepQConfig, s: &DeepQSummary) -> Option<String> {
+    let what = match cfg.scale_mode {
+        ScaleMode::Epochs => format!(
+            "{} episodes/epoch instead of {} (ε decay rescaled per epoch)",
+            s.agents
+                .first()
+                .map(|a| a.episodes_per_epoch)
+                .unwrap_or_default(),
+            cfg.episodes_per_epoch
+        ),
+        ScaleMode::Truncate => format!(
+            "first {} of {} episodes of the thesis' run",
+            s.agents
+                .first()
+                .map(|a| a.total_episodes)
+                .unwrap_or_default(),
+            cfg.episodes_per_epoch * cfg.epochs
+        ),
+    };
+    scale_note(s.scale, &what)
+}
+
+fn relearn_series(label: &str, t: &TaskSummary, n_tasks: usize) -> Series {
+    Series {
+        label: label.to_string(),
+        x: t.epochs
+            .iter()
+            .map(|&e| (e / n_tasks as u64) as f64)
+            .collect(),
+        y: t.time_to_learn_median
+            .iter()
+            .map(|v| v.unwrap_or(f64::INFINITY))
+            .collect(),
+        err: None,
+    }
+}
+
+fn plot_relearn(cfg: &DeepQConfig, s: &DeepQSummary, root: &Path) -> Result<()> {
+    let distinct = cfg.distinct_tasks();
+    let n_rot = cfg.tasks.len();
+    let mut panels = Vec::new();
+    for (ti, t) in distinct.iter().enumerate() {
+        panels.push(Panel {
+            title: format!(
+                "{}: time to (re)learn (median of {} runs; > {} over {} tests)",
+                t.title(),
+                s.seeds.len(),
+                cfg.metrics.threshold.get(*t),
+                cfg.metrics.window
+            ),
+            x_label: format!("epoch # of {}", t.title()),
+            y_label: "training episodes".into(),
+            series: s
+                .agents
+                .iter()
+                .map(|a| relearn_series(&a.label, &a.tasks[ti], n_rot))
+                .collect(),
+            log_x: false,
+            log_y: false,
+        });
+    }
+    for (ti, t) in distinct.iter().enumerate() {
+        let (what, pick): (&str, fn(&TaskSummary) -> &AcrossSeeds) =
+            match cfg.metrics.reward_measure {
+                RewardMeasure::Train => ("training", |t| &t.mean_train_return),
+                RewardMeasure::Test => ("test", |t| &t.mean_test_return),
+            };
+        panels.push(Panel {
+            title: format!("{}: mean {what} reward per episode", t.title()),
+            x_label: format!("epoch # of {}", t.title()),
+            y_label: "reward per episode".into(),
+            series: s
+                .agents
+                .iter()
+                .map(|a| {
+                    let task = &a.tasks[ti];
+                    let v = pick(task);
+                    let nan = |x: &Option<f64>| x.unwrap_or(f64::NAN);
+                    Series {
+                        label: a.label.clone(),
+                        x: task
+                            .epochs
+                            .iter()
+                            .map(|&e| (e / n_rot as u64) as f64)
+                            .collect(),
+                        y: v.mean.iter().map(nan).collect(),
+                        err: Some(v.sd.iter().map(nan).collect()),
+                    }
+                })
+                .collect(),
+            log_x: false,
+            log_y: false,
+        });
+    }
+    let stem = &cfg.report.figures[0];
+    let fig = Figure {
+        title: title(
+            cfg,
+            stem,
+            &format!(
+                "time to (re)learn and mean reward per epoch, {} seeds",
+                s.seeds.len()
+            ),
+        ),
+        note: note(cfg, s),
+        rows: 2,
+        cols: distinct.len(),
+        panels,
+    };
+    plot::write_line_figure(&root.join(stem), &fig)
+}
+
+fn plot_epoch_lengths(cfg: &DeepQConfig, s: &DeepQSummary, root: &Path) -> Result<()> {
+    let distinct = cfg.distinct_tasks();
+    let n_rot = cfg.tasks.len();
+    let mut groups: Vec<&str> = Vec::new();
+    for a in &s.agents {
+        let g = a.group.as_deref().unwrap_or("");
+        if !groups.contains(&g) {
+            groups.push(g);
+        }
+    }
+    let cols = groups.len().min(3);
+    let rows = groups.len().div_ceil(cols);
+    for (ti, t) in distinct.iter().enumerate() {
+        let panels = groups
+            .iter()
+            .map(|g| {
+                let members: Vec<&AgentSummary> = s
+                    .agents
+                    .iter()
+                    .filter(|a| a.group.as_deref().unwrap_or("") == *g)
+                    .collect();
+                let epe = members.first().map(|a| a.episodes_per_epoch).unwrap_or(0);
+                Panel {
+                    title: format!("{g}: {epe} episodes per epoch"),
+                    x_label: format!("epoch # of {}", t.title()),
+                    y_label: "time to (re)learn (episodes)".into(),
+                    series: members
+                        .iter()
+                        .map(|a| relearn_series(&a.label, &a.tasks[ti], n_rot))
+                        .collect(),
+                    log_x: false,
+                    log_y: false,
+                }
+            })
+            .collect();
+        let stem = &cfg.report.figures[ti];
+        let fig = Figure {
+            title: title(
+                cfg,
+                stem,
+                &format!(
+                    "time to (re)learn {} for different epoch lengths (median of {} runs)",
+                    t.title(),
+                    s.seeds.len()
+                ),
+            ),
+            note: note(cfg, s),
+            rows,
+            cols,
+            panels,
+        };
+        plot::write_line_figure(&root.join(stem), &fig)?;
+    }
+    Ok(())
+}
+
+fn plot_curve(cfg: &DeepQConfig, s: &DeepQSummary, root: &Path) -> Result<()> {
+    let task = cfg.tasks[0];
+    let series = s
+        .agents
+        .iter()
+        .filter_map(|a| {
+            let c = a.curve.as_ref()?;
+            Some(Series {
+                label: a.label.clone(),
+                x: c.episodes.clone(),
+                y: c.mean.clone(),
+                err: (s.seeds.len() > 1).then(|| c.sd.clone()),
+            })
+        })
+        .collect();
+    let stem = &cfg.report.figures[0];
+    let window = cfg.curve_window();
+    let fig = Figure {
+        title: title(
+            cfg,
+            stem,
+            &format!(
+                "{}: {window}-test-episode moving average of reward (mean ± 1 s.d., {} seeds)",
+                task.title(),
+                s.seeds.len()
+            ),
+        ),
+        note: note(cfg, s),
+        rows: 1,
+        cols: 1,
+        panels: vec![Panel {
+            title: format!(
+                "{}: {window}-test-episode moving average of reward",
+                task.title()
+            ),
+            x_label: "training episode".into(),
+            y_label: "reward per episode".into(),
+            series,
+            log_x: false,
+            log_y: false,
+        }],
+    };
+    plot::write_line_figure(&root.join(stem), &fig)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn median_counts_never_as_infinite() {
+        assert_eq!(median_with_never(&[Some(1.0), None, Some(3.0)]), Some(3.0));
+        assert_eq!(median_with_never(&[Some(1.0), None, None]), None);
+        assert_eq!(median_with_never(&[Some(1.0), Some(2.0)]), Some(1.5));
+        assert_eq!(median_with_never(&[Some(1.0), None]), None);
+    }
+
+    #[test]
+    fn moving_average_is_trailing_and_partial_at_the_start() {
+        let t: Vec<(f64, f64)> = (0..6).map(|i| ((10 * (i + 1)) as f64, i as f64)).collect();
+        let c = curve(&[t.clone(), t], 3, 100);
+        assert_eq!(c.episodes, [10.0, 20.0, 30.0, 40.0, 50.0, 60.0]);
+        assert_eq!(c.mean, [0.0, 0.5, 1.0, 2.0, 3.0, 4.0]);
+        assert_eq!(c.sd, [0.0; 6]);
+        assert_eq!(c.last_fifth_mean, [5.0, 5.0]);
+    }
+}

@@ -1,0 +1,372 @@
+//! End-to-end tests of chapter 3's deep experiments (soft Q-learning on CartPole / Catcher):
+//! every figure at a tiny scale, determinism across thread counts, stop/kill + resume equal
+//! to an uninterrupted run, divergence that keeps its last good checkpoint, and one-line
+//! config errors.
+
+use std::fs;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::time::{Duration, Instant};
+
+fn cascade(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_cascade"))
+        .args(args)
+        .output()
+        .expect("cascade runs")
+}
+
+fn ok(args: &[&str]) -> String {
+    let out = cascade(args);
+    assert!(
+        out.status.success(),
+        "cascade {args:?} failed:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8(out.stdout).unwrap()
+}
+
+fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
+    let p = dir.join(name);
+    fs::write(&p, text).unwrap();
+    p
+}
+
+fn json(path: &Path) -> serde_json::Value {
+    serde_json::from_str(&fs::read_to_string(path).unwrap()).unwrap()
+}
+
+/// Every metrics file (CSV and JSON, timing and TensorBoard excluded) by relative path.
+fn metrics_files(root: &Path) -> Vec<(String, Vec<u8>)> {
+    let mut out = Vec::new();
+    let mut stack = vec![root.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in fs::read_dir(&d).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                if p.file_name().unwrap() != "tb" {
+                    stack.push(p);
+                }
+            } else {
+                let name = p.strip_prefix(root).unwrap().display().to_string();
+                if name.ends_with(".csv")
+                    || name.ends_with(".json") && !name.ends_with("timing.json")
+                {
+                    out.push((name, fs::read(&p).unwrap()));
+                }
+            }
+        }
+    }
+    out.sort();
+    out
+}
+
+/// Two tasks, a control and a Benna-Fusi agent with small networks: 4 epochs × 30 episodes.
+const TINY: &str = r#"
+name = "tiny_deep"
+seeds = [5, 6]
+[deep_q]
+tasks = ["cart_pole", "catcher"]
+epochs = 4
+episodes_per_epoch = 30
+max_steps = 60
+test_every = 5
+checkpoint_every = 7
+[deep_q.agent]
+hidden = [16, 8]
+replay_size = 200
+batch_size = 16
+epsilon_decay = 0.9
+[deep_q.metrics]
+window = 2
+threshold = { cart_pole = 20.0, cart_pole_long = 20.0, catcher = -1.0 }
+[[deep_q.agents]]
+name = "control"
+consolidation = "none"
+[[deep_q.agents]]
+name = "bf"
+consolidation = "benna_fusi"
+[deep_q.agents.chain]
+n_variables = 6
+g12 = 0.001625
+[deep_q.report]
+kind = "relearn"
+figures = ["fig_tiny"]
+"#;
+
+#[test]
+fn tiny_deep_run_writes_every_output_and_is_deterministic() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = write(tmp.path(), "tiny.toml", TINY);
+    let cfg = cfg.to_str().unwrap();
+    let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
+    ok(&["run", cfg, "--out", a.to_str().unwrap(), "-q"]);
+    ok(&[
+        "run",
+        cfg,
+        "--out",
+        b.to_str().unwrap(),
+        "-q",
+        "--threads",
+        "1",
+    ]);
+    let (ra, rb) = (a.join("tiny_deep"), b.join("tiny_deep"));
+    for f in [
+        "config.toml",
+        "summary.json",
+        "fig_tiny.png",
+        "fig_tiny.svg",
+        "timing.json",
+    ] {
+        assert!(ra.join(f).exists(), "missing {f}");
+    }
+    let run = ra.join("bf/seed_5");
+    for f in [
+        "episodes.csv",
+        "tests.csv",
+        "epochs.csv",
+        "checkpoint.safetensors",
+    ] {
+        assert!(run.join(f).exists(), "missing {f}");
+    }
+    assert!(fs::read_dir(run.join("tb")).unwrap().count() >= 1);
+    let epochs = fs::read_to_string(run.join("epochs.csv")).unwrap();
+    assert_eq!(epochs.lines().count(), 1 + 4);
+    assert_eq!(
+        fs::read_to_string(run.join("episodes.csv"))
+            .unwrap()
+            .lines()
+            .count(),
+        1 + 120
+    );
+    assert_eq!(
+        fs::read_to_string(run.join("tests.csv"))
+            .unwrap()
+            .lines()
+            .count(),
+        1 + 24
+    );
+    // Training happened: updates and losses are logged.
+    let last = fs::read_to_string(run.join("episodes.csv")).unwrap();
+    let last = last.lines().last().unwrap().split(',').collect::<Vec<_>>();
+    assert!(last[6].parse::<f64>().unwrap() > 100.0, "{last:?}");
+    let s = json(&ra.join("summary.json"));
+    assert_eq!(s["agents"].as_array().unwrap().len(), 2);
+    assert_eq!(s["agents"][1]["tasks"][1]["task"], "catcher");
+    assert_eq!(
+        s["agents"][1]["tasks"][1]["epochs"],
+        serde_json::json!([1, 3])
+    );
+    // Same config and seeds, different thread counts: identical metrics, bit for bit.
+    let (fa, fb) = (metrics_files(&ra), metrics_files(&rb));
+    assert!(
+        fa.len() >= 13,
+        "{:?}",
+        fa.iter().map(|f| &f.0).collect::<Vec<_>>()
+    );
+    assert_eq!(fa, fb);
+}
+
+#[test]
+fn stopped_and_killed_deep_runs_resume_to_identical_metrics() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = write(tmp.path(), "tiny.toml", TINY);
+    let cfg = cfg.to_str().unwrap();
+    let whole = tmp.path().join("whole");
+    ok(&["run", cfg, "--out", whole.to_str().unwrap(), "-q"]);
+    let whole = metrics_files(&whole.join("tiny_deep"));
+
+    // Stop every run 25 episodes in (4 after the checkpoint at 21), twice, then finish.
+    let parts = tmp.path().join("parts");
+    ok(&[
+        "run",
+        cfg,
+        "--out",
+        parts.to_str().unwrap(),
+        "-q",
+        "--stop-after",
+        "25",
+    ]);
+    let root = parts.join("tiny_deep");
+    ok(&["resume", root.to_str().unwrap(), "-q", "--stop-after", "25"]);
+    ok(&["resume", root.to_str().unwrap(), "-q"]);
+    assert_eq!(whole, metrics_files(&root));
+    ok(&["resume", root.to_str().unwrap(), "-q"]);
+    assert_eq!(whole, metrics_files(&root));
+
+    // SIGKILL once the first checkpoint exists: no chance to flush or clean up.
+    let killed = tmp.path().join("killed");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_cascade"))
+        .args([
+            "run",
+            cfg,
+            "--out",
+            killed.to_str().unwrap(),
+            "-q",
+            "--threads",
+            "1",
+        ])
+        .spawn()
+        .unwrap();
+    let ck = killed.join("tiny_deep/control/seed_5/checkpoint.safetensors");
+    let t0 = Instant::now();
+    while !ck.exists() && t0.elapsed() < Duration::from_secs(60) {
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let root = killed.join("tiny_deep");
+    ok(&["resume", root.to_str().unwrap(), "-q"]);
+    assert_eq!(whole, metrics_files(&root));
+}
+
+#[test]
+fn diverging_run_stops_with_a_message_and_keeps_its_last_good_checkpoint() {
+    let tmp = tempfile::tempdir().unwrap();
+    // Adam moves every weight by about η per update: η = 1e30 overflows the Q-values at the
+    // second update. Training starts once 150 experiences are stored (a few episodes in),
+    // after several checkpoints.
+    let text = TINY
+        .replace("seeds = [5, 6]", "seeds = [5]")
+        .replace("checkpoint_every = 7", "checkpoint_every = 1")
+        .replace(
+            "epsilon_decay = 0.9",
+            "epsilon_decay = 0.9\nlearning_rate = 1e30\nmin_replay = 150",
+        );
+    let cfg = write(tmp.path(), "nan.toml", &text);
+    let out = cascade(&[
+        "run",
+        cfg.to_str().unwrap(),
+        "--out",
+        tmp.path().to_str().unwrap(),
+        "-q",
+    ]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!err.contains("panicked"), "{err}");
+    assert!(
+        err.starts_with("error: ") && err.contains("diverged"),
+        "{err}"
+    );
+    assert!(err.contains("last good checkpoint"), "{err}");
+    let ck = tmp
+        .path()
+        .join("tiny_deep/control/seed_5/checkpoint.safetensors");
+    let loaded = cascade_rl::experiment::rundir::load_checkpoint::<serde_json::Value>(&ck)
+        .unwrap()
+        .expect("a checkpoint was kept");
+    let episode = loaded.state["episode"].as_u64().unwrap();
+    assert!(episode >= 3, "checkpoint at episode {episode}");
+    assert_eq!(loaded.state["finished"], false);
+    for (name, t) in &loaded.f32s {
+        assert!(t.iter().all(|v| v.is_finite()), "{name} is not finite");
+    }
+}
+
+#[test]
+fn bad_deep_config_gets_one_clear_line() {
+    let tmp = tempfile::tempdir().unwrap();
+    let check = |text: String, expect: &[&str]| {
+        let p = write(tmp.path(), "bad.toml", &text);
+        let out = cascade(&[
+            "run",
+            p.to_str().unwrap(),
+            "--out",
+            tmp.path().to_str().unwrap(),
+        ]);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success() && !err.contains("panicked"), "{err}");
+        assert_eq!(err.trim_end().lines().count(), 1, "{err}");
+        for e in expect {
+            assert!(err.contains(e), "{err:?} should mention {e:?}");
+        }
+    };
+    check(
+        TINY.replace("hidden = [16, 8]", "hiden = [16, 8]"),
+        &["deep_q.agent", "unknown field `hiden`"],
+    );
+    check(
+        TINY.replace("g12 = 0.001625", "g12 = 0.5"),
+        &["deep_q.agents[1].chain.g12", "unstable chain"],
+    );
+    check(
+        TINY.replace("replay_size = 200", "replay_size = 8"),
+        &["deep_q.agents[0].replay_size", "batch_size"],
+    );
+    check(
+        TINY.replace("\"catcher\"]", "\"pong\"]"),
+        &["deep_q.tasks", "unknown variant"],
+    );
+    check(
+        TINY.replace("figures = [\"fig_tiny\"]", "figures = []"),
+        &["deep_q.report.figures"],
+    );
+}
+
+/// Every deep figure of chapter 3 through `cascade reproduce` at a tiny scale, one seed.
+#[test]
+fn reproduce_makes_every_deep_figure_at_small_scale() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().to_str().unwrap();
+    let cases: [(&str, &str, &str, &[&str]); 7] = [
+        ("fig3.4", "0.001", "fig3_4_cartpole_catcher", &["fig3_4"]),
+        ("fig3.5", "0.002", "fig3_5_online_cartpole", &["fig3_5"]),
+        (
+            "fig3.6",
+            "0.0005",
+            "fig3_6_epoch_lengths",
+            &["fig3_6", "fig3_7"],
+        ),
+        ("fig3.8", "0.001", "fig3_8_three_tasks", &["fig3_8"]),
+        ("fig3.9", "0.002", "fig3_9_replay_sizes", &["fig3_9"]),
+        ("fig3.10", "0.001", "fig3_10_online_catcher", &["fig3_10"]),
+        ("fig3.11", "0.002", "fig3_11_min_epsilon", &["fig3_11"]),
+    ];
+    for (fig, scale, dir, stems) in cases {
+        ok(&[
+            "reproduce",
+            fig,
+            "--scale",
+            scale,
+            "--seeds",
+            "0",
+            "--out",
+            out,
+            "-q",
+        ]);
+        let root = tmp.path().join(dir);
+        for stem in stems {
+            for ext in ["png", "svg"] {
+                assert!(
+                    root.join(format!("{stem}.{ext}")).exists(),
+                    "{fig}: no {stem}.{ext}"
+                );
+            }
+            let svg = fs::read_to_string(root.join(format!("{stem}.svg"))).unwrap();
+            assert!(
+                svg.contains("REDUCED SCALE"),
+                "{fig}: a reduced figure must say so"
+            );
+        }
+        let s = json(&root.join("summary.json"));
+        assert!(!s["agents"].as_array().unwrap().is_empty(), "{fig}");
+    }
+    // fig3.7 is drawn from fig3.6's runs; both are in the catalog.
+    let list = ok(&["list"]);
+    for f in [
+        "fig3.4", "fig3.5", "fig3.6", "fig3.7", "fig3.8", "fig3.9", "fig3.10", "fig3.11",
+    ] {
+        assert!(list.contains(f), "{f} not listed");
+    }
+    let s = json(&tmp.path().join("fig3_5_online_cartpole/summary.json"));
+    assert_eq!(s["agents"][0]["total_episodes"], 200);
+    assert_eq!(s["agents"][0]["curve"]["window"], 1000);
+    let s = json(&tmp.path().join("fig3_4_cartpole_catcher/summary.json"));
+    assert_eq!(s["agents"][0]["episodes_per_epoch"], 20);
+    assert_eq!(
+        s["agents"][0]["tasks"][0]["epochs"]
+            .as_array()
+            .unwrap()
+            .len(),
+        20
+    );
+}
