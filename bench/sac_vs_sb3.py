@@ -234,6 +234,7 @@ def rust_time(repo: Path, threads: int, warm_up: float, measure: float, timeout:
     res = {"update_s": parse_criterion(out, SAC_BENCH), "gemm_s": parse_criterion(out, GEMM_BENCH)}
     m = re.search(r"SAC update \(17/6, 2x256, b256\) = ([\d.e+-]+)", out)
     res["flops_reported"] = float(m.group(1)) if m else None
+    res["rebuilt"] = "Compiling" in out
     return res
 
 
@@ -318,7 +319,8 @@ def main() -> int:
                               args.cargo_timeout, args.verbose)
                 rust[th].append(r)
                 print(f"[rust round {rnd + 1}] sac_update {1e3 * r['update_s']:.3f} ms, "
-                      f"sgemm_256 {1e6 * r['gemm_s']:.1f} us", flush=True)
+                      f"sgemm_256 {1e6 * r['gemm_s']:.1f} us"
+                      + (" (cargo rebuilt the crate first)" if r["rebuilt"] else ""), flush=True)
     print(f"loadavg at end {loadavg()}")
 
     med = statistics.median
@@ -364,14 +366,14 @@ def main() -> int:
                 print(f"  cascade ({cl:13s}) / {label:32s}: {ups / s_ups:6.2f}x updates/s, "
                       f"{ups * f_ours / (s_ups * f_sb3):6.2f}x GFLOP/s")
     if ours:
-        gemm_s = med(r["gemm_s"] for lst in rust.values() for r in lst)
-        ceiling = GEMM_FLOPS / gemm_s
         print()
-        print(f"sgemm_256 ceiling (matrixmultiply, single thread): {ceiling / 1e9:.2f} GFLOP/s")
+        print("sgemm_256 ceiling (matrixmultiply, single thread), measured in the same cargo bench runs:")
         for th, ups in ours.items():
+            ceiling = GEMM_FLOPS / med(r["gemm_s"] for r in rust[th])
             gf = ups * f_ours
             cl = f"rayon {th}" if th else "rayon default"
-            print(f"  our SAC update ({cl}): {gf / 1e9:.2f} GFLOP/s = {100 * gf / ceiling:.1f}% of it")
+            print(f"  {cl:13s}: ceiling {ceiling / 1e9:.2f} GFLOP/s; our SAC update "
+                  f"{gf / 1e9:.2f} GFLOP/s = {100 * gf / ceiling:.1f}% of it")
     return 0
 
 

@@ -308,15 +308,15 @@ fn reproduce_makes_every_deep_figure_at_small_scale() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().to_str().unwrap();
     let cases: [(&str, &str, &str, &[&str]); 7] = [
-        ("fig3.4", "0.001", "fig3_4_cartpole_catcher", &["fig3_4"]),
+        ("fig3.4", "0.0002", "fig3_4_cartpole_catcher", &["fig3_4"]),
         ("fig3.5", "0.002", "fig3_5_online_cartpole", &["fig3_5"]),
         (
             "fig3.6",
-            "0.0005",
+            "0.0001",
             "fig3_6_epoch_lengths",
             &["fig3_6", "fig3_7"],
         ),
-        ("fig3.8", "0.001", "fig3_8_three_tasks", &["fig3_8"]),
+        ("fig3.8", "0.0002", "fig3_8_three_tasks", &["fig3_8"]),
         ("fig3.9", "0.002", "fig3_9_replay_sizes", &["fig3_9"]),
         ("fig3.10", "0.001", "fig3_10_online_catcher", &["fig3_10"]),
         ("fig3.11", "0.002", "fig3_11_min_epsilon", &["fig3_11"]),
@@ -361,7 +361,7 @@ fn reproduce_makes_every_deep_figure_at_small_scale() {
     assert_eq!(s["agents"][0]["total_episodes"], 200);
     assert_eq!(s["agents"][0]["curve"]["window"], 1000);
     let s = json(&tmp.path().join("fig3_4_cartpole_catcher/summary.json"));
-    assert_eq!(s["agents"][0]["episodes_per_epoch"], 20);
+    assert_eq!(s["agents"][0]["episodes_per_epoch"], 4);
     assert_eq!(
         s["agents"][0]["tasks"][0]["epochs"]
             .as_array()

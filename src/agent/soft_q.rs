@@ -201,6 +201,9 @@ pub struct ChainSpec {
     pub step_every: Option<u64>,
     /// Initial hidden variables.
     pub init: HiddenInit,
+    /// With `init = "normal"`: the standard deviation of `u_2` relative to that of the
+    /// weight's own initialisation (1: the same variance scale as the weights).
+    pub init_sd_scale: f64,
     /// Enable the backflow from `u_(k+1)` into `u_k` only after `2^k / g12` updates.
     pub gate_backflow: bool,
     /// Leak `u_(N+1) = 0` at the end of the chain.
@@ -214,6 +217,7 @@ impl Default for ChainSpec {
             g12: 0.001625,
             step_every: None,
             init: HiddenInit::Normal,
+            init_sd_scale: 1.0,
             gate_backflow: true,
             leak: true,
         }
@@ -460,7 +464,8 @@ impl SoftQ {
                 let mut chain = BennaFusiChain::zeros(cp, q.params().len());
                 if spec.init == HiddenInit::Normal {
                     let var = weight_variances(&sizes);
-                    chain.init_normal(&mut rng, |i| var[i]);
+                    let s2 = spec.init_sd_scale * spec.init_sd_scale;
+                    chain.init_normal(&mut rng, |i| var[i] * s2);
                 }
                 if spec.gate_backflow {
                     chain.open_backflow_at(0.0);
@@ -981,14 +986,11 @@ mod tests {
                     worst = worst.max(err);
                 }
             };
-            for i in 0..g.len() {
-                compare(g[i], numeric(&mut a, &|a, d| a.q.params_mut()[i] += d));
+            for (i, &gi) in g.iter().enumerate() {
+                compare(gi, numeric(&mut a, &|a, d| a.q.params_mut()[i] += d));
             }
-            for i in 0..tg.len() {
-                compare(
-                    tg[i],
-                    numeric(&mut a, &|a, d| a.q.task_params_mut()[i] += d),
-                );
+            for (i, &gi) in tg.iter().enumerate() {
+                compare(gi, numeric(&mut a, &|a, d| a.q.task_params_mut()[i] += d));
             }
         }
         assert!(

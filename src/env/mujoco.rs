@@ -48,18 +48,21 @@
 //! does for a float64 action; handed a float32 array, Gymnasium computes the control cost in
 //! float32 (NEP 50), which we do not model.
 //!
-//! **Variants** (§4, from gym-extensions' `ModifiedSizeEnvFactory`): every number of the
-//! `size` attribute of the named geoms is multiplied by the scale in the MJCF text before it is
-//! compiled — [`Variant::HalfCheetahBigLeg`] (`fshin`, `bshin` × 1.25),
+//! **Variants** (ch. 4, Figs 4.3–4.5; gym-extensions' `ModifiedSizeEnvFactory`): every
+//! number of the `size` attribute of the named geoms is multiplied by the scale in the MJCF
+//! text before it is compiled — [`Variant::HalfCheetahBigLeg`] (`fshin`, `bshin` × 1.25),
 //! [`Variant::Walker2dBigLeg`] (`leg_geom`, `leg_left_geom` × 1.25),
 //! [`Variant::HumanoidSmallLeg`] / [`Variant::HumanoidBigLeg`] (`right_shin1`, `left_shin1`
 //! × 0.75 / 1.25). For a capsule given by `fromto` (Humanoid's shins) that is the radius only;
 //! for the others radius and half-length. Everything else is the v5 env on the edited model.
-//! gym-extensions applied the edit to the old gym v1–v3 envs; here it is applied to the v5
-//! ones. HalfCheetah's model sets `settotalmass="14"`, so its variant keeps the total mass
-//! at 14 and redistributes it (MuJoCo warns once that the attribute is deprecated), as it did
-//! for gym-extensions on the same file. **The thesis' chapter-5 bodies were Roboschool's**, which no longer exists; these
-//! are the MuJoCo bodies of the same names.
+//! HalfCheetah's model sets `settotalmass="14"`, so its variant keeps the total mass at 14 and
+//! redistributes it (MuJoCo warns once that the attribute is deprecated), as it did for
+//! gym-extensions on the same file.
+//!
+//! **Not the thesis' exact envs.** Chapter 4 ran gym's `-v2` bodies (mujoco-py) and the
+//! variants built on them (`HalfCheetahBigLeg-v0`, …); chapter 5 ran Roboschool's bodies
+//! (`RoboschoolAnt`, `RoboschoolHalfCheetah`), and Roboschool no longer exists. Both are
+//! replaced here by Gymnasium's v5 MuJoCo bodies of the same names.
 //!
 //! **Knob**: gravity, the z component of `model.opt.gravity` (−9.81 by default, the
 //! convention of Fig 5.3's schedules), settable between steps ([`Gravity`]); wrap in

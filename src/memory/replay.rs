@@ -46,11 +46,13 @@
 //! [`Batch`] is a struct of arrays (one matrix per field), as networks want it.
 //!
 //! Memory beyond the raw transition bytes ([`Dims::raw_bytes`]): the terminated flag takes 4
-//! bytes instead of 1, and the indices take 4 bytes per slot for [`Fifo`] (none at all: the
-//! ring position is the slot), 8 for [`Reservoir`] (a heap key), at most 8 for
-//! [`HalfReservoirFifo`] and 8 for [`Mtr`] (sub-buffer rings plus the overflow ring). For the
-//! Ant-sized transition of the benchmarks (obs 27, action 8, 325 raw bytes) that is at most
-//! 3.4 % ([`ReplayBuffer::heap_bytes`] counts every allocation).
+//! bytes instead of 1; the indices take nothing for [`Fifo`] (its ring position is the slot),
+//! 8 bytes per slot for [`Reservoir`] (a heap key: priority and slot), 4 on average for
+//! [`HalfReservoirFifo`] (heap keys for its reservoir half) and 8 for [`Mtr`] (one `u32` per
+//! slot in the sub-buffer rings, one in the overflow ring, which is allocated for `N`). For
+//! the Ant-sized transition of the benchmarks (obs 27, action 8, 325 raw bytes) the whole
+//! buffer is at most 1.034× the raw bytes ([`ReplayBuffer::heap_bytes`] counts every
+//! allocation; it does not grow as the buffer fills).
 //!
 //! # Sampling
 //! A batch of `B` is drawn with replacement into a caller-owned [`Batch`] (no allocation once
@@ -1496,7 +1498,8 @@ pub struct Mtr {
     subs: Vec<Ring>,
     overflow: Ring,
     cascade_len: usize,
-    /// Slots freed and not yet reused.
+    /// Slots freed and not yet reused: at most one, since a push frees at most one slot
+    /// (an overflow trim or a transition passing beyond the cascade) and then takes one.
     free: Vec<u32>,
     /// Slots `0..high_water` have been handed out at least once.
     high_water: usize,
@@ -1520,7 +1523,7 @@ impl Mtr {
             subs: (0..nb).map(|_| Ring::new(sub)).collect(),
             overflow: Ring::new(capacity),
             cascade_len: 0,
-            free: Vec::new(),
+            free: Vec::with_capacity(1),
             high_water: 0,
         })
     }
@@ -1780,7 +1783,7 @@ impl ReplayBuffer for Mtr {
             }
         }
         mtr.cascade_len = ring_lens[..nb].iter().sum();
-        mtr.free = parts.slots[at..].to_vec();
+        mtr.free.extend_from_slice(&parts.slots[at..]);
         mtr.high_water = high_water;
         Ok(mtr)
     }
@@ -2153,7 +2156,18 @@ mod tests {
     fn memory_stays_near_the_raw_transition_bytes() {
         let dims = Dims::new(27, 8);
         assert_eq!(dims.raw_bytes(), 325);
-        let n = 100_000;
+        let n = 20_000;
+        let mut rng = rng::stream(7, "replay");
+        let (obs, action) = (vec![0.5; 27], vec![0.25; 8]);
+        let t = Transition {
+            obs: &obs,
+            action: &action,
+            reward: 1.0,
+            next_obs: &obs,
+            terminated: false,
+            mean: &action,
+            log_std: &action,
+        };
         for kind in [
             ReplayKind::Fifo,
             ReplayKind::Reservoir,
@@ -2165,9 +2179,15 @@ mod tests {
                 capacity: n,
                 ..ReplayConfig::default()
             };
-            let b = cfg.build(dims).unwrap();
-            let ratio = b.heap_bytes() as f64 / (n * dims.raw_bytes()) as f64;
-            assert!(ratio <= 1.05, "{kind}: {ratio}");
+            let mut b = cfg.build(dims).unwrap();
+            let bytes = b.heap_bytes();
+            let ratio = bytes as f64 / (n * dims.raw_bytes()) as f64;
+            assert!(ratio <= 1.035, "{kind}: {ratio}");
+            // Everything is allocated up front: filling (and overfilling) adds nothing.
+            for _ in 0..3 * n {
+                b.push(&t, &mut rng);
+            }
+            assert_eq!(b.heap_bytes(), bytes, "{kind}");
         }
     }
 }
