@@ -293,9 +293,13 @@ def main() -> int:
     print(f"host: {cpu_model()}, {os.cpu_count()} logical CPUs, loadavg {loadavg()}")
     variants = []
     if not args.skip_sb3:
-        import gymnasium
-        import stable_baselines3
-        import torch
+        try:
+            import gymnasium
+            import stable_baselines3
+            import torch
+        except ImportError as e:
+            sys.exit(f"{e}: run with the venv's python (see the setup in this file's docstring) "
+                     "or pass --skip-sb3")
 
         all_threads = args.threads or torch.get_num_threads()
         print(f"torch {torch.__version__} (default threads {torch.get_num_threads()}), "

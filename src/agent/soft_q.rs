@@ -1186,6 +1186,39 @@ mod tests {
         assert_eq!(a.state(), b.state());
     }
 
+    /// A Benna-Fusi agent whose backflow gates never open within the run (and whose hidden
+    /// variables start at zero, so no random draw is spent on them) acts and learns exactly
+    /// like the control: the chain then only follows the weights, never moves them.
+    #[test]
+    fn benna_fusi_with_closed_gates_is_the_control_bit_for_bit() {
+        let params = SoftQParams {
+            hidden: vec![12, 6],
+            replay_size: 64,
+            batch_size: 8,
+            ..SoftQParams::default()
+        };
+        let closed = Consolidation::BennaFusi(ChainSpec {
+            n_variables: 5,
+            g12: 1e-9,
+            init: HiddenInit::Zeros,
+            ..ChainSpec::default()
+        });
+        let mut c = agent(params.clone(), Consolidation::None, 11);
+        let mut b = agent(params, closed, 11);
+        for ep in 0..20 {
+            for a in [&mut c, &mut b] {
+                fill(a, 5, ep);
+                let _ = a.act(&[0.1, 0.2, 0.3, ep as f64 * 0.1]);
+                a.end_episode().unwrap();
+            }
+        }
+        assert!(b.updates() > 50);
+        assert_eq!(c.q.params(), b.q.params());
+        assert_eq!(c.target.params(), b.target.params());
+        // …while the chain did follow: u_2 moved towards the weights.
+        assert!(b.chain().unwrap().hidden(2).iter().any(|&v| v != 0.0));
+    }
+
     #[test]
     fn control_agent_learns_a_bandit() {
         // One state, action 1 pays 1, action 0 pays 0, every transition terminal: Q → (0, 1).

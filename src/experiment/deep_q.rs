@@ -464,6 +464,11 @@ impl DeepQConfig {
                 if let Some(k) = s.chain.step_every {
                     c.at_least(&f("chain.step_every"), k, 1)?;
                 }
+                c.ensure(
+                    s.chain.init_sd_scale.is_finite() && s.chain.init_sd_scale >= 0.0,
+                    &f("chain.init_sd_scale"),
+                    &format!("must be a finite number ≥ 0, got {}", s.chain.init_sd_scale),
+                )?;
                 s.chain
                     .chain_params(&params)
                     .map_err(|err| Error::config(c.file, f("chain.g12"), err.to_string()))?;
@@ -1141,11 +1146,28 @@ pub fn read_epochs(dir: &Path) -> Result<EpochSeries> {
     })
 }
 
-/// A run's test episodes: `(training episodes completed, return)`.
-pub fn read_tests(dir: &Path) -> Result<Vec<(f64, f64)>> {
+/// One test episode read back from `tests.csv`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TestEpisode {
+    /// Training episodes completed before it.
+    pub episode: f64,
+    /// Its length in steps.
+    pub length: f64,
+    /// Its return.
+    pub ret: f64,
+}
+
+/// A run's test episodes.
+pub fn read_tests(dir: &Path) -> Result<Vec<TestEpisode>> {
     let rows = rundir::read_csv(&dir.join(files::TESTS))?.rows;
     Ok(rows
         .iter()
-        .filter_map(|r| Some((r.first().copied().flatten()?, r.get(5).copied().flatten()?)))
+        .filter_map(|r| {
+            Some(TestEpisode {
+                episode: r.first().copied().flatten()?,
+                length: r.get(4).copied().flatten()?,
+                ret: r.get(5).copied().flatten()?,
+            })
+        })
         .collect())
 }

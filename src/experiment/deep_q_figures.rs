@@ -57,9 +57,9 @@ pub struct Curve {
     pub per_seed: Vec<Vec<f64>>,
     /// Mean test return over the last fifth of the run, per seed.
     pub last_fifth_mean: Vec<f64>,
-    /// Fraction of the last fifth's test episodes that reached the maximum return seen in
-    /// any test (500 for CartPole), per seed.
-    pub last_fifth_perfect: Vec<f64>,
+    /// Fraction of the last fifth's test episodes that lasted the full `max_steps` (for
+    /// Cart-Pole: a perfect 500), per seed.
+    pub last_fifth_full_length: Vec<f64>,
 }
 
 /// One agent's results.
@@ -160,7 +160,12 @@ pub fn report(cfg: &DeepQConfig, scale: f64, seeds: &[u64], root: &Path) -> Resu
                     root, &spec.name, seed,
                 ))?);
             }
-            Some(curve(&tests, cfg.curve_window(), cfg.metrics.curve_points))
+            Some(curve(
+                &tests,
+                cfg.curve_window(),
+                cfg.metrics.curve_points,
+                cfg.max_steps as f64,
+            ))
         } else {
             None
         };
@@ -209,7 +214,7 @@ pub fn median_with_never(values: &[Option<f64>]) -> Option<f64> {
 
 /// Trailing moving averages (window `w`, partial at the start) of each seed's test returns,
 /// sampled at about `points` test indices shared by every seed.
-fn curve(tests: &[Vec<(f64, f64)>], w: usize, points: usize) -> Curve {
+fn curve(tests: &[Vec<deep_q::TestEpisode>], w: usize, points: usize, max_steps: f64) -> Curve {
     let n = tests.iter().map(Vec::len).min().unwrap_or(0);
     let ma: Vec<Vec<f64>> = tests
         .iter()
@@ -217,9 +222,9 @@ fn curve(tests: &[Vec<(f64, f64)>], w: usize, points: usize) -> Curve {
             let mut out = Vec::with_capacity(n);
             let mut sum = 0.0;
             for i in 0..n {
-                sum += t[i].1;
+                sum += t[i].ret;
                 if i >= w {
-                    sum -= t[i - w].1;
+                    sum -= t[i - w].ret;
                 }
                 out.push(sum / (i + 1).min(w) as f64);
             }
@@ -239,7 +244,7 @@ fn curve(tests: &[Vec<(f64, f64)>], w: usize, points: usize) -> Curve {
     };
     let mut c = Curve {
         window: w,
-        episodes: idx.iter().map(|&i| tests[0][i].0).collect(),
+        episodes: idx.iter().map(|&i| tests[0][i].episode).collect(),
         mean: Vec::new(),
         sd: Vec::new(),
         per_seed: ma
@@ -247,7 +252,7 @@ fn curve(tests: &[Vec<(f64, f64)>], w: usize, points: usize) -> Curve {
             .map(|m| idx.iter().map(|&i| m[i]).collect())
             .collect(),
         last_fifth_mean: Vec::new(),
-        last_fifth_perfect: Vec::new(),
+        last_fifth_full_length: Vec::new(),
     };
     for j in 0..idx.len() {
         let col: Vec<Option<f64>> = c.per_seed.iter().map(|s| Some(s[j])).collect();
@@ -255,17 +260,13 @@ fn curve(tests: &[Vec<(f64, f64)>], w: usize, points: usize) -> Curve {
         c.mean.push(m.mean.unwrap_or(f64::NAN));
         c.sd.push(m.sd.unwrap_or(0.0));
     }
-    let best = tests
-        .iter()
-        .flat_map(|t| t.iter().map(|x| x.1))
-        .fold(f64::NEG_INFINITY, f64::max);
     for t in tests {
         let tail = &t[(n - n / 5).min(n)..n];
         let k = tail.len().max(1) as f64;
         c.last_fifth_mean
-            .push(tail.iter().map(|x| x.1).sum::<f64>() / k);
-        c.last_fifth_perfect
-            .push(tail.iter().filter(|x| x.1 >= best).count() as f64 / k);
+            .push(tail.iter().map(|x| x.ret).sum::<f64>() / k);
+        c.last_fifth_full_length
+            .push(tail.iter().filter(|x| x.length >= max_steps).count() as f64 / k);
     }
     c
 }
@@ -511,11 +512,18 @@ mod tests {
 
     #[test]
     fn moving_average_is_trailing_and_partial_at_the_start() {
-        let t: Vec<(f64, f64)> = (0..6).map(|i| ((10 * (i + 1)) as f64, i as f64)).collect();
-        let c = curve(&[t.clone(), t], 3, 100);
+        let t: Vec<deep_q::TestEpisode> = (0..6)
+            .map(|i| deep_q::TestEpisode {
+                episode: (10 * (i + 1)) as f64,
+                length: if i == 5 { 500.0 } else { 9.0 },
+                ret: i as f64,
+            })
+            .collect();
+        let c = curve(&[t.clone(), t], 3, 100, 500.0);
         assert_eq!(c.episodes, [10.0, 20.0, 30.0, 40.0, 50.0, 60.0]);
         assert_eq!(c.mean, [0.0, 0.5, 1.0, 2.0, 3.0, 4.0]);
         assert_eq!(c.sd, [0.0; 6]);
         assert_eq!(c.last_fifth_mean, [5.0, 5.0]);
+        assert_eq!(c.last_fifth_full_length, [1.0, 1.0]);
     }
 }

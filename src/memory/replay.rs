@@ -1951,6 +1951,34 @@ mod tests {
     }
 
     #[test]
+    fn buffers_work_behind_a_trait_object() {
+        let mut rng = rng::stream(8, "replay");
+        let mut buffers: Vec<Box<dyn ReplayBuffer>> = all_kinds(10)
+            .into_iter()
+            .map(|b| Box::new(b) as Box<dyn ReplayBuffer>)
+            .collect();
+        let mut batch = Batch::new(DIMS, 4);
+        for b in &mut buffers {
+            let (obs, action) = ([1.0; 3], [2.0; 2]);
+            b.push(
+                &Transition {
+                    obs: &obs,
+                    action: &action,
+                    reward: 3.0,
+                    next_obs: &obs,
+                    terminated: true,
+                    mean: &action,
+                    log_std: &action,
+                },
+                &mut rng,
+            );
+            b.sample(4, &mut rng, &mut batch);
+            assert_eq!(batch.reward(), &[3.0; 4]);
+            assert_eq!(batch.terminated(), &[1.0; 4]);
+        }
+    }
+
+    #[test]
     fn defaults_follow_table_5_1() {
         let c = ReplayConfig::default();
         assert_eq!((c.capacity, c.nb, c.beta_mtr), (1_000_000, 20, 0.85));
