@@ -231,6 +231,38 @@ impl Check<'_> {
         )
     }
 
+    /// The agents of section `section` (e.g. `gridworld`): at least one, each named with
+    /// letters, digits, '_' or '-' (the name is a directory), no name twice.
+    pub fn agent_names<'n>(
+        &self,
+        section: &str,
+        names: impl IntoIterator<Item = &'n str>,
+    ) -> Result<()> {
+        let names: Vec<&str> = names.into_iter().collect();
+        self.ensure(
+            !names.is_empty(),
+            &format!("{section}.agents"),
+            "must list at least one agent",
+        )?;
+        for (i, name) in names.iter().enumerate() {
+            let field = format!("{section}.agents[{i}].name");
+            self.ensure(
+                !name.is_empty()
+                    && name
+                        .chars()
+                        .all(|ch| ch.is_ascii_alphanumeric() || "_-".contains(ch)),
+                &field,
+                "must be a non-empty name of letters, digits, '_' or '-'",
+            )?;
+            self.ensure(
+                names.iter().filter(|n| *n == name).count() == 1,
+                &field,
+                &format!("agent name '{name}' is used twice"),
+            )?;
+        }
+        Ok(())
+    }
+
     /// A count must be at least `min`.
     pub fn at_least(&self, field: &str, value: u64, min: u64) -> Result<()> {
         self.ensure(

@@ -121,26 +121,9 @@ impl ContinualSacConfig {
     /// Check every value.
     pub fn validate(&self, c: &Check<'_>) -> Result<()> {
         c.at_least("continual_sac.total_steps", self.total_steps, 1)?;
-        c.ensure(
-            !self.agents.is_empty(),
-            "continual_sac.agents",
-            "must list at least one agent",
-        )?;
+        c.agent_names("continual_sac", self.agents.iter().map(|a| a.name.as_str()))?;
         for (i, a) in self.agents.iter().enumerate() {
             let f = |n: &str| format!("continual_sac.agents[{i}].{n}");
-            c.ensure(
-                !a.name.is_empty()
-                    && a.name
-                        .chars()
-                        .all(|ch| ch.is_ascii_alphanumeric() || "_-".contains(ch)),
-                &f("name"),
-                "must be a non-empty name of letters, digits, '_' or '-'",
-            )?;
-            c.ensure(
-                self.agents.iter().filter(|b| b.name == a.name).count() == 1,
-                &f("name"),
-                &format!("agent name '{}' is used twice", a.name),
-            )?;
             a.replay
                 .check()
                 .map_err(|e| Error::config(c.file, f("replay"), e.to_string()))?;

@@ -37,9 +37,13 @@
 //! window, stopped early — so a reduced figure is the beginning of the full one.
 //!
 //! # Decisions where the thesis is silent
-//! - Catcher observations are PLE's raw game state (pixels and pixels per frame);
-//!   `env.catcher_obs_scale` multiplies them (1 = raw). PLE's game-over reward is 0 here
-//!   (the thesis states only the +1 / −1 of catching and missing).
+//! - Catcher observations are PLE's game state (paddle x, paddle velocity, fruit x, fruit y
+//!   in pixels and pixels per frame) divided by the 64-pixel screen size
+//!   (`env.catcher_obs_scale = 1/64`; 1 gives the raw state). The thesis does not say; with
+//!   the raw state the online control agent had not learnt Catcher after 3,000 episodes,
+//!   with the scaled one it catches ≈ 11 fruit per episode after 600, as §3.3.3 reports
+//!   ("all agents were able to learn a consistently good policy"). PLE's game-over reward is
+//!   0 here (the thesis states only the +1 / −1 of catching and missing).
 //! - Each task's environment keeps one random stream across its epochs; the test copies have
 //!   their own.
 //! - Several tasks share the network with one set of task gains and biases per distinct task;
@@ -172,7 +176,8 @@ fn default_thresholds() -> PerTask {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct DeepEnvConfig {
-    /// Multiplies every Catcher observation (1: PLE's raw state).
+    /// Multiplies every Catcher observation (default 1/64, the screen size; 1: PLE's raw
+    /// state).
     pub catcher_obs_scale: f64,
     /// Catcher's game-over reward (PLE: −5; the thesis states none, so 0).
     pub catcher_loss_reward: f64,
@@ -183,7 +188,7 @@ pub struct DeepEnvConfig {
 impl Default for DeepEnvConfig {
     fn default() -> Self {
         Self {
-            catcher_obs_scale: 1.0,
+            catcher_obs_scale: 1.0 / 64.0,
             catcher_loss_reward: 0.0,
             long_half_length: cart_pole::LONG_HALF_LENGTH,
         }
@@ -422,26 +427,9 @@ impl DeepQConfig {
         c.in_range("deep_q.agent.epsilon_start", a.epsilon_start, 0.0, 1.0)?;
         c.in_range("deep_q.agent.epsilon_decay", a.epsilon_decay, 0.0, 1.0)?;
         c.in_range("deep_q.agent.epsilon_min", a.epsilon_min, 0.0, 1.0)?;
-        c.ensure(
-            !self.agents.is_empty(),
-            "deep_q.agents",
-            "must list at least one agent",
-        )?;
+        c.agent_names("deep_q", self.agents.iter().map(|a| a.name.as_str()))?;
         for (i, s) in self.agents.iter().enumerate() {
             let f = |name: &str| format!("deep_q.agents[{i}].{name}");
-            c.ensure(
-                !s.name.is_empty()
-                    && s.name
-                        .chars()
-                        .all(|ch| ch.is_ascii_alphanumeric() || "_-".contains(ch)),
-                &f("name"),
-                "must be a non-empty name of letters, digits, '_' or '-'",
-            )?;
-            c.ensure(
-                self.agents.iter().filter(|b| b.name == s.name).count() == 1,
-                &f("name"),
-                &format!("agent name '{}' is used twice", s.name),
-            )?;
             if let Some(lr) = s.learning_rate {
                 c.positive(&f("learning_rate"), lr as f64)?;
             }

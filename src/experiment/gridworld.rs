@@ -246,26 +246,9 @@ impl GridworldConfig {
         c.in_range("gridworld.q_lambda.lambda", q.lambda, 0.0, 1.0)?;
         c.in_range("gridworld.q_lambda.epsilon", q.epsilon, 0.0, 1.0)?;
         c.positive("gridworld.q_lambda.learning_rate", q.learning_rate)?;
-        c.ensure(
-            !self.agents.is_empty(),
-            "gridworld.agents",
-            "must list at least one agent",
-        )?;
+        c.agent_names("gridworld", self.agents.iter().map(|a| a.name.as_str()))?;
         for (i, a) in self.agents.iter().enumerate() {
             let f = |name: &str| format!("gridworld.agents[{i}].{name}");
-            c.ensure(
-                !a.name.is_empty()
-                    && a.name
-                        .chars()
-                        .all(|ch| ch.is_ascii_alphanumeric() || "_-".contains(ch)),
-                &f("name"),
-                "must be a non-empty name of letters, digits, '_' or '-'",
-            )?;
-            c.ensure(
-                self.agents.iter().filter(|b| b.name == a.name).count() == 1,
-                &f("name"),
-                &format!("agent name '{}' is used twice", a.name),
-            )?;
             if let Some(lr) = a.learning_rate {
                 c.positive(&f("learning_rate"), lr)?;
             }
