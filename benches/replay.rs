@@ -13,6 +13,10 @@
 //! - `step`: what SAC does per environment step (training frequency 1, Table 5.1): one push
 //!   and one batch of 256; throughput counts 257 transitions (pushed + sampled).
 //!
+//! Beside them, `baseline/random_row_copy` copies 256 rows of the same width from random
+//! places in a slab of `N` rows into one contiguous buffer: the plain memory cost of a batch
+//! (each random row costs a few cache-line and TLB misses), against which `sample` reads.
+//!
 //! Goal: ≥ 10 M transitions/s. Before the measurements, the bench prints each buffer's memory
 //! (`ReplayBuffer::heap_bytes`, every allocation) against the raw transition bytes
 //! (`Dims::raw_bytes() × N`: the fields at their natural widths); goal ≤ 1.1×.
@@ -23,8 +27,8 @@
 use std::hint::black_box;
 
 use cascade_rl::memory::replay::{
-    AnyReplay, Batch, DEFAULT_BATCH_SIZE, Dims, Fifo, ReplayBuffer, ReplayConfig, ReplayKind,
-    Transition,
+    AnyReplay, Batch, DEFAULT_BATCH_SIZE, DEFAULT_CAPACITY, Dims, Fifo, ReplayBuffer, ReplayConfig,
+    ReplayKind, Transition,
 };
 use cascade_rl::rng;
 use criterion::{Criterion, Throughput};
@@ -132,9 +136,36 @@ fn report_memory(b: &AnyReplay, obs: usize) {
     );
 }
 
+/// `baseline/random_row_copy`: 256 random rows of `words` `f32` out of `N` rows.
+fn bench_baseline(c: &mut Criterion, obs: usize, words: usize) {
+    let n = DEFAULT_CAPACITY;
+    let mut slab: Option<Vec<f32>> = None;
+    let mut rows = vec![0.0f32; DEFAULT_BATCH_SIZE * words];
+    let mut idx = vec![0usize; DEFAULT_BATCH_SIZE];
+    let mut rng = rng::stream(2, "replay_bench_baseline");
+    let mut group = c.benchmark_group(format!("replay/obs{obs}/baseline"));
+    group.throughput(Throughput::Elements(DEFAULT_BATCH_SIZE as u64));
+    group.bench_function("random_row_copy", |b| {
+        // Allocated (and every page touched) on first use only.
+        let slab = slab.get_or_insert_with(|| (0..n * words).map(|i| i as f32).collect());
+        b.iter(|| {
+            for j in idx.iter_mut() {
+                *j = rng.random_range(0..n);
+            }
+            for (k, &j) in idx.iter().enumerate() {
+                rows[k * words..(k + 1) * words].copy_from_slice(&slab[j * words..(j + 1) * words]);
+            }
+            black_box(rows[0]);
+        })
+    });
+    group.finish();
+}
+
 fn bench_replay(c: &mut Criterion) {
     for obs in OBS_DIMS {
         let dims = Dims::new(obs, ACTION_DIM);
+        // A stored record: obs, next obs, action, reward, terminated, mean, log-std.
+        bench_baseline(c, obs, 2 * obs + 3 * ACTION_DIM + 2);
         let pool = Pool::new(dims);
         for kind in KINDS {
             let mut rng = rng::stream(1, "replay_bench");

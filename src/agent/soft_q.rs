@@ -646,11 +646,14 @@ impl SoftQ {
             // The online agent: with replay_size 1 this is the latest transition.
             sample.push(self.rng.random_range(0..len) as u32);
         } else {
-            sample.extend(
-                rand::seq::index::sample(&mut self.rng, len, k)
-                    .iter()
-                    .map(|j| j as u32),
-            );
+            // k of len without replacement: a partial Fisher-Yates shuffle of 0..len, in a
+            // reused buffer (no allocation in steady state).
+            sample.extend(0..len as u32);
+            for i in 0..k {
+                let j = self.rng.random_range(i..len);
+                sample.swap(i, j);
+            }
+            sample.truncate(k);
         }
         let mut stats = TrainStats::default();
         let mut result = Ok(());
