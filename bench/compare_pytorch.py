@@ -6,10 +6,11 @@ The PyTorch side implements the same loops as `benches/soft_q.rs`:
 
 - act:         CartPole-v1 step + batch-1 forward of the 4-400-200-2 Q network with task
                gains and biases (eq. 3.13) + a draw from the soft policy softmax(Q/alpha);
-- update:      one single-sample soft Q-learning update: target-network forward of s',
-               soft value alpha*logsumexp(Q'/alpha), y = r + gamma(1-d)V, loss 1/2 (Q(s,a)-y)^2,
-               backward, Adam (PyTorch's, shared weights + the task's gains/biases), soft target
-               update (torch._foreach_lerp_);
+- update:      one single-sample soft Q-learning update: target-network forwards of s' and s,
+               soft value alpha*logsumexp(Q'/alpha), y = r + gamma(1-d)V, targets = Q_target(s)
+               with entry a replaced by y, loss 1/2 sum (Q(s,.)-targets)^2, backward, Adam
+               (PyTorch's fused CPU Adam over weights + gains/biases), soft target update
+               (torch._foreach_lerp_);
 - chain_step:  one Euler step of a 30-variable Benna-Fusi chain over the 82,000 shared
                weights, vectorised over the chain (a handful of large tensor ops);
 - online_step: the online agent of §3.3.3 (4-100-50-2): act + env step + one update
@@ -97,7 +98,8 @@ class Agent:
         self.replay, self.capacity = [], replay
         self.q_params = list(self.q.parameters())
         self.t_params = list(self.target.parameters())
-        self.weights = [l.weight for l in self.q.layers]
+        # Benna-Fusi: every parameter (weights, gains, biases) is a chain.
+        self.weights = self.q_params
         self.chain = None
         if chain is not None:
             n, g12, dt = chain
@@ -123,12 +125,14 @@ class Agent:
 
     def update(self, sample):
         s, a, r, s2, d = sample
+        st = torch.tensor(s, dtype=torch.float32)
         with torch.no_grad():
             qn = self.target(torch.tensor(s2, dtype=torch.float32), self.task)
             v = self.alpha * torch.logsumexp(qn / self.alpha, dim=0)
-            y = r + self.gamma * (1.0 - d) * v
-        q = self.q(torch.tensor(s, dtype=torch.float32), self.task)[a]
-        loss = 0.5 * (q - y) ** 2
+            targets = self.target(st, self.task)
+            targets[a] = r + self.gamma * (1.0 - d) * v
+        q = self.q(st, self.task)
+        loss = 0.5 * ((q - targets) ** 2).sum()
         self.opt.zero_grad(set_to_none=True)
         loss.backward()
         self.opt.step()

@@ -83,7 +83,7 @@ impl Pool {
             action: &self.action[i * a..(i + 1) * a],
             reward: self.reward[i],
             next_obs: &self.next_obs[i * o..(i + 1) * o],
-            terminated: i % 1000 == 0,
+            terminated: i.is_multiple_of(1000),
             mean: &self.mean[i * a..(i + 1) * a],
             log_std: &self.log_std[i * a..(i + 1) * a],
         }

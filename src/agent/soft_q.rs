@@ -8,9 +8,15 @@
 //!   updates `θ⁻ ← τ θ + (1 − τ) θ⁻` (τ = 0.01) after every gradient update.
 //! - **Soft value** (eq. 3.11): `V(s') = α log Σ_a' exp(Q⁻(s', a') / α)`, α = 0.01, computed
 //!   with the max subtracted so it never overflows.
-//! - **Loss** of one experience `(s, a, r, s', d)`: `y = r + γ (1 − d) V(s')`,
-//!   `L = ½ (Q(s, a) − y)²` (or the Huber loss), `y` held fixed. `d` is 1 only at a
-//!   terminal state: a time-limit truncation bootstraps (Gymnasium semantics; configurable).
+//! - **Loss** of one experience `(s, a, r, s', d)`: `y = r + γ (1 − d) V(s')`, and a
+//!   regression of every output on a target held fixed: `L = ½ Σ_a' (Q(s, a') − t_a')²` (or
+//!   the Huber loss per output) with `t_a = y` and, for the actions not taken, `t_a' =
+//!   Q⁻(s, a')`, the target network's own value ([`OtherActions::TargetNetwork`], default —
+//!   the thesis' "cost function similar to DQN", as the thesis author's public TensorFlow
+//!   code builds it: the target network's Q-vector with the taken action's entry replaced by
+//!   `y`). [`OtherActions::Ignore`] leaves them out (Keras-DQN style, `L = ½ (Q(s, a) − y)²`).
+//!   `d` is 1 only at a terminal state: a time-limit truncation bootstraps (Gymnasium
+//!   semantics; `bootstrap_on_truncation = false` treats it as terminal).
 //! - **Acting** (eq. 3.12): ε-greedy *over the soft policy* `π(a|s) ∝ exp(Q(s, a) / α)`:
 //!   with probability ε a uniform action, otherwise a draw from `π`. ε starts every epoch at
 //!   `epsilon_start` (1) and is multiplied by `epsilon_decay` (0.9995) after every training
@@ -27,13 +33,15 @@
 //! - **Optimiser**: Adam with PyTorch's rule on the shared parameters; each task's gains and
 //!   biases have their own Adam state and are only stepped while their task is trained (as
 //!   parameters without a gradient are skipped by PyTorch's optimisers).
-//! - **Benna-Fusi** ([`Consolidation::BennaFusi`], §3.3.2): every shared parameter (the
-//!   weights; the task gains and biases are not consolidated) is `u_1` of a chain of 30
-//!   variables; after every `step_every` updates (default: one training batch, 64 — or 1 in
-//!   `step` mode) the chain takes one Euler step with `Δt = step_every`. Hidden variables
-//!   start as zero-mean normals with variance decaying linearly with depth from the weight's
-//!   own initial variance (`memory::synapse`), and the backflow from `u_(k+1)` into `u_k` is
-//!   enabled only after `2^k / g12` gradient updates.
+//! - **Benna-Fusi** ([`Consolidation::BennaFusi`], §3.3.2): "each network parameter" is
+//!   `u_1` of a chain of 30 variables — the shared weights and, with `chain_task_params`
+//!   (default), every task's gains and biases too (all tasks' entries flow, trained or not);
+//!   after every `step_every` updates (default: one training batch, 64 — or 1 in `step`
+//!   mode) the chains take one Euler step with `Δt = step_every`. Hidden variables start as
+//!   zero-mean normals with variance decaying linearly with depth, `v · (N − k) / N` for
+//!   `u_k` (`v`: the initial variance of the layer's weights, times `init_sd_scale²`), and
+//!   the backflow from `u_(k+1)` into `u_k` is enabled only after `2^k / g12` gradient
+//!   updates (one-way gates, `memory::synapse`).
 //!
 //! # Divergence
 //! Every update checks its loss; a non-finite loss stops training with [`Diverged`] before
@@ -70,6 +78,16 @@ pub enum Loss {
     Mse,
     /// Huber with threshold 1: `½ e²` for `|e| ≤ 1`, else `|e| − ½`.
     Huber,
+}
+
+/// The regression targets of the actions not taken (see the module docs).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum OtherActions {
+    /// Regress `Q(s, a')` on the target network's `Q⁻(s, a')`.
+    TargetNetwork,
+    /// No loss on the actions not taken.
+    Ignore,
 }
 
 /// The policy of test episodes.
@@ -119,6 +137,8 @@ pub struct SoftQParams {
     pub epsilon_min: f64,
     /// Regression loss.
     pub loss: Loss,
+    /// Targets of the actions not taken.
+    pub other_actions: OtherActions,
     /// Bootstrap from the next state when an episode is truncated by its time limit.
     pub bootstrap_on_truncation: bool,
     /// Policy of test episodes.
@@ -144,6 +164,7 @@ impl Default for SoftQParams {
             epsilon_decay: 0.9995,
             epsilon_min: 0.0,
             loss: Loss::Mse,
+            other_actions: OtherActions::TargetNetwork,
             bootstrap_on_truncation: true,
             test_policy: TestPolicy::Greedy,
         }
@@ -208,6 +229,11 @@ pub struct ChainSpec {
     pub gate_backflow: bool,
     /// Leak `u_(N+1) = 0` at the end of the chain.
     pub leak: bool,
+    /// Chain the task gains and biases too ("each network parameter", §3.3.2).
+    pub chain_task_params: bool,
+    /// Centre the hidden variables of the gains on 1, their initial value (otherwise on 0,
+    /// as every other parameter's, which pulls the gains towards 0 once the backflow opens).
+    pub centre_gains: bool,
 }
 
 impl Default for ChainSpec {
@@ -220,6 +246,8 @@ impl Default for ChainSpec {
             init_sd_scale: 1.0,
             gate_backflow: true,
             leak: true,
+            chain_task_params: true,
+            centre_gains: true,
         }
     }
 }
@@ -248,7 +276,7 @@ impl ChainSpec {
 pub enum Consolidation {
     /// The control agent.
     None,
-    /// Every shared parameter a Benna-Fusi chain.
+    /// Every network parameter a Benna-Fusi chain.
     BennaFusi(ChainSpec),
 }
 
@@ -384,8 +412,28 @@ struct Scratch {
     x: Vec<f32>,
     x_next: Vec<f32>,
     d_out: Vec<f32>,
+    targets: Vec<f32>,
     probs: Vec<f32>,
     sample: Vec<u32>,
+}
+
+/// The Benna-Fusi chains over the network's parameters.
+#[derive(Debug, Clone)]
+struct Chains {
+    spec: ChainSpec,
+    /// Over the shared weights.
+    weights: BennaFusiChain<f32>,
+    /// Over every task's gains and biases (`chain_task_params`).
+    task: Option<BennaFusiChain<f32>>,
+}
+
+impl Chains {
+    fn open_backflow_at(&mut self, updates: f64) {
+        self.weights.open_backflow_at(updates);
+        if let Some(t) = &mut self.task {
+            t.open_backflow_at(updates);
+        }
+    }
 }
 
 /// The soft Q-learning agent (see the module docs).
@@ -399,7 +447,7 @@ pub struct SoftQ {
     adam: Adam,
     /// One Adam per task's block of gains and biases.
     task_adam: Vec<Adam>,
-    chain: Option<(ChainSpec, BennaFusiChain<f32>)>,
+    chain: Option<Chains>,
     replay: Replay,
     epsilon: f64,
     updates: u64,
@@ -461,16 +509,32 @@ impl SoftQ {
             Consolidation::None => None,
             Consolidation::BennaFusi(spec) => {
                 let cp = spec.chain_params(&params)?;
-                let mut chain = BennaFusiChain::zeros(cp, q.params().len());
+                let mut weights = BennaFusiChain::zeros(cp.clone(), q.params().len());
+                let mut task = spec
+                    .chain_task_params
+                    .then(|| BennaFusiChain::zeros(cp, q.task_params().len()));
                 if spec.init == HiddenInit::Normal {
-                    let var = weight_variances(&sizes);
                     let s2 = spec.init_sd_scale * spec.init_sd_scale;
-                    chain.init_normal(&mut rng, |i| var[i] * s2);
+                    let var = weight_variances(&sizes);
+                    weights.init_normal(&mut rng, |i| var[i] * s2);
+                    if let Some(t) = &mut task {
+                        let var = task_param_variances(&sizes, n_tasks);
+                        t.init_normal(&mut rng, |i| var[i] * s2);
+                    }
                 }
+                if let (Some(t), true) = (&mut task, spec.centre_gains) {
+                    // Centred on the gains' initial value, 1.
+                    t.shift_hidden(|i| if is_gain(&sizes, i) { 1.0 } else { 0.0 });
+                }
+                let mut chains = Chains {
+                    spec,
+                    weights,
+                    task,
+                };
                 if spec.gate_backflow {
-                    chain.open_backflow_at(0.0);
+                    chains.open_backflow_at(0.0);
                 }
-                Some((spec, chain))
+                Some(chains)
             }
         };
         Ok(Self {
@@ -503,9 +567,14 @@ impl SoftQ {
         &self.q
     }
 
-    /// The Benna-Fusi chain, if any.
+    /// The Benna-Fusi chain over the shared weights, if any.
     pub fn chain(&self) -> Option<&BennaFusiChain<f32>> {
-        self.chain.as_ref().map(|(_, c)| c)
+        self.chain.as_ref().map(|c| &c.weights)
+    }
+
+    /// The Benna-Fusi chain over the task gains and biases, if any.
+    pub fn task_chain(&self) -> Option<&BennaFusiChain<f32>> {
+        self.chain.as_ref().and_then(|c| c.task.as_ref())
     }
 
     /// Current ε.
@@ -677,31 +746,46 @@ impl SoftQ {
         let d = self.obs_dim;
         let r = &self.replay;
         let a = r.action[slot] as usize;
-        // Soft value of s' under the target network (eq. 3.11).
-        let q_next = self.target.forward(
+        let (s_obs, s_next) = (
+            &r.obs[slot * d..(slot + 1) * d],
             &r.next_obs[slot * d..(slot + 1) * d],
-            1,
-            self.task,
-            &mut self.s.ws_t,
         );
+        // Soft value of s' under the target network (eq. 3.11).
+        let q_next = self.target.forward(s_next, 1, self.task, &mut self.s.ws_t);
         let v_next = soft_value(q_next, self.params.alpha);
         let y = r.reward[slot] + self.gamma * (1.0 - r.done[slot]) * v_next;
-        let q = self.q.forward(
-            &r.obs[slot * d..(slot + 1) * d],
-            1,
-            self.task,
-            &mut self.s.ws_q,
-        );
+        // Targets: y for the action taken, Q⁻(s, a') (or nothing) for the others.
+        let targets = &mut self.s.targets;
+        targets.clear();
+        match self.params.other_actions {
+            OtherActions::TargetNetwork => targets.extend_from_slice(self.target.forward(
+                s_obs,
+                1,
+                self.task,
+                &mut self.s.ws_t,
+            )),
+            OtherActions::Ignore => targets.resize(self.n_actions, 0.0),
+        }
+        let ignore_others = self.params.other_actions == OtherActions::Ignore;
+        targets[a] = y;
+        let q = self.q.forward(s_obs, 1, self.task, &mut self.s.ws_q);
         let q_sa = q[a];
-        let e = q_sa - y;
-        let (loss, grad) = match self.params.loss {
-            Loss::Mse => (0.5 * e * e, e),
-            Loss::Huber if e.abs() <= 1.0 => (0.5 * e * e, e),
-            Loss::Huber => (e.abs() - 0.5, e.signum()),
-        };
         self.s.d_out.clear();
-        self.s.d_out.resize(self.n_actions, 0.0);
-        self.s.d_out[a] = grad;
+        let mut loss = 0.0;
+        for (i, (&qi, &ti)) in q.iter().zip(targets.iter()).enumerate() {
+            if ignore_others && i != a {
+                self.s.d_out.push(0.0);
+                continue;
+            }
+            let e = qi - ti;
+            let (l, g) = match self.params.loss {
+                Loss::Mse => (0.5 * e * e, e),
+                Loss::Huber if e.abs() <= 1.0 => (0.5 * e * e, e),
+                Loss::Huber => (e.abs() - 0.5, e.signum()),
+            };
+            loss += l;
+            self.s.d_out.push(g);
+        }
         self.q.zero_grad();
         let d_out = std::mem::take(&mut self.s.d_out);
         self.q.backward(&d_out, self.task, &mut self.s.ws_q);
@@ -725,14 +809,17 @@ impl SoftQ {
         let (tp, tg) = self.q.task_params_and_grads();
         self.task_adam[self.task].step(&mut tp[range.clone()], &tg[range]);
         self.updates += 1;
-        if let Some((spec, chain)) = &mut self.chain {
+        if let Some(chains) = &mut self.chain {
             self.since_chain_step += 1;
-            if self.since_chain_step >= spec.step_every(&self.params) {
+            if self.since_chain_step >= chains.spec.step_every(&self.params) {
                 self.since_chain_step = 0;
-                if spec.gate_backflow {
-                    chain.open_backflow_at(self.updates as f64);
+                if chains.spec.gate_backflow {
+                    chains.open_backflow_at(self.updates as f64);
                 }
-                chain.step(self.q.params_mut());
+                chains.weights.step(self.q.params_mut());
+                if let Some(t) = &mut chains.task {
+                    t.step(self.q.task_params_mut());
+                }
             }
         }
         let tau = self.params.tau;
@@ -755,6 +842,12 @@ impl SoftQ {
         ];
         if let Some(c) = self.chain() {
             parts.push(("a hidden Benna-Fusi variable", c.hidden_all()));
+        }
+        if let Some(c) = self.task_chain() {
+            parts.push((
+                "a hidden Benna-Fusi variable of a gain or bias",
+                c.hidden_all(),
+            ));
         }
         for (what, xs) in parts {
             if let Some(i) = xs.iter().position(|v| !v.is_finite()) {
@@ -813,6 +906,9 @@ impl SoftQ {
         if let Some(c) = self.chain() {
             t.push(("chain.hidden".into(), c.hidden_all()));
         }
+        if let Some(c) = self.task_chain() {
+            t.push(("chain.task_hidden".into(), c.hidden_all()));
+        }
         let r = &self.replay;
         for (name, v) in [
             ("replay.obs", &r.obs),
@@ -846,10 +942,13 @@ impl SoftQ {
         for (c, a) in self.task_adam.iter_mut().enumerate() {
             checkpoint::restore_adam(tensors, &format!("task_adam.{c}"), a, state.task_adam_t[c])?;
         }
-        if let Some((spec, chain)) = &mut self.chain {
-            checkpoint::restore_into(tensors, "chain.hidden", chain.hidden_all_mut())?;
-            if spec.gate_backflow {
-                chain.open_backflow_at(state.updates as f64);
+        if let Some(chains) = &mut self.chain {
+            checkpoint::restore_into(tensors, "chain.hidden", chains.weights.hidden_all_mut())?;
+            if let Some(t) = &mut chains.task {
+                checkpoint::restore_into(tensors, "chain.task_hidden", t.hidden_all_mut())?;
+            }
+            if chains.spec.gate_backflow {
+                chains.open_backflow_at(state.updates as f64);
             }
         }
         let r = &mut self.replay;
@@ -903,6 +1002,34 @@ fn to_f32(dst: &mut Vec<f32>, src: &[f64]) {
     dst.extend(src.iter().map(|&v| v as f32));
 }
 
+/// Whether entry `i` of `task_params` is a gain (layout: per task, per layer, `n_out` gains
+/// then `n_out` biases).
+fn is_gain(sizes: &[usize], i: usize) -> bool {
+    let block: usize = sizes[1..].iter().map(|&n| 2 * n).sum();
+    let mut j = i % block;
+    for &n in &sizes[1..] {
+        if j < 2 * n {
+            return j < n;
+        }
+        j -= 2 * n;
+    }
+    unreachable!("index within the block")
+}
+
+/// The initial variance of every task gain and bias (`task_params` layout: per task, per
+/// layer, `n_out` gains then `n_out` biases): that of the layer's weights, `1 / (3 in)`.
+fn task_param_variances(sizes: &[usize], n_tasks: usize) -> Vec<f64> {
+    let mut block = Vec::new();
+    for w in sizes.windows(2) {
+        block.extend(std::iter::repeat_n(1.0 / (3.0 * w[0] as f64), 2 * w[1]));
+    }
+    let mut v = Vec::with_capacity(block.len() * n_tasks);
+    for _ in 0..n_tasks {
+        v.extend_from_slice(&block);
+    }
+    v
+}
+
 /// The initial variance of every shared parameter of an MLP with layer widths `sizes` and
 /// task gains and biases: PyTorch's `U(−1/√in, 1/√in)` has variance `1 / (3 in)`.
 fn weight_variances(sizes: &[usize]) -> Vec<f64> {
@@ -942,10 +1069,11 @@ mod tests {
 
     /// The loss head's gradient against central differences of the loss itself, for every
     /// shared parameter and the current task's gains and biases.
-    fn check_loss_gradient(loss: Loss) {
+    fn check_loss_gradient(loss: Loss, other_actions: OtherActions) {
         let params = SoftQParams {
             hidden: vec![6, 5],
             loss,
+            other_actions,
             ..SoftQParams::default()
         };
         let mut a = agent(params, Consolidation::None, 1);
@@ -1008,12 +1136,66 @@ mod tests {
 
     #[test]
     fn mse_loss_gradient_matches_finite_differences() {
-        check_loss_gradient(Loss::Mse);
+        check_loss_gradient(Loss::Mse, OtherActions::TargetNetwork);
+        check_loss_gradient(Loss::Mse, OtherActions::Ignore);
     }
 
     #[test]
     fn huber_loss_gradient_matches_finite_differences() {
-        check_loss_gradient(Loss::Huber);
+        check_loss_gradient(Loss::Huber, OtherActions::TargetNetwork);
+        check_loss_gradient(Loss::Huber, OtherActions::Ignore);
+    }
+
+    #[test]
+    fn gain_chains_are_centred_on_one() {
+        let gains: Vec<bool> = (0..20).map(|i| is_gain(&[4, 3, 2], i)).collect();
+        let one_task = [
+            true, true, true, false, false, false, true, true, false, false,
+        ];
+        assert_eq!(gains, [one_task, one_task].concat());
+        let params = SoftQParams {
+            hidden: vec![3],
+            ..SoftQParams::default()
+        };
+        let bf = Consolidation::BennaFusi(ChainSpec {
+            n_variables: 3,
+            g12: 0.01,
+            init: HiddenInit::Zeros,
+            ..ChainSpec::default()
+        });
+        let a = agent(params, bf, 13);
+        let sizes = [4, 3, 3];
+        let h = a.task_chain().unwrap().hidden(2);
+        for (i, &v) in h.iter().enumerate() {
+            assert_eq!(v, if is_gain(&sizes, i) { 1.0 } else { 0.0 });
+        }
+    }
+
+    #[test]
+    fn other_actions_regress_on_the_target_network() {
+        let params = SoftQParams {
+            hidden: vec![5],
+            ..SoftQParams::default()
+        };
+        let mut a = agent(params, Consolidation::None, 12);
+        fill(&mut a, 3, 9);
+        for v in a.target.params_mut() {
+            *v *= 0.5;
+        }
+        a.loss_and_grad(1);
+        let act = a.replay.action[1] as usize;
+        let d = a.obs_dim;
+        let s = a.replay.obs[d..2 * d].to_vec();
+        let q = a.q.forward(&s, 1, 0, &mut Workspace::default()).to_vec();
+        let qt = a
+            .target
+            .forward(&s, 1, 0, &mut Workspace::default())
+            .to_vec();
+        for i in 0..3 {
+            if i != act {
+                assert_eq!(a.s.d_out[i], q[i] - qt[i]);
+            }
+        }
     }
 
     #[test]
@@ -1186,6 +1368,10 @@ mod tests {
             a.chain().unwrap().hidden_all(),
             b.chain().unwrap().hidden_all()
         );
+        assert_eq!(
+            a.task_chain().unwrap().hidden_all(),
+            b.task_chain().unwrap().hidden_all()
+        );
         assert_eq!(a.state(), b.state());
     }
 
@@ -1218,8 +1404,10 @@ mod tests {
         assert!(b.updates() > 50);
         assert_eq!(c.q.params(), b.q.params());
         assert_eq!(c.target.params(), b.target.params());
-        // …while the chain did follow: u_2 moved towards the weights.
+        assert_eq!(c.q.task_params(), b.q.task_params());
+        // …while the chains did follow: u_2 moved towards the weights, gains and biases.
         assert!(b.chain().unwrap().hidden(2).iter().any(|&v| v != 0.0));
+        assert!(b.task_chain().unwrap().hidden(2).iter().any(|&v| v != 0.0));
     }
 
     #[test]

@@ -976,7 +976,7 @@ pub fn run_one(
         }
 
         // A test episode every `test_every` training episodes of the epoch.
-        if (in_epoch + 1) % cfg.test_every == 0 {
+        if (in_epoch + 1).is_multiple_of(cfg.test_every) {
             let env = &mut test_envs[ti];
             let mut obs = env.reset();
             let (mut tlen, mut tret) = (0u64, 0.0);

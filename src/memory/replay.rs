@@ -1903,7 +1903,7 @@ mod tests {
                 action: &action,
                 reward: x * 10.0,
                 next_obs: &next,
-                terminated: i % 3 == 0,
+                terminated: i.is_multiple_of(3),
                 mean: &mean,
                 log_std: &log_std,
             },
@@ -1921,7 +1921,7 @@ mod tests {
             assert_eq!(s.next_obs(slot), &[x + 1.0, x + 1.25, x + 1.5]);
             assert_eq!(s.action(slot), &[-x, 2.0 * x]);
             assert_eq!(s.reward(slot), x * 10.0);
-            assert_eq!(s.terminated(slot), s.step(slot) % 3 == 0);
+            assert_eq!(s.terminated(slot), s.step(slot).is_multiple_of(3));
             assert_eq!(s.mean(slot), &[x * 0.5, x * 0.25]);
             assert_eq!(s.log_std(slot), &[-x, -2.0 * x]);
             n += 1;
@@ -2007,7 +2007,7 @@ mod tests {
             for i in 0..500 {
                 push_numbered(&mut b, i, &mut rng);
                 assert!(b.len() <= 40);
-                if i % 50 == 0 {
+                if i.is_multiple_of(50) {
                     assert_records_intact(&b);
                 }
             }
@@ -2073,7 +2073,11 @@ mod tests {
                 );
                 assert_eq!(&batch.action()[2 * k..2 * k + 2], &[-x, 2.0 * x]);
                 assert_eq!(batch.reward()[k], 10.0 * x);
-                let term = if batch.steps()[k] % 3 == 0 { 1.0 } else { 0.0 };
+                let term = if batch.steps()[k].is_multiple_of(3) {
+                    1.0
+                } else {
+                    0.0
+                };
                 assert_eq!(batch.terminated()[k], term);
                 assert_eq!(&batch.mean()[2 * k..2 * k + 2], &[x * 0.5, x * 0.25]);
                 assert_eq!(&batch.log_std()[2 * k..2 * k + 2], &[-x, -2.0 * x]);

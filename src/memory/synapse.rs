@@ -24,9 +24,10 @@
 //!
 //! # The deep agent's extras (§3.3.2)
 //! - [`BennaFusiChain::init_normal`]: hidden variables drawn from normals whose variance
-//!   decays linearly with depth, `Var(u_k) = v_i · (N + 1 − k) / N` for parameter i with
+//!   decays linearly with depth, `Var(u_k) = v_i · (N − k) / N` for parameter i with
 //!   visible-weight variance `v_i` (approximately the equilibrium of \[BF16\] for random
-//!   uncorrelated memories); means are zero.
+//!   uncorrelated memories; `u_N` starts at 0, as in the thesis author's public code); means
+//!   are zero.
 //! - Backflow gates: "flow from `u_(k+1)` to `u_k` was only enabled after `2^k / g12`
 //!   gradient updates". Decision: a closed gate k removes the coupling term
 //!   `g_(k,k+1) (u_(k+1) − u_k)` from `u_k`'s equation only, so `u_k` is not pulled by a
@@ -198,7 +199,7 @@ impl<T: Float> BennaFusiChain<T> {
 
     /// Draw every hidden variable from a zero-mean normal whose variance decays linearly
     /// with depth (§3.3.2): `u_k` of parameter i has variance
-    /// `variance(i) · (N + 1 − k) / N`, where `variance(i)` is that of the visible weight.
+    /// `variance(i) · (N − k) / N`, where `variance(i)` is that of the visible weight.
     pub fn init_normal<R: rand::Rng + ?Sized>(
         &mut self,
         rng: &mut R,
@@ -207,10 +208,21 @@ impl<T: Float> BennaFusiChain<T> {
         let n = self.params.n_variables();
         let sd: Vec<f64> = (0..self.len).map(|i| variance(i).max(0.0).sqrt()).collect();
         for k in 2..=n {
-            let depth = ((n + 1 - k) as f64 / n as f64).sqrt();
+            let depth = ((n - k) as f64 / n as f64).sqrt();
             for (v, s) in self.hidden_mut(k).iter_mut().zip(&sd) {
                 let z: f64 = rng.sample(rand_distr::StandardNormal);
                 *v = T::from(z * s * depth).expect("finite initial value");
+            }
+        }
+    }
+
+    /// Add `mean(i)` to every hidden variable of parameter i (to centre the chain of a
+    /// parameter whose initial distribution is not centred on zero, e.g. a gain of 1).
+    pub fn shift_hidden(&mut self, mean: impl Fn(usize) -> T) {
+        let len = self.len;
+        for k in 2..=self.params.n_variables() {
+            for (i, v) in self.hidden_mut(k)[..len].iter_mut().enumerate() {
+                *v = *v + mean(i);
             }
         }
     }
@@ -631,12 +643,16 @@ mod tests {
             let h = chain.hidden(k);
             let mean = h.iter().sum::<f64>() / len as f64;
             let var = h.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / len as f64;
-            let want = 4.0 * (n + 1 - k) as f64 / n as f64;
+            let want = 4.0 * (n - k) as f64 / n as f64;
             assert!(mean.abs() < 0.05, "u_{k} mean {mean}");
-            assert!(
-                (var / want - 1.0).abs() < 0.05,
-                "u_{k} variance {var} vs {want}"
-            );
+            if k == n {
+                assert_eq!(var, 0.0);
+            } else {
+                assert!(
+                    (var / want - 1.0).abs() < 0.05,
+                    "u_{k} variance {var} vs {want}"
+                );
+            }
         }
     }
 }
