@@ -28,7 +28,8 @@ enum Command {
         #[command(flatten)]
         exec: Exec,
     },
-    /// Reproduce a thesis figure at the thesis' scale (or at --scale).
+    /// Reproduce a thesis figure at the thesis' scale (or at --scale); a figure of two
+    /// environments runs two experiments, one after the other.
     Reproduce {
         /// The figure, e.g. `fig3.2` (`cascade list` shows them all).
         figure: String,
@@ -157,6 +158,16 @@ struct Exec {
     /// Stop every run after this many episodes, as if killed (for resume tests).
     #[arg(long, hide = true)]
     stop_after: Option<u64>,
+    /// Run only slice i of n of the agent × seed grid (i is 0-based: 0/4 … 3/4): the units
+    /// whose agent-major index is i mod n. Shards share the run directory and draw no figures;
+    /// when all have finished, `cascade plot <dir>` (or the same command without --shard,
+    /// which skips finished units) makes them.
+    #[arg(long, value_name = "i/n", allow_hyphen_values = true)]
+    shard: Option<run::Shard>,
+    /// Print the n shell commands (one per shard, `--shard 0/n` … `--shard n-1/n`) that
+    /// together run this experiment, then the `cascade plot` command; runs nothing.
+    #[arg(long, value_name = "n", conflicts_with = "shard")]
+    list_jobs: Option<usize>,
 }
 
 impl Exec {
@@ -165,8 +176,48 @@ impl Exec {
             quiet: self.quiet,
             threads: self.threads,
             stop_after: self.stop_after,
+            shard: self.shard,
         }
     }
+}
+
+/// The shell commands of `--list-jobs n`: this invocation's arguments without `--list-jobs`,
+/// plus `--shard i/n`, then `cascade plot` of each run directory.
+fn list_jobs(n: usize, roots: &[PathBuf]) -> Result<(), Error> {
+    if n == 0 {
+        return Err(Error::config(
+            "<command line>",
+            "--list-jobs",
+            "expected a number of shards ≥ 1",
+        ));
+    }
+    let mut args: Vec<String> = Vec::new();
+    let mut it = std::env::args().skip(1);
+    while let Some(a) = it.next() {
+        if a == "--list-jobs" {
+            it.next();
+        } else if !a.starts_with("--list-jobs=") {
+            args.push(a);
+        }
+    }
+    let quote = |a: &str| {
+        if !a.is_empty()
+            && a.chars()
+                .all(|c| c.is_ascii_alphanumeric() || "-_./=,:".contains(c))
+        {
+            a.to_string()
+        } else {
+            format!("'{}'", a.replace('\'', "'\\''"))
+        }
+    };
+    let line: Vec<String> = args.iter().map(|a| quote(a)).collect();
+    for i in 0..n {
+        println!("cascade {} --shard {i}/{n}", line.join(" "));
+    }
+    for r in roots {
+        println!("cascade plot {}", quote(&r.display().to_string()));
+    }
+    Ok(())
 }
 
 fn apply(mut cfg: ExperimentConfig, o: &Overrides) -> Result<ExperimentConfig, Error> {
@@ -180,10 +231,27 @@ fn apply(mut cfg: ExperimentConfig, o: &Overrides) -> Result<ExperimentConfig, E
     Ok(cfg)
 }
 
-fn start(cfg: ExperimentConfig, o: &Overrides, exec: &Exec) -> Result<(), Error> {
-    let cfg = apply(cfg, o)?;
-    let root = run::start(&cfg, &o.out, o.overwrite, &exec.options())?;
-    println!("{}", root.display());
+/// Run each config in turn (a figure may need several runs, e.g. one per environment).
+fn start(cfgs: Vec<ExperimentConfig>, o: &Overrides, exec: &Exec) -> Result<(), Error> {
+    let cfgs = cfgs
+        .into_iter()
+        .map(|c| apply(c, o))
+        .collect::<Result<Vec<_>, Error>>()?;
+    if let Some(n) = exec.list_jobs {
+        let roots: Vec<PathBuf> = cfgs.iter().map(|c| o.out.join(&c.name)).collect();
+        return list_jobs(n, &roots);
+    }
+    for cfg in &cfgs {
+        let root = run::start(cfg, &o.out, o.overwrite, &exec.options())?;
+        match exec.shard {
+            Some(s) => println!(
+                "{} (shard {s} done; `cascade plot {}` once every shard has finished)",
+                root.display(),
+                root.display()
+            ),
+            None => println!("{}", root.display()),
+        }
+    }
     Ok(())
 }
 
@@ -194,12 +262,12 @@ fn main() -> ExitCode {
             config,
             overrides,
             exec,
-        } => ExperimentConfig::load(config).and_then(|c| start(c, overrides, exec)),
+        } => ExperimentConfig::load(config).and_then(|c| start(vec![c], overrides, exec)),
         Command::Reproduce {
             figure,
             overrides,
             exec,
-        } => catalog::config_for(figure).and_then(|c| start(c, overrides, exec)),
+        } => catalog::configs_for(figure).and_then(|c| start(c, overrides, exec)),
         Command::Resume { run_dir, exec } => run::resume(run_dir, &exec.options()).map(|()| {
             println!("{}", run_dir.display());
         }),

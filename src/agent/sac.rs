@@ -20,6 +20,28 @@
 //! `g_i = ∂/∂w E_{s ∈ D_i}[α log π(w · u | s)]` at `w = 1`, one batch per cascade sub-buffer
 //! (the overflow excluded). The thesis writes `w · a`; here the dummy scales the pre-squash
 //! Gaussian sample `u`, where `log π` is a density over `u` (see `nn::squashed_gaussian`).
+//!
+//! §5.8's corrections for extrapolation error, each off by default and each needing the
+//! behaviour policy's Gaussian `µ = (mean, log-std)` recorded with every transition
+//! ([`Behaviour`], passed to [`Sac::update_off_policy`]):
+//! - weighted importance sampling (eq. 5.15, [`ImportanceSampling`]): every per-sample value
+//!   loss (both Q losses and the V loss) is multiplied by `ρ_t = x_t / mean_B(x)`, with
+//!   `x_t = π(a_t|s_t)` (the thesis' choice) or `x_t = π(a_t|s_t) / µ(a_t|s_t)` (the variant
+//!   it also tried). The thesis states no truncation, so none is applied; the weights are
+//!   self-normalised (mean 1 over the batch) and held constant in the gradient.
+//! - ReF-ER (eq. 5.16–5.18, [`RefEr`]): `ρ_t = π(a_t|s_t) / µ(a_t|s_t)`; a sample is
+//!   near-policy when `1/c_max < ρ_t < c_max`. The policy gradient becomes
+//!   `β ĝ_near − (1 − β) ∇ E_B[KL(µ_t ‖ π(·|s_t))]`, where `ĝ_near` is eq. 5.4's gradient
+//!   with far-policy samples' terms skipped (still divided by the whole batch size), and
+//!   after each update `β ← (1 − η) β` if the batch's far fraction exceeds `D`, else
+//!   `β ← (1 − η) β + η` (eq. 5.18; the batch is a uniform sample of the database, so its far
+//!   fraction estimates `n_far / N`). The value losses are unchanged (eq. 5.16 concerns the
+//!   policy gradient only).
+//! - BRAC value penalty (eq. 5.19, `brac_alpha`): `D = KL(π(·|s) ‖ µ(·|s))`, subtracted as
+//!   `α_brac D(s)` from the V target (`J_V`'s target becomes
+//!   `min_i Q_i(s, ã) − α log π(ã|s) − α_brac D(s)`, so `V` estimates eq. 5.19's penalised
+//!   return, as the entropy term does for SAC), and added to the policy loss
+//!   (`J_π + α_brac E_B[D(s)]`, BRAC's actor objective).
 
 use rand::Rng as _;
 use rand_distr::{Distribution, StandardNormal};
@@ -51,6 +73,61 @@ pub struct SacParams {
     pub initial_alpha: f32,
     /// IRM penalty coefficient λ_IRM (Table 5.1: 0.1), used by MTR-IRM only.
     pub lambda_irm: f32,
+    /// Weighted importance sampling of the value losses (eq. 5.15; §5.8.1). Default off.
+    pub importance_sampling: ImportanceSampling,
+    /// ReF-ER (eq. 5.16–5.18; §5.8.2). Default off.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub refer: Option<RefEr>,
+    /// BRAC value-penalty coefficient α_brac (eq. 5.19; §5.8.3); 0 = off.
+    pub brac_alpha: f32,
+}
+
+/// Which importance-sampling factors weight the value losses (eq. 5.15).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ImportanceSampling {
+    /// No weighting.
+    #[default]
+    Off,
+    /// `ρ_t ∝ π(a_t|s_t)`, normalised by the batch mean (the thesis' weighted IS).
+    Policy,
+    /// `ρ_t ∝ π(a_t|s_t) / µ(a_t|s_t)`, normalised by the batch mean (the variant the
+    /// thesis reports trying with "similar results").
+    Ratio,
+}
+
+/// ReF-ER's constants (eq. 5.16–5.18). The thesis gives none; the defaults are those of
+/// ReF-ER's paper [NK19]: `C = 4` (here held constant, without NK19's annealing of `c_max`),
+/// `D = 0.1`, and `η` = NK19's learning rate 1e-4.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RefEr {
+    /// `c_max > 1`: samples with `1/c_max < ρ < c_max` are near-policy (may be infinite).
+    pub c_max: f32,
+    /// `D`: the target fraction of far-policy samples.
+    pub target_far: f32,
+    /// `η_β`: step of β's update (eq. 5.18).
+    pub eta: f32,
+}
+
+impl Default for RefEr {
+    fn default() -> Self {
+        Self {
+            c_max: 4.0,
+            target_far: 0.1,
+            eta: 1e-4,
+        }
+    }
+}
+
+/// The behaviour policy's Gaussian parameters of each transition of a batch (`len × act`,
+/// row-major; log-stds already clipped), as recorded in the replay database.
+#[derive(Debug, Clone, Copy)]
+pub struct Behaviour<'a> {
+    /// Pre-squash means.
+    pub mean: &'a [f32],
+    /// Log standard deviations.
+    pub log_std: &'a [f32],
 }
 
 impl Default for SacParams {
@@ -65,6 +142,9 @@ impl Default for SacParams {
             target_entropy: None,
             initial_alpha: 1.0,
             lambda_irm: 0.1,
+            importance_sampling: ImportanceSampling::Off,
+            refer: None,
+            brac_alpha: 0.0,
         }
     }
 }
@@ -115,6 +195,14 @@ pub struct SacStats {
     pub q_mean: f32,
     /// Mean V on the batch.
     pub v_mean: f32,
+    /// Largest importance weight of the batch (eq. 5.15; 1 without IS).
+    pub is_weight_max: f32,
+    /// Fraction of far-policy samples in the batch (ReF-ER; 0 without it).
+    pub far_fraction: f32,
+    /// ReF-ER's β after the update (1 without ReF-ER).
+    pub refer_beta: f32,
+    /// Mean `KL(π ‖ µ)` over the batch (BRAC's divergence; 0 without BRAC).
+    pub brac_kl: f32,
 }
 
 /// What the policy did at one step: the action and its Gaussian's parameters (stored in the
@@ -147,6 +235,8 @@ pub struct Sac {
     opt_pi: Adam,
     log_alpha: f32,
     opt_alpha: Adam,
+    /// ReF-ER's β (eq. 5.18), 1 until adapted.
+    refer_beta: f32,
     rng: Rng,
     scratch: Scratch,
 }
@@ -172,6 +262,21 @@ struct Scratch {
     d_v: Vec<f32>,
     q_target: Vec<f32>,
     logp: Vec<f32>,
+    corr: Corrections,
+}
+
+/// Per-sample terms of §5.8's corrections for one update.
+#[derive(Debug, Clone, Default)]
+struct Corrections {
+    /// Per-sample value-loss weight (eq. 5.15).
+    w_value: Vec<f32>,
+    /// Per-sample weight of eq. 5.4's policy gradient (ReF-ER's β or 0).
+    w_policy: Vec<f32>,
+    /// Per-sample BRAC divergence `KL(π ‖ µ)`.
+    brac_kl: Vec<f32>,
+    /// Extra policy-output gradient (ReF-ER's KL and BRAC's penalty), `n × 2 act`, not yet
+    /// divided by `n`.
+    d_extra: Vec<f32>,
 }
 
 impl Sac {
@@ -217,6 +322,7 @@ impl Sac {
             v,
             v_target,
             pi,
+            refer_beta: 1.0,
             rng,
             scratch: Scratch::default(),
             params,
@@ -276,8 +382,30 @@ impl Sac {
     }
 
     /// One gradient update on `batch`; with `irm`, the MTR-IRM penalty over the given
-    /// sub-buffer batches with their weights `|D_i| / |D_cascade|`.
+    /// sub-buffer batches with their weights `|D_i| / |D_cascade|`. Panics if a §5.8
+    /// correction is on (it needs [`Sac::update_off_policy`]).
     pub fn update(&mut self, batch: &BatchRef<'_>, irm: &[(f32, BatchRef<'_>)]) -> SacStats {
+        self.update_off_policy(batch, None, irm)
+    }
+
+    /// Whether any of §5.8's corrections (IS, ReF-ER, BRAC) is on.
+    pub fn uses_behaviour(&self) -> bool {
+        let p = &self.params;
+        p.importance_sampling != ImportanceSampling::Off || p.refer.is_some() || p.brac_alpha > 0.0
+    }
+
+    /// [`Sac::update`] with the behaviour policy of each transition, which §5.8's corrections
+    /// need (see the module docs).
+    pub fn update_off_policy(
+        &mut self,
+        batch: &BatchRef<'_>,
+        behaviour: Option<&Behaviour<'_>>,
+        irm: &[(f32, BatchRef<'_>)],
+    ) -> SacStats {
+        assert!(
+            behaviour.is_some() || !self.uses_behaviour(),
+            "SAC's §5.8 corrections need the behaviour policy of each transition"
+        );
         let n = batch.len();
         let (od, ad) = (self.obs_dim, self.act_dim);
         let alpha = self.alpha();
@@ -307,6 +435,7 @@ impl Sac {
             }
             s.logp.push(lp);
         }
+        let far = self.behaviour_terms(batch, behaviour, pi_out, &mut s.corr);
         concat_rows(&mut s.sa, batch.obs, od, batch.action, ad);
 
         // Forward passes with the pre-update parameters, on two threads.
@@ -344,8 +473,11 @@ impl Sac {
         let inv_n = 1.0 / n as f32;
         let mut stats = SacStats {
             alpha,
+            is_weight_max: s.corr.w_value.iter().copied().fold(f32::MIN, f32::max),
+            far_fraction: far as f32 * inv_n,
             ..Default::default()
         };
+        let brac = self.params.brac_alpha;
         // eq. 5.2–5.3
         s.q_target.clear();
         s.d1.clear();
@@ -354,14 +486,17 @@ impl Sac {
         for b in 0..n {
             let target = batch.reward[b] + gamma * (1.0 - batch.terminated[b]) * v_next[b];
             s.q_target.push(target);
-            s.d1.push((q1[b] - target) * inv_n);
-            s.d2.push((q2[b] - target) * inv_n);
-            stats.q_loss += 0.25 * ((q1[b] - target).powi(2) + (q2[b] - target).powi(2)) * inv_n;
-            // eq. 5.1
-            let v_target = q1_pi[b].min(q2_pi[b]) - alpha * s.logp[b];
-            s.d_v.push((v[b] - v_target) * inv_n);
-            stats.v_loss += 0.5 * (v[b] - v_target).powi(2) * inv_n;
-            stats.policy_loss += (alpha * s.logp[b] - q1_pi[b]) * inv_n;
+            // eq. 5.15: w = ρ_t (1 without importance sampling).
+            let w = s.corr.w_value[b] * inv_n;
+            s.d1.push((q1[b] - target) * w);
+            s.d2.push((q2[b] - target) * w);
+            stats.q_loss += 0.25 * ((q1[b] - target).powi(2) + (q2[b] - target).powi(2)) * w;
+            // eq. 5.1, with BRAC's value penalty (eq. 5.19)
+            let v_target = q1_pi[b].min(q2_pi[b]) - alpha * s.logp[b] - brac * s.corr.brac_kl[b];
+            s.d_v.push((v[b] - v_target) * w);
+            stats.v_loss += 0.5 * (v[b] - v_target).powi(2) * w;
+            stats.policy_loss += (alpha * s.logp[b] - q1_pi[b] + brac * s.corr.brac_kl[b]) * inv_n;
+            stats.brac_kl += s.corr.brac_kl[b] * inv_n;
             stats.entropy -= s.logp[b] * inv_n;
             stats.q_mean += q1[b] * inv_n;
             stats.v_mean += v[b] * inv_n;
@@ -374,14 +509,36 @@ impl Sac {
         s.d_pi.clear();
         s.d_pi.resize(n * 2 * ad, 0.0);
         for b in 0..n {
+            // ReF-ER (eq. 5.16): β for near-policy samples, 0 for far ones (1 without it).
+            let wp = s.corr.w_policy[b];
             for j in 0..ad {
                 let d = s.draws[b * ad + j];
                 // dq_da already carries −1/n.
                 let g = dq_da[b * (od + ad) + od + j];
-                s.d_pi[b * 2 * ad + j] = alpha * d.dlogp_dmu * inv_n + g * d.da_dmu;
-                s.d_pi[b * 2 * ad + ad + j] = alpha * d.dlogp_dls * inv_n + g * d.da_dls;
+                let (im, il) = (b * 2 * ad + j, b * 2 * ad + ad + j);
+                s.d_pi[im] = wp * (alpha * d.dlogp_dmu * inv_n + g * d.da_dmu);
+                s.d_pi[il] = wp * (alpha * d.dlogp_dls * inv_n + g * d.da_dls);
             }
         }
+        if !s.corr.d_extra.is_empty() {
+            for (d, e) in s.d_pi.iter_mut().zip(&s.corr.d_extra) {
+                *d += e * inv_n;
+            }
+        }
+        // eq. 5.18
+        if let Some(r) = self.params.refer {
+            let goal = if far as f32 * inv_n > r.target_far {
+                0.0
+            } else {
+                1.0
+            };
+            self.refer_beta += r.eta * (goal - self.refer_beta);
+        }
+        stats.refer_beta = if self.params.refer.is_some() {
+            self.refer_beta
+        } else {
+            1.0
+        };
         // Backward passes, on two threads: [Q1, Q2] and [π (+ IRM), V].
         {
             let Sac {
@@ -467,6 +624,97 @@ impl Sac {
         }
         self.scratch = scratch;
         stats
+    }
+
+    /// Fill the per-sample weights and extra policy gradients of §5.8's corrections for
+    /// `batch` (policy outputs `pi_out`, `n × 2 act`, raw log-stds); returns the number of
+    /// far-policy samples (ReF-ER).
+    fn behaviour_terms(
+        &self,
+        batch: &BatchRef<'_>,
+        behaviour: Option<&Behaviour<'_>>,
+        pi_out: &[f32],
+        s: &mut Corrections,
+    ) -> usize {
+        let (n, ad) = (batch.len(), self.act_dim);
+        let p = &self.params;
+        s.w_value.clear();
+        s.w_value.resize(n, 1.0);
+        s.w_policy.clear();
+        s.w_policy.resize(n, 1.0);
+        s.brac_kl.clear();
+        s.brac_kl.resize(n, 0.0);
+        s.d_extra.clear();
+        let Some(mu) = behaviour else {
+            return 0;
+        };
+        if p.refer.is_some() || p.brac_alpha > 0.0 {
+            s.d_extra.resize(n * 2 * ad, 0.0);
+        }
+        let beta = self.refer_beta;
+        let log_c = p.refer.map(|r| r.c_max.ln());
+        let mut far = 0;
+        // log of the unnormalised IS factor x_t, per sample.
+        let mut log_x = Vec::with_capacity(n);
+        for b in 0..n {
+            let (mut log_pi, mut log_mu, mut corr) = (0.0f32, 0.0f32, 0.0f32);
+            for j in 0..ad {
+                let k = b * ad + j;
+                let (m, (ls, pass)) = (
+                    pi_out[b * 2 * ad + j],
+                    squashed_gaussian::clip_log_std(pi_out[b * 2 * ad + ad + j]),
+                );
+                let (bm, bls) = (mu.mean[k], mu.log_std[k]);
+                let a = batch.action[k];
+                log_pi += squashed_gaussian::pre_squash_log_density(a, m, ls);
+                log_mu += squashed_gaussian::pre_squash_log_density(a, bm, bls);
+                corr += squashed_gaussian::squash_correction(a);
+                let gate = if pass { 1.0 } else { 0.0 };
+                let (im, il) = (b * 2 * ad + j, b * 2 * ad + ad + j);
+                if p.refer.is_some() {
+                    // −(1 − β) ĝ^D: descend (1 − β) KL(µ_t ‖ π) (eq. 5.17), wrt π = q.
+                    let kl = squashed_gaussian::gaussian_kl(bm, bls, m, ls);
+                    s.d_extra[im] += (1.0 - beta) * kl.d_mu_q;
+                    s.d_extra[il] += (1.0 - beta) * gate * kl.d_ls_q;
+                }
+                if p.brac_alpha > 0.0 {
+                    // α_brac KL(π ‖ µ_t) (eq. 5.19), wrt π = p.
+                    let kl = squashed_gaussian::gaussian_kl(m, ls, bm, bls);
+                    s.brac_kl[b] += kl.kl;
+                    s.d_extra[im] += p.brac_alpha * kl.d_mu_p;
+                    s.d_extra[il] += p.brac_alpha * gate * kl.d_ls_p;
+                }
+            }
+            let log_rho = log_pi - log_mu;
+            if let Some(lc) = log_c {
+                // Near-policy iff 1/c_max < ρ < c_max (NaN counts as far).
+                if !(log_rho > -lc && log_rho < lc) {
+                    far += 1;
+                    s.w_policy[b] = 0.0;
+                } else {
+                    s.w_policy[b] = beta;
+                }
+            }
+            log_x.push(match p.importance_sampling {
+                ImportanceSampling::Off => 0.0,
+                ImportanceSampling::Policy => log_pi + corr,
+                ImportanceSampling::Ratio => log_rho,
+            });
+        }
+        if p.importance_sampling != ImportanceSampling::Off {
+            importance_weights(&log_x, &mut s.w_value);
+        }
+        far
+    }
+
+    /// ReF-ER's β (checkpoints).
+    pub fn refer_beta(&self) -> f32 {
+        self.refer_beta
+    }
+
+    /// Set ReF-ER's β (checkpoint restore).
+    pub fn set_refer_beta(&mut self, beta: f32) {
+        self.refer_beta = beta;
     }
 
     /// Adds `∂/∂φ [λ Σ_i w_i g_i²]` to the policy's gradients and returns the penalty.
@@ -573,6 +821,18 @@ fn irm_penalty_grad(
     penalty
 }
 
+/// Self-normalised importance weights (eq. 5.15): `ρ_t = x_t / mean_B(x)` from `log x_t`,
+/// computed as `exp(log x_t − max)` so that tiny densities do not underflow to 0/0.
+pub fn importance_weights(log_x: &[f32], out: &mut Vec<f32>) {
+    let top = log_x.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    out.clear();
+    out.extend(log_x.iter().map(|&l| (l - top).exp()));
+    let mean = out.iter().sum::<f32>() / out.len().max(1) as f32;
+    for w in out.iter_mut() {
+        *w /= mean;
+    }
+}
+
 /// Map a squashed action in `[−1, 1]` onto `[low, high]`.
 pub fn scale_action(a: &[f32], low: &[f64], high: &[f64]) -> Vec<f64> {
     a.iter()
@@ -612,40 +872,113 @@ mod tests {
     /// The policy gradient pushed into π matches finite differences of J_π with Q fixed.
     #[test]
     fn policy_gradient_matches_finite_differences() {
-        let (od, ad, n) = (3, 2, 4);
+        check_policy_gradient(SacParams::default(), None);
+    }
+
+    /// The same with BRAC's penalty `α_brac KL(π ‖ µ)` in the policy loss (eq. 5.19).
+    #[test]
+    fn brac_policy_gradient_matches_finite_differences() {
         let params = SacParams {
-            hidden: vec![8],
-            batch_size: n,
+            brac_alpha: 0.7,
             ..Default::default()
         };
+        check_policy_gradient(params, None);
+    }
+
+    /// The same with ReF-ER at β = 0.6 and a tight `c_max` (some samples far-policy):
+    /// `β · (1/n) Σ_near ℓ_b + (1 − β) (1/n) Σ_b KL(µ_b ‖ π_b)` (eq. 5.16–5.17).
+    #[test]
+    fn refer_policy_gradient_matches_finite_differences() {
+        let params = SacParams {
+            refer: Some(RefEr {
+                c_max: 1.5,
+                ..Default::default()
+            }),
+            ..Default::default()
+        };
+        check_policy_gradient(params, Some(0.6));
+    }
+
+    /// Random behaviour Gaussians for `n × ad` actions.
+    fn toy_behaviour(n: usize, ad: usize, rng: &mut Rng) -> [Vec<f32>; 2] {
+        [
+            (0..n * ad).map(|_| rng.random_range(-1.0..1.0)).collect(),
+            (0..n * ad).map(|_| rng.random_range(-1.0..0.0)).collect(),
+        ]
+    }
+
+    fn check_policy_gradient(mut params: SacParams, beta: Option<f32>) {
+        let (od, ad, n) = (3, 2, 6);
+        params.hidden = vec![8];
+        params.batch_size = n;
         let mut rng = crate::rng::stream(0, "sac-test");
         let data = toy_batch(n, od, ad, &mut rng);
-        let mut agent = Sac::new(od, ad, params, crate::rng::stream(1, "sac"));
+        let [bm, bls] = toy_behaviour(n, ad, &mut rng);
+        let mut agent = Sac::new(od, ad, params.clone(), crate::rng::stream(1, "sac"));
+        if let Some(b) = beta {
+            agent.set_refer_beta(b);
+        }
+        let beta = agent.refer_beta();
         // J_π on fixed noise, as a function of the policy parameters.
         let eps: Vec<f32> = {
             let mut r = agent.rng.clone();
             (0..n * ad).map(|_| StandardNormal.sample(&mut r)).collect()
         };
         let alpha = agent.alpha();
+        // ReF-ER's near-policy set, from the parameters before the update (held fixed).
+        let near: Vec<bool> = {
+            let mut ws = Workspace::default();
+            let out = agent.pi.forward(&data[0], n, 0, &mut ws).to_vec();
+            (0..n)
+                .map(|b| {
+                    let Some(r) = params.refer else { return true };
+                    let mut lr = 0.0;
+                    for j in 0..ad {
+                        let (m, ls) = (out[b * 2 * ad + j], out[b * 2 * ad + ad + j]);
+                        let a = data[1][b * ad + j];
+                        lr += squashed_gaussian::pre_squash_log_density(a, m, ls)
+                            - squashed_gaussian::pre_squash_log_density(
+                                a,
+                                bm[b * ad + j],
+                                bls[b * ad + j],
+                            );
+                    }
+                    lr.abs() < r.c_max.ln()
+                })
+                .collect()
+        };
+        if params.refer.is_some() {
+            assert!(
+                near.iter().any(|&x| x) && near.iter().any(|&x| !x),
+                "{near:?}"
+            );
+        }
         let j_pi = |pi: &Mlp, q1: &Mlp| -> f64 {
             let mut ws = Workspace::default();
             let out = pi.forward(&data[0], n, 0, &mut ws).to_vec();
             let mut total = 0.0f64;
             for b in 0..n {
                 let mut sa = data[0][b * od..(b + 1) * od].to_vec();
-                let mut lp = 0.0;
+                let (mut lp, mut kl_pi_mu, mut kl_mu_pi) = (0.0, 0.0, 0.0);
                 for j in 0..ad {
-                    let d = draw(
-                        out[b * 2 * ad + j],
-                        out[b * 2 * ad + ad + j],
-                        eps[b * ad + j],
-                    );
+                    let (m, ls) = (out[b * 2 * ad + j], out[b * 2 * ad + ad + j]);
+                    let d = draw(m, ls, eps[b * ad + j]);
                     lp += d.log_prob;
                     sa.push(d.a);
+                    let (mm, ml) = (bm[b * ad + j], bls[b * ad + j]);
+                    kl_pi_mu += squashed_gaussian::gaussian_kl(m, ls, mm, ml).kl as f64;
+                    kl_mu_pi += squashed_gaussian::gaussian_kl(mm, ml, m, ls).kl as f64;
                 }
                 let mut wq = Workspace::default();
                 let q = q1.forward(&sa, 1, 0, &mut wq)[0];
-                total += (alpha * lp - q) as f64;
+                let sac = (alpha * lp - q) as f64 + params.brac_alpha as f64 * kl_pi_mu;
+                total += match params.refer {
+                    None => sac,
+                    Some(_) => {
+                        let w = if near[b] { beta as f64 } else { 0.0 };
+                        w * sac + (1.0 - beta as f64) * kl_mu_pi
+                    }
+                };
             }
             total / n as f64
         };
@@ -658,7 +991,11 @@ mod tests {
             next_obs: &data[3],
             terminated: &data[4],
         };
-        agent.update(&b, &[]);
+        let mu = Behaviour {
+            mean: &bm,
+            log_std: &bls,
+        };
+        agent.update_off_policy(&b, Some(&mu), &[]);
         // `update` consumed the same noise (the rng was cloned above) and left π's gradient.
         let grads = agent.pi.grads().to_vec();
         let h = 1e-3f32;
@@ -675,6 +1012,150 @@ mod tests {
             worst = worst.max(err);
         }
         assert!(worst < 3e-2, "worst relative error {worst}");
+    }
+
+    /// eq. 5.15: π/µ weights are exactly 1 on on-policy data; π weights are proportional to
+    /// π(a|s) with mean 1.
+    #[test]
+    fn importance_weights_are_one_on_policy_and_self_normalised() {
+        let (od, ad, n) = (3, 2, 8);
+        let params = SacParams {
+            hidden: vec![8],
+            importance_sampling: ImportanceSampling::Ratio,
+            ..Default::default()
+        };
+        let mut rng = crate::rng::stream(5, "is-test");
+        let data = toy_batch(n, od, ad, &mut rng);
+        let mut agent = Sac::new(od, ad, params, crate::rng::stream(6, "sac"));
+        let mut ws = Workspace::default();
+        let out = agent.pi.forward(&data[0], n, 0, &mut ws).to_vec();
+        // On-policy: the behaviour is the current policy.
+        let (mut bm, mut bls) = (Vec::new(), Vec::new());
+        for b in 0..n {
+            bm.extend_from_slice(&out[b * 2 * ad..b * 2 * ad + ad]);
+            bls.extend(
+                out[b * 2 * ad + ad..(b + 1) * 2 * ad]
+                    .iter()
+                    .map(|&l| squashed_gaussian::clip_log_std(l).0),
+            );
+        }
+        let b = BatchRef {
+            obs: &data[0],
+            action: &data[1],
+            reward: &data[2],
+            next_obs: &data[3],
+            terminated: &data[4],
+        };
+        let mu = Behaviour {
+            mean: &bm,
+            log_std: &bls,
+        };
+        let mut c = Corrections::default();
+        agent.behaviour_terms(&b, Some(&mu), &out, &mut c);
+        assert!(c.w_value.iter().all(|&w| w == 1.0), "{:?}", c.w_value);
+        agent.params.importance_sampling = ImportanceSampling::Policy;
+        agent.behaviour_terms(&b, Some(&mu), &out, &mut c);
+        let mean = c.w_value.iter().sum::<f32>() / n as f32;
+        assert!((mean - 1.0).abs() < 1e-5);
+        // Proportional to π(a|s): compare ratios of two samples with the densities.
+        let dens = |k: usize| -> f64 {
+            (0..ad)
+                .map(|j| {
+                    let a = data[1][k * ad + j];
+                    (squashed_gaussian::pre_squash_log_density(a, bm[k * ad + j], bls[k * ad + j])
+                        + squashed_gaussian::squash_correction(a)) as f64
+                })
+                .sum::<f64>()
+                .exp()
+        };
+        let want = dens(0) / dens(1);
+        let got = (c.w_value[0] / c.w_value[1]) as f64;
+        assert!((got / want - 1.0).abs() < 1e-3, "{got} vs {want}");
+        let mut w = Vec::new();
+        importance_weights(&[-1000.0, -1001.0], &mut w);
+        assert!(w.iter().all(|x| x.is_finite()) && (w[0] / w[1] - 1f32.exp()).abs() < 1e-4);
+    }
+
+    /// ReF-ER with `c_max = ∞` (every sample near-policy, β stays 1) is plain SAC, bit for
+    /// bit; BRAC with α_brac = 0 and IS off likewise.
+    #[test]
+    fn refer_with_infinite_c_max_is_plain_sac() {
+        let (od, ad, n) = (3, 2, 8);
+        let base = SacParams {
+            hidden: vec![8],
+            ..Default::default()
+        };
+        let refer = SacParams {
+            refer: Some(RefEr {
+                c_max: f32::INFINITY,
+                ..Default::default()
+            }),
+            ..base.clone()
+        };
+        let mut rng = crate::rng::stream(7, "refer-test");
+        let mut plain = Sac::new(od, ad, base, crate::rng::stream(8, "sac"));
+        let mut other = Sac::new(od, ad, refer, crate::rng::stream(8, "sac"));
+        for _ in 0..5 {
+            let data = toy_batch(n, od, ad, &mut rng);
+            let [bm, bls] = toy_behaviour(n, ad, &mut rng);
+            let b = BatchRef {
+                obs: &data[0],
+                action: &data[1],
+                reward: &data[2],
+                next_obs: &data[3],
+                terminated: &data[4],
+            };
+            let mu = Behaviour {
+                mean: &bm,
+                log_std: &bls,
+            };
+            let s1 = plain.update_off_policy(&b, Some(&mu), &[]);
+            let s2 = other.update_off_policy(&b, Some(&mu), &[]);
+            assert_eq!(s2.far_fraction, 0.0);
+            assert_eq!(s2.refer_beta, 1.0);
+            assert_eq!(s1.q_loss, s2.q_loss);
+        }
+        for ((_, a), (_, b)) in plain.networks().iter().zip(other.networks().iter()) {
+            assert_eq!(a.params(), b.params());
+        }
+    }
+
+    /// eq. 5.18: β decays while the far fraction exceeds D and recovers otherwise.
+    #[test]
+    fn refer_beta_follows_the_far_fraction() {
+        let (od, ad, n) = (3, 2, 8);
+        let params = |c_max: f32| SacParams {
+            hidden: vec![8],
+            refer: Some(RefEr {
+                c_max,
+                target_far: 0.1,
+                eta: 0.1,
+            }),
+            ..Default::default()
+        };
+        let mut rng = crate::rng::stream(9, "beta-test");
+        let data = toy_batch(n, od, ad, &mut rng);
+        let [bm, bls] = toy_behaviour(n, ad, &mut rng);
+        let b = BatchRef {
+            obs: &data[0],
+            action: &data[1],
+            reward: &data[2],
+            next_obs: &data[3],
+            terminated: &data[4],
+        };
+        let mu = Behaviour {
+            mean: &bm,
+            log_std: &bls,
+        };
+        // c_max barely above 1: (almost) every sample is far.
+        let mut tight = Sac::new(od, ad, params(1.000_01), crate::rng::stream(1, "s"));
+        let s = tight.update_off_policy(&b, Some(&mu), &[]);
+        assert!(s.far_fraction > 0.1);
+        assert!((s.refer_beta - 0.9).abs() < 1e-6, "{}", s.refer_beta);
+        let mut loose = Sac::new(od, ad, params(f32::INFINITY), crate::rng::stream(1, "s"));
+        loose.set_refer_beta(0.5);
+        let s = loose.update_off_policy(&b, Some(&mu), &[]);
+        assert!((s.refer_beta - 0.55).abs() < 1e-6, "{}", s.refer_beta);
     }
 
     #[test]

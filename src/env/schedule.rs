@@ -52,8 +52,15 @@ pub enum ScheduleKind {
     /// From `from` to `to` linearly over `steps`, then held at `to`.
     Linear,
     /// Between `from` and `to` as a sine with period `steps`, starting at `from`:
-    /// `from + (to − from) · (1 − cos(2π t / steps)) / 2`.
+    /// `from + (to − from) · (1 − cos(2π t / steps)) / 2`. Fig 5.3(c): `steps` = 4 M over a
+    /// 12 M-step run gives the thesis' 3 full cycles.
     Sine,
+    /// Uniformly random in `[from, to)`, redrawn every `interval` steps (the multitask
+    /// setting of §5.9 / Fig 5.12). Draw `k` (steps `k·interval … (k+1)·interval − 1`) comes
+    /// from its own generator, seeded by the run seed and `k`
+    /// ([`ValueSchedule::value_at_seeded`]), so the value at any step is a pure function of
+    /// `(seed, step)`: nothing to checkpoint, and a resumed run sees the same gravities.
+    Uniform,
 }
 
 /// A value that changes with the environment step, updated every `interval` steps
@@ -98,9 +105,17 @@ impl ValueSchedule {
         }
     }
 
-    /// The value in force at environment step `t` (0-based).
+    /// The value in force at environment step `t` (0-based); `uniform` draws with seed 0
+    /// (runs use [`ValueSchedule::value_at_seeded`]).
     pub fn value_at(&self, t: u64) -> f64 {
-        let t = (t / self.interval.max(1)) * self.interval.max(1);
+        self.value_at_seeded(t, 0)
+    }
+
+    /// The value in force at environment step `t` of the run seeded with `seed` (only
+    /// `uniform` depends on the seed).
+    pub fn value_at_seeded(&self, t: u64, seed: u64) -> f64 {
+        let block = t / self.interval.max(1);
+        let t = block * self.interval.max(1);
         let steps = self.steps.max(1) as f64;
         match self.kind {
             ScheduleKind::Fixed => self.from,
@@ -111,6 +126,12 @@ impl ValueSchedule {
             ScheduleKind::Sine => {
                 let phase = 2.0 * std::f64::consts::PI * t as f64 / steps;
                 self.from + (self.to - self.from) * 0.5 * (1.0 - phase.cos())
+            }
+            ScheduleKind::Uniform => {
+                use rand::Rng as _;
+                let base = crate::rng::derive_seed(seed, "gravity");
+                let u: f64 = crate::rng::stream(base.wrapping_add(block), "uniform").random();
+                self.from + (self.to - self.from) * u
             }
         }
     }
@@ -143,5 +164,30 @@ mod value_tests {
         assert!((sine.value_at(4_000_000) + 7.0).abs() < 1e-12);
         assert_eq!(sine.value_at(1_000_500), sine.value_at(1_000_000));
         assert_eq!(ValueSchedule::fixed(-9.81).value_at(123), -9.81);
+        // Fig 5.3(c): 3 full cycles of 4 M steps over 12 M steps, back at −7 at each cycle's
+        // end and at −17 at each middle.
+        for c in 0..3u64 {
+            assert!((sine.value_at(c * 4_000_000) + 7.0).abs() < 1e-12);
+            assert!((sine.value_at(c * 4_000_000 + 2_000_000) + 17.0).abs() < 1e-12);
+        }
+        assert!((sine.value_at(12_000_000) + 7.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn uniform_is_in_range_held_per_interval_and_a_function_of_seed_and_step() {
+        let u = ValueSchedule {
+            kind: ScheduleKind::Uniform,
+            from: -17.0,
+            to: -7.0,
+            steps: 1,
+            interval: 1000,
+        };
+        let draws: Vec<f64> = (0..2000).map(|k| u.value_at_seeded(k * 1000, 3)).collect();
+        assert!(draws.iter().all(|g| (-17.0..-7.0).contains(g)));
+        let mean = draws.iter().sum::<f64>() / draws.len() as f64;
+        assert!((mean + 12.0).abs() < 0.3, "mean {mean}");
+        assert_eq!(u.value_at_seeded(5_999, 3), u.value_at_seeded(5_000, 3));
+        assert_ne!(u.value_at_seeded(6_000, 3), u.value_at_seeded(5_999, 3));
+        assert_ne!(u.value_at_seeded(5_000, 4), u.value_at_seeded(5_000, 3));
     }
 }

@@ -17,7 +17,9 @@ pub struct Entry {
     pub text: &'static str,
 }
 
-/// Every figure `cascade reproduce` can make.
+/// Every figure `cascade reproduce` can make. A figure with several entries (fig5.4, fig5.5,
+/// fig5.7, fig5.10: one per environment or setting) runs them one after the other, each in its
+/// own run directory with its own figures.
 pub const CATALOG: &[Entry] = &[
     Entry {
         figure: "fig3.2",
@@ -91,24 +93,111 @@ pub const CATALOG: &[Entry] = &[
         file: "experiments/fig5_2_replay_ages.toml",
         text: include_str!("../../experiments/fig5_2_replay_ages.toml"),
     },
+    Entry {
+        figure: "fig5.4",
+        about: "fixed gravity −9.81, HalfCheetah-v5: training reward of FIFO, reservoir, half-reservoir-half-FIFO, MTR, MTR-IRM (§5.4)",
+        file: "experiments/fig5_4_halfcheetah_fixed.toml",
+        text: include_str!("../../experiments/fig5_4_halfcheetah_fixed.toml"),
+    },
+    Entry {
+        figure: "fig5.4",
+        about: "fixed gravity −9.81, Ant-v5: training reward of the five agents (§5.4)",
+        file: "experiments/fig5_4_ant_fixed.toml",
+        text: include_str!("../../experiments/fig5_4_ant_fixed.toml"),
+    },
+    Entry {
+        figure: "fig5.5",
+        about: "gravity −7 → −17 linearly over 5 M steps, HalfCheetah-v5: training and mean evaluation reward (§5.4)",
+        file: "experiments/fig5_5_halfcheetah_linear.toml",
+        text: include_str!("../../experiments/fig5_5_halfcheetah_linear.toml"),
+    },
+    Entry {
+        figure: "fig5.5",
+        about: "gravity −7 → −17 linearly over 5 M steps, Ant-v5: training and mean evaluation reward (§5.4)",
+        file: "experiments/fig5_5_ant_linear.toml",
+        text: include_str!("../../experiments/fig5_5_ant_linear.toml"),
+    },
+    Entry {
+        figure: "fig5.6",
+        about: "linear gravity, HalfCheetah-v5: evaluation reward at each gravity per agent (same runs as fig5.5's HalfCheetah)",
+        file: "experiments/fig5_5_halfcheetah_linear.toml",
+        text: include_str!("../../experiments/fig5_5_halfcheetah_linear.toml"),
+    },
+    Entry {
+        figure: "fig5.7",
+        about: "gravity fluctuating as a sine −7 … −17 (3 cycles of 4 M steps), HalfCheetah-v5: training and mean evaluation reward (§5.4)",
+        file: "experiments/fig5_7_halfcheetah_fluctuating.toml",
+        text: include_str!("../../experiments/fig5_7_halfcheetah_fluctuating.toml"),
+    },
+    Entry {
+        figure: "fig5.7",
+        about: "fluctuating gravity, Ant-v5: training and mean evaluation reward (§5.4)",
+        file: "experiments/fig5_7_ant_fluctuating.toml",
+        text: include_str!("../../experiments/fig5_7_ant_fluctuating.toml"),
+    },
+    Entry {
+        figure: "fig5.8",
+        about: "fluctuating gravity, HalfCheetah-v5: evaluation reward at each gravity per agent, FIFO and MTR-IRM among them (same runs as fig5.7's HalfCheetah)",
+        file: "experiments/fig5_7_halfcheetah_fluctuating.toml",
+        text: include_str!("../../experiments/fig5_7_halfcheetah_fluctuating.toml"),
+    },
+    Entry {
+        figure: "fig5.9",
+        about: "fluctuating gravity, HalfCheetah-v5: FIFO / reservoir / MTR without and with weighted importance sampling (§5.8.1, eq. 5.15)",
+        file: "experiments/fig5_9_halfcheetah_is.toml",
+        text: include_str!("../../experiments/fig5_9_halfcheetah_is.toml"),
+    },
+    Entry {
+        figure: "fig5.10",
+        about: "linear gravity, HalfCheetah-v5: agents with ReF-ER vs plain FIFO (§5.8.2, eq. 5.16–5.18; panel a)",
+        file: "experiments/fig5_10_halfcheetah_refer_linear.toml",
+        text: include_str!("../../experiments/fig5_10_halfcheetah_refer_linear.toml"),
+    },
+    Entry {
+        figure: "fig5.10",
+        about: "fixed gravity, HalfCheetah-v5: agents with ReF-ER vs plain FIFO (§5.8.2; panel b)",
+        file: "experiments/fig5_10_halfcheetah_refer_fixed.toml",
+        text: include_str!("../../experiments/fig5_10_halfcheetah_refer_fixed.toml"),
+    },
+    Entry {
+        figure: "fig5.11",
+        about: "fixed gravity, HalfCheetah-v5: reservoir buffer with BRAC value-penalty coefficients 0, 0.01, 0.1, 1 (§5.8.3, eq. 5.19)",
+        file: "experiments/fig5_11_halfcheetah_brac.toml",
+        text: include_str!("../../experiments/fig5_11_halfcheetah_brac.toml"),
+    },
+    Entry {
+        figure: "fig5.12",
+        about: "multitask: gravity uniform in [−17, −7] redrawn every 1000 steps, HalfCheetah-v5, FIFO: training and per-gravity evaluation reward (§5.9)",
+        file: "experiments/fig5_12_halfcheetah_multitask.toml",
+        text: include_str!("../../experiments/fig5_12_halfcheetah_multitask.toml"),
+    },
 ];
 
-/// The config of `figure` (e.g. `fig3.2`; `fig3_2` and `3.2` are accepted too).
+/// The config of `figure` (e.g. `fig3.2`; `fig3_2` and `3.2` are accepted too); the first
+/// one for a figure of several runs.
 pub fn config_for(figure: &str) -> Result<ExperimentConfig> {
+    Ok(configs_for(figure)?.remove(0))
+}
+
+/// Every config of `figure`, in catalogue order: one per run the figure needs (a figure of
+/// two environments has two entries, e.g. fig5.4's HalfCheetah and Ant).
+pub fn configs_for(figure: &str) -> Result<Vec<ExperimentConfig>> {
     let norm = |s: &str| s.trim_start_matches("fig").replace('_', ".");
     let want = norm(figure);
-    let entry = CATALOG
+    let entries: Vec<&Entry> = CATALOG.iter().filter(|e| norm(e.figure) == want).collect();
+    if entries.is_empty() {
+        let mut known: Vec<&str> = CATALOG.iter().map(|e| e.figure).collect();
+        known.dedup();
+        return Err(Error::config(
+            "<command line>",
+            "figure",
+            format!("unknown figure '{figure}'; known: {}", known.join(", ")),
+        ));
+    }
+    entries
         .iter()
-        .find(|e| norm(e.figure) == want)
-        .ok_or_else(|| {
-            let known: Vec<&str> = CATALOG.iter().map(|e| e.figure).collect();
-            Error::config(
-                "<command line>",
-                "figure",
-                format!("unknown figure '{figure}'; known: {}", known.join(", ")),
-            )
-        })?;
-    ExperimentConfig::parse(entry.text, entry.file)
+        .map(|e| ExperimentConfig::parse(e.text, e.file))
+        .collect()
 }
 
 #[cfg(test)]
@@ -121,6 +210,7 @@ mod tests {
             config_for(e.figure).unwrap_or_else(|err| panic!("{}: {err}", e.figure));
         }
         assert!(config_for("3_2").is_ok());
+        assert_eq!(configs_for("fig5.4").unwrap().len(), 2);
         assert!(config_for("fig9.9").is_err());
     }
 }

@@ -16,6 +16,28 @@
 //!
 //! `scale` multiplies `total_steps` and the schedule's `steps` together (so a shortened run
 //! sees the whole gravity schedule, compressed).
+//!
+//! ## Environments
+//! Pendulum-v1 (gravity `g` > 0, default 10) in every build; with the cargo feature `mujoco`
+//! (after `scripts/setup_mujoco.sh`) the MuJoCo v5 bodies HalfCheetah-v5, Ant-v5, Walker2d-v5
+//! and Humanoid-v5, whose gravity is the z component of the model's gravity in m/s²
+//! (negative; −9.81 by default), as in the thesis (Fig 5.3: −7 … −17). Without the feature a
+//! config naming a MuJoCo body parses (so `cascade plot` works anywhere) but running it fails
+//! with a one-line error saying how to enable MuJoCo.
+//!
+//! Differences from the thesis: it used Roboschool's Ant and HalfCheetah (§5.4, footnote 1),
+//! which are no longer maintained; we use Gymnasium's MuJoCo v5 bodies, whose observations,
+//! rewards and action bounds differ from Roboschool's, so returns are not comparable in
+//! absolute terms, only in ranking. The authors' released code changed the Ant's density
+//! rather than its gravity; we follow the thesis text and change the gravity of both bodies.
+//!
+//! ## Settings (Fig 5.3, §5.9)
+//! Fixed −9.81 (`gravity` absent); linear −7 → −17 over 5 M steps; sine between −7 and −17
+//! with period 4 M over 12 M steps (3 full cycles, starting at −7); the gravity is recomputed
+//! every 1000 steps and appended to the observation. The multitask setting (Fig 5.12) draws
+//! the gravity uniformly from [−17, −7): the thesis says only that it was "randomly sampled
+//! … throughout training", so we redraw it at the same 1000-step interval as the other
+//! settings (Table 5.1's gravity adjustment interval), mid-episode like them.
 
 use std::path::Path;
 
@@ -24,7 +46,9 @@ use serde::{Deserialize, Serialize};
 use super::config::Check;
 use super::rundir::{self, CsvLog, Tensor};
 use super::tensorboard::EventWriter;
-use crate::agent::sac::{Act, BatchRef, Sac, SacParams, scale_action};
+use crate::agent::sac::{
+    Act, BatchRef, Behaviour, ImportanceSampling, RefEr, Sac, SacParams, scale_action,
+};
 use crate::env::pendulum::Pendulum;
 use crate::env::schedule::ValueSchedule;
 use crate::env::wrappers::Gravity;
@@ -41,6 +65,60 @@ pub enum SacEnv {
     /// Gymnasium's Pendulum-v1 (gravity `g`, default 10).
     #[serde(rename = "Pendulum-v1")]
     Pendulum,
+    /// MuJoCo HalfCheetah-v5 (feature `mujoco`; gravity z, default −9.81).
+    #[serde(rename = "HalfCheetah-v5")]
+    HalfCheetah,
+    /// MuJoCo Ant-v5 (feature `mujoco`).
+    #[serde(rename = "Ant-v5")]
+    Ant,
+    /// MuJoCo Walker2d-v5 (feature `mujoco`).
+    #[serde(rename = "Walker2d-v5")]
+    Walker2d,
+    /// MuJoCo Humanoid-v5 (feature `mujoco`).
+    #[serde(rename = "Humanoid-v5")]
+    Humanoid,
+}
+
+/// MuJoCo's default gravity (z component, m/s²).
+pub const MUJOCO_DEFAULT_GRAVITY: f64 = -9.81;
+
+impl SacEnv {
+    /// Gymnasium's id.
+    pub fn id(self) -> &'static str {
+        match self {
+            SacEnv::Pendulum => "Pendulum-v1",
+            SacEnv::HalfCheetah => "HalfCheetah-v5",
+            SacEnv::Ant => "Ant-v5",
+            SacEnv::Walker2d => "Walker2d-v5",
+            SacEnv::Humanoid => "Humanoid-v5",
+        }
+    }
+
+    /// Whether the environment needs the `mujoco` feature.
+    pub fn needs_mujoco(self) -> bool {
+        self != SacEnv::Pendulum
+    }
+
+    /// The environment's own gravity.
+    pub fn default_gravity(self) -> f64 {
+        match self {
+            SacEnv::Pendulum => crate::env::pendulum::DEFAULT_GRAVITY,
+            _ => MUJOCO_DEFAULT_GRAVITY,
+        }
+    }
+
+    /// Fail with a one-line error if this build cannot make the environment.
+    pub fn check_available(self) -> Result<()> {
+        if self.needs_mujoco() && !crate::env::registry::HAS_MUJOCO {
+            return Err(Error::Env(format!(
+                "continual_sac.env = \"{id}\" needs MuJoCo: run `scripts/setup_mujoco.sh`, then \
+                 build with `--features mujoco` (e.g. `cargo run --release --features mujoco -- \
+                 reproduce …`)",
+                id = self.id()
+            )));
+        }
+        Ok(())
+    }
 }
 
 /// One agent of the comparison.
@@ -55,6 +133,32 @@ pub struct SacAgentSpec {
     /// Add the MTR-IRM policy penalty (eq. 5.12; needs an MTR database).
     #[serde(default)]
     pub irm: bool,
+    /// Replaces `sac.importance_sampling` for this agent (eq. 5.15).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub importance_sampling: Option<ImportanceSampling>,
+    /// Replaces `sac.refer` for this agent (eq. 5.16–5.18; `refer = {}` for the defaults).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub refer: Option<RefEr>,
+    /// Replaces `sac.brac_alpha` for this agent (eq. 5.19).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub brac_alpha: Option<f32>,
+}
+
+impl SacAgentSpec {
+    /// The shared hyperparameters with this agent's §5.8 options applied.
+    pub fn params(&self, shared: &SacParams) -> SacParams {
+        let mut p = shared.clone();
+        if let Some(is) = self.importance_sampling {
+            p.importance_sampling = is;
+        }
+        if self.refer.is_some() {
+            p.refer = self.refer;
+        }
+        if let Some(b) = self.brac_alpha {
+            p.brac_alpha = b;
+        }
+        p
+    }
 }
 
 /// `[continual_sac.eval]`.
@@ -107,6 +211,10 @@ pub struct ContinualSacConfig {
     /// Checkpoint at the first episode end after every this many steps.
     #[serde(default = "default_checkpoint_every")]
     pub checkpoint_every: u64,
+    /// Episode step limit replacing the environment's own (Gymnasium's 200 / 1000); for
+    /// smoke tests only — the thesis' experiments use the environment's.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub episode_steps: Option<u64>,
 }
 
 fn default_log_every() -> u64 {
@@ -134,6 +242,14 @@ impl ContinualSacConfig {
             )?;
         }
         let s = &self.sac;
+        check_corrections(c, "continual_sac.sac", s.refer, s.brac_alpha)?;
+        for (i, a) in self.agents.iter().enumerate() {
+            let field = format!("continual_sac.agents[{i}]");
+            check_corrections(c, &field, a.refer, a.brac_alpha.unwrap_or(0.0))?;
+        }
+        if let Some(n) = self.episode_steps {
+            c.at_least("continual_sac.episode_steps", n, 1)?;
+        }
         c.in_range("continual_sac.sac.gamma", s.gamma as f64, 0.0, 1.0)?;
         c.in_range("continual_sac.sac.tau", s.tau as f64, 0.0, 1.0)?;
         c.positive("continual_sac.sac.learning_rate", s.learning_rate as f64)?;
@@ -167,6 +283,12 @@ impl ContinualSacConfig {
         c.at_least("continual_sac.checkpoint_every", self.checkpoint_every, 1)
     }
 
+    /// Fail with a one-line error if this build cannot run the config (MuJoCo bodies without
+    /// the `mujoco` feature).
+    pub fn check_available(&self) -> Result<()> {
+        self.env.check_available()
+    }
+
     /// Steps per run at `scale`.
     pub fn total_steps(&self, scale: f64) -> u64 {
         ((self.total_steps as f64 * scale).round() as u64).max(1)
@@ -179,15 +301,32 @@ impl ContinualSacConfig {
                 g.steps = ((g.steps as f64 * scale).round() as u64).max(1);
                 g
             }
-            None => ValueSchedule::fixed(self.default_gravity()),
+            None => ValueSchedule::fixed(self.env.default_gravity()),
         }
     }
+}
 
-    fn default_gravity(&self) -> f64 {
-        match self.env {
-            SacEnv::Pendulum => crate::env::pendulum::DEFAULT_GRAVITY,
-        }
+/// Ranges of §5.8's options at `field` (`….refer`, `….brac_alpha`).
+fn check_corrections(c: &Check<'_>, field: &str, refer: Option<RefEr>, brac: f32) -> Result<()> {
+    if let Some(r) = refer {
+        c.ensure(
+            r.c_max > 1.0,
+            &format!("{field}.refer.c_max"),
+            &format!("must be > 1 (or inf), got {}", r.c_max),
+        )?;
+        c.in_range(
+            &format!("{field}.refer.target_far"),
+            r.target_far as f64,
+            0.0,
+            1.0,
+        )?;
+        c.in_range(&format!("{field}.refer.eta"), r.eta as f64, 0.0, 1.0)?;
     }
+    c.ensure(
+        brac.is_finite() && brac >= 0.0,
+        &format!("{field}.brac_alpha"),
+        &format!("must be a finite number ≥ 0, got {brac}"),
+    )
 }
 
 /// An environment SAC can drive: continuous observations and actions, a gravity knob, and a
@@ -208,13 +347,42 @@ impl ContinuousEnv for TimeLimit<Pendulum> {
     }
 }
 
-/// Make an environment.
-pub fn make_env(env: SacEnv) -> Box<dyn ContinuousEnv> {
+#[cfg(feature = "mujoco")]
+impl ContinuousEnv for TimeLimit<crate::env::mujoco::MujocoEnv> {
+    fn rng_state(&self) -> Rng {
+        self.inner().rng().clone()
+    }
+    fn set_rng_state(&mut self, rng: Rng) {
+        self.inner_mut().set_rng(rng);
+    }
+}
+
+/// Make an environment, limited to `episode_steps` per episode (default: its own limit).
+pub fn make_env(env: SacEnv, episode_steps: Option<u64>) -> Result<Box<dyn ContinuousEnv>> {
+    env.check_available()?;
     match env {
         SacEnv::Pendulum => {
-            Box::new(Pendulum::new(crate::env::pendulum::DEFAULT_GRAVITY).with_time_limit())
+            let e = Pendulum::new(crate::env::pendulum::DEFAULT_GRAVITY);
+            Ok(match episode_steps {
+                Some(n) => Box::new(TimeLimit::new(e, n)),
+                None => Box::new(e.with_time_limit()),
+            })
         }
+        _ => make_mujoco(env, episode_steps),
     }
+}
+
+#[cfg(feature = "mujoco")]
+fn make_mujoco(env: SacEnv, episode_steps: Option<u64>) -> Result<Box<dyn ContinuousEnv>> {
+    let e = crate::env::mujoco::MujocoEnv::make(env.id())?;
+    let n = episode_steps.unwrap_or(crate::env::mujoco::MAX_STEPS);
+    Ok(Box::new(TimeLimit::new(e, n)))
+}
+
+#[cfg(not(feature = "mujoco"))]
+fn make_mujoco(env: SacEnv, _episode_steps: Option<u64>) -> Result<Box<dyn ContinuousEnv>> {
+    env.check_available()?;
+    unreachable!("check_available fails without the mujoco feature")
 }
 
 fn bounds(space: &Space) -> (Vec<f64>, Vec<f64>) {
@@ -240,7 +408,7 @@ pub mod files {
 
 const EPISODE_COLUMNS: [&str; 5] = ["episode", "step", "return", "length", "gravity"];
 const EVAL_COLUMNS: [&str; 4] = ["episode", "step", "gravity", "return"];
-const UPDATE_COLUMNS: [&str; 10] = [
+const UPDATE_COLUMNS: [&str; 14] = [
     "step",
     "q_loss",
     "v_loss",
@@ -251,6 +419,10 @@ const UPDATE_COLUMNS: [&str; 10] = [
     "q_mean",
     "v_mean",
     "buffer_len",
+    "is_weight_max",
+    "far_fraction",
+    "refer_beta",
+    "brac_kl",
 ];
 
 /// Scalar state of a run, saved in the checkpoint beside the tensors.
@@ -263,6 +435,8 @@ struct RunState {
     eval_rng: Rng,
     replay_rng: Rng,
     log_alpha: f32,
+    #[serde(default = "one")]
+    refer_beta: f32,
     adam_t: Vec<u64>,
     replay: ReplayParts,
     episodes_len: u64,
@@ -271,6 +445,10 @@ struct RunState {
     tb_path: String,
     tb_len: u64,
     finished: bool,
+}
+
+fn one() -> f32 {
+    1.0
 }
 
 /// Options of one run that are not part of the config.
@@ -301,8 +479,8 @@ pub fn run_one(
 ) -> Result<u64> {
     let total = cfg.total_steps(scale);
     let schedule = cfg.schedule(scale);
-    let mut env = make_env(cfg.env);
-    let mut eval_env = make_env(cfg.env);
+    let mut env = make_env(cfg.env, cfg.episode_steps)?;
+    let mut eval_env = make_env(cfg.env, cfg.episode_steps)?;
     let (low, high) = bounds(&env.action_space());
     let base_obs = match env.observation_space() {
         Space::Box { low, .. } => low.len(),
@@ -313,7 +491,7 @@ pub fn run_one(
     let mut agent = Sac::new(
         obs_dim,
         act_dim,
-        cfg.sac.clone(),
+        spec.params(&cfg.sac),
         rng::stream(seed, "agent"),
     );
     let dims = Dims::new(obs_dim, act_dim);
@@ -357,6 +535,7 @@ pub fn run_one(
                     eval_rng: eval_rng.clone(),
                     replay_rng: replay_rng.clone(),
                     log_alpha: agent.log_alpha(),
+                    refer_beta: agent.refer_beta(),
                     adam_t: Vec::new(),
                     replay: replay.to_parts(),
                     episodes_len: 0,
@@ -386,13 +565,13 @@ pub fn run_one(
 
     while st.step < total {
         // One episode (the environment is seeded on the run's first reset only).
-        let g = schedule.value_at(st.step);
+        let g = schedule.value_at_seeded(st.step, seed);
         env.set_gravity(g);
         let raw = env.reset((st.step == 0).then_some(env_seed));
         obs_f32(&raw, append.then_some(g), &mut obs);
         let (mut ret, mut len) = (0.0f64, 0u64);
         loop {
-            let g = schedule.value_at(st.step);
+            let g = schedule.value_at_seeded(st.step, seed);
             if g != env.gravity() {
                 env.set_gravity(g);
             }
@@ -442,7 +621,12 @@ pub fn run_one(
                     .iter()
                     .map(|&(w, i)| (w, batch_ref(&irm_batches[i])))
                     .collect();
-                let stats = agent.update(&batch_ref(&batch), &irm_refs);
+                let behaviour = Behaviour {
+                    mean: batch.mean(),
+                    log_std: batch.log_std(),
+                };
+                let stats =
+                    agent.update_off_policy(&batch_ref(&batch), Some(&behaviour), &irm_refs);
                 if !(stats.q_loss.is_finite()
                     && stats.v_loss.is_finite()
                     && stats.policy_loss.is_finite())
@@ -469,6 +653,10 @@ pub fn run_one(
                         stats.q_mean as f64,
                         stats.v_mean as f64,
                         replay.len() as f64,
+                        stats.is_weight_max as f64,
+                        stats.far_fraction as f64,
+                        stats.refer_beta as f64,
+                        stats.brac_kl as f64,
                     ];
                     updates.row(&row.map(Some))?;
                     for (name, v) in UPDATE_COLUMNS.iter().zip(row).skip(1) {
@@ -600,6 +788,7 @@ fn save(
     st.replay_rng = replay_rng.clone();
     st.eval_rng = eval_rng.clone();
     st.log_alpha = agent.log_alpha();
+    st.refer_beta = agent.refer_beta();
     st.replay = replay.to_parts();
     let mut named: Vec<(String, Vec<f32>)> = Vec::new();
     for (name, net) in agent.networks() {
@@ -652,6 +841,7 @@ fn restore_agent(
         opt.t = t;
     }
     agent.set_log_alpha(st.log_alpha);
+    agent.set_refer_beta(st.refer_beta);
     agent.set_rng(st.agent_rng.clone());
     Ok(())
 }

@@ -1,7 +1,11 @@
 //! Figures and `summary.json` of a continual-SAC run directory: training return and mean
-//! evaluation return over environment steps (mean ± 1 s.d. over seeds, episodes binned by
-//! the step they ended at), evaluation return per gravity, and a table of final rewards per
-//! agent (mean of the last tenth of the run).
+//! evaluation return over environment steps (mean ± standard error over seeds, as the
+//! thesis' Fig 5.4–5.12 plot; episodes binned by the step they ended at), evaluation return
+//! per gravity (Fig 5.6, 5.8, 5.12b), and a table of final rewards per agent with the agents
+//! ranked by each, so the thesis' ranking claims (§5.4) can be checked.
+//!
+//! "Final" is the mean over the episodes (or evaluations) that ended in the last tenth of the
+//! run's steps, per seed; the table gives its mean ± s.d. and ± s.e. over seeds.
 
 use std::path::Path;
 
@@ -73,6 +77,24 @@ fn last_tenth(rows: &[(f64, f64)], total: f64) -> Option<f64> {
         .map(|&(_, v)| v)
         .collect();
     (!tail.is_empty()).then(|| tail.iter().sum::<f64>() / tail.len() as f64)
+}
+
+/// Standard error of the mean of the values present (`sd / √n`; `None` if none is).
+fn std_error(values: &[Option<f64>]) -> Option<f64> {
+    let m = stats::mean_sd(values);
+    let n = (values.len() - m.missing) as f64;
+    m.sd.map(|sd| sd / n.sqrt())
+}
+
+/// Per-bin standard error of a curve across seeds (NaN where no seed has a value).
+fn curve_std_error(c: &AcrossSeeds) -> Vec<f64> {
+    c.sd.iter()
+        .zip(&c.missing)
+        .map(|(sd, &missing)| {
+            let n = (c.per_seed.len() - missing) as f64;
+            sd.map(|sd| sd / n.sqrt()).unwrap_or(f64::NAN)
+        })
+        .collect()
 }
 
 /// Summarise every run under `root` and draw the figures.
@@ -155,17 +177,30 @@ pub fn report(cfg: &ContinualSacConfig, scale: f64, seeds: &[u64], root: &Path) 
             serde_json::json!({
                 "agent": a.name,
                 "final_train_return": stats::mean_sd(&a.final_train),
+                "final_train_return_se": std_error(&a.final_train),
                 "final_eval_return": stats::mean_sd(&a.final_eval),
+                "final_eval_return_se": std_error(&a.final_eval),
             })
         })
         .collect();
+    let ranking = |pick: &dyn Fn(&AgentCurves) -> &[Option<f64>]| {
+        let mut r: Vec<(String, f64)> = agents
+            .iter()
+            .filter_map(|a| Some((a.name.clone(), stats::mean_sd(pick(a)).mean?)))
+            .collect();
+        r.sort_by(|x, y| y.1.total_cmp(&x.1));
+        r.into_iter().map(|(n, _)| n).collect::<Vec<_>>()
+    };
     rundir::write_json_atomic(
         &root.join("summary.json"),
         &serde_json::json!({
             "scale": scale,
             "total_steps": total,
             "seeds": seeds,
+            "final_definition": "mean over the episodes / evaluations ending in the last 10 % of the run's steps, per seed",
             "final_rewards": table,
+            "ranking_final_train": ranking(&|a| &a.final_train),
+            "ranking_final_eval": ranking(&|a| &a.final_eval),
             "agents": &agents,
         }),
     )?;
@@ -173,7 +208,7 @@ pub fn report(cfg: &ContinualSacConfig, scale: f64, seeds: &[u64], root: &Path) 
         label: name.to_string(),
         x: steps.to_vec(),
         y: c.mean.iter().map(|v| v.unwrap_or(f64::NAN)).collect(),
-        err: Some(c.sd.iter().map(|v| v.unwrap_or(f64::NAN)).collect()),
+        err: Some(curve_std_error(c)),
     };
     let panel = |title: &str, pick: &dyn Fn(&AgentCurves) -> (&[f64], &AcrossSeeds)| Panel {
         title: title.into(),
@@ -194,8 +229,8 @@ pub fn report(cfg: &ContinualSacConfig, scale: f64, seeds: &[u64], root: &Path) 
         &root.join("returns"),
         &Figure {
             title: format!(
-                "SAC on {:?}: training and evaluation return (mean ± 1 s.d., {} seeds)",
-                cfg.env,
+                "SAC on {}: training and evaluation return (mean ± s.e., {} seeds)",
+                cfg.env.id(),
                 seeds.len()
             ),
             note: note.clone(),
@@ -229,7 +264,11 @@ pub fn report(cfg: &ContinualSacConfig, scale: f64, seeds: &[u64], root: &Path) 
         plot::write_line_figure(
             &root.join("eval_by_gravity"),
             &Figure {
-                title: "Evaluation return at each gravity".into(),
+                title: format!(
+                    "SAC on {}: evaluation return at each gravity (mean ± s.e., {} seeds)",
+                    cfg.env.id(),
+                    seeds.len()
+                ),
                 note,
                 rows: panels.len(),
                 cols: 1,

@@ -6,7 +6,16 @@
 //!   `checkpoint.safetensors`, and experiment-specific files;
 //! - `summary.json`: the numbers every figure plots; `fig*.png` and `fig*.svg`;
 //! - `timing.json`: wall time and throughput of the last invocation (not deterministic, so
-//!   kept apart from the metrics).
+//!   kept apart from the metrics); `timing_shard_<i>_of_<n>.json` for a shard.
+//!
+//! ## Shards
+//! With `--shard i/n` ([`Shard`], `i` 0-based) an invocation runs only the units (one agent ×
+//! one seed) whose index in the agent-major grid is `i` modulo `n`, into the same layout;
+//! shards may run at the same time on different machines sharing the directory, or one
+//! after another. A shard does not draw the figures: once every shard has finished,
+//! `cascade plot <dir>` (or the same command without `--shard`, which skips finished units)
+//! does. Starting into a directory that already holds a run of the identical config continues
+//! it rather than failing, which is what lets shards and the final un-sharded call share it.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -34,31 +43,90 @@ pub struct RunOptions {
     pub threads: Option<usize>,
     /// Stop each run after this many episodes, as if killed (resume tests).
     pub stop_after: Option<u64>,
+    /// Run only this slice of the agent × seed grid (no figures).
+    pub shard: Option<Shard>,
 }
 
-/// Start a fresh experiment in `<out>/<name>`; the directory must not hold a run yet unless
-/// `overwrite`.
+/// One of `count` slices of an experiment's agent × seed grid: the units whose index
+/// (agent-major: agent 0's seeds, then agent 1's, …) is `index` modulo `count`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Shard {
+    /// 0-based slice index, `< count`.
+    pub index: usize,
+    /// Number of slices, ≥ 1.
+    pub count: usize,
+}
+
+impl Shard {
+    /// Whether grid unit `unit` belongs to this shard.
+    pub fn owns(&self, unit: usize) -> bool {
+        unit % self.count == self.index
+    }
+}
+
+impl std::str::FromStr for Shard {
+    type Err = String;
+
+    /// `"i/n"` with `0 ≤ i < n`.
+    fn from_str(text: &str) -> std::result::Result<Self, String> {
+        let bad = || format!("--shard: expected i/n with 0 ≤ i < n, got '{text}'");
+        let (i, n) = text.split_once('/').ok_or_else(bad)?;
+        let (index, count): (usize, usize) = (
+            i.trim().parse().map_err(|_| bad())?,
+            n.trim().parse().map_err(|_| bad())?,
+        );
+        if index >= count {
+            return Err(bad());
+        }
+        Ok(Self { index, count })
+    }
+}
+
+impl std::fmt::Display for Shard {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}/{}", self.index, self.count)
+    }
+}
+
+/// Start an experiment in `<out>/<name>`. A directory holding a run of the identical config
+/// is continued (finished units are skipped: this is how shards share it); one holding a
+/// different config is an error unless `overwrite`, which starts again.
 pub fn start(
     cfg: &ExperimentConfig,
     out: &Path,
     overwrite: bool,
     opts: &RunOptions,
 ) -> Result<PathBuf> {
+    check_available(cfg)?;
     let root = out.join(&cfg.name);
-    if root.join(CONFIG_FILE).exists() {
-        if !overwrite {
+    let text = cfg.to_toml()?;
+    let existing = root.join(CONFIG_FILE);
+    if existing.exists() {
+        let same = std::fs::read_to_string(&existing).is_ok_and(|t| t == text);
+        if overwrite {
+            std::fs::remove_dir_all(&root).map_err(|e| Error::io(&root, e))?;
+        } else if !same {
             return Err(Error::Invalid {
                 path: root,
-                message: "already holds a run: continue it with `cascade resume <dir>`, or \
-                          pass --overwrite to start again"
+                message: "already holds a run of a different config: continue it with \
+                          `cascade resume <dir>`, or pass --overwrite to start again"
                     .into(),
             });
         }
-        std::fs::remove_dir_all(&root).map_err(|e| Error::io(&root, e))?;
     }
-    rundir::write_atomic(&root.join(CONFIG_FILE), cfg.to_toml()?.as_bytes())?;
+    if !root.join(CONFIG_FILE).exists() {
+        rundir::write_atomic(&root.join(CONFIG_FILE), text.as_bytes())?;
+    }
     execute(cfg, &root, opts)?;
     Ok(root)
+}
+
+/// Fail early, before a run directory is made, if this build cannot run `cfg`.
+fn check_available(cfg: &ExperimentConfig) -> Result<()> {
+    match cfg.kind() {
+        Kind::ContinualSac(c) => c.check_available(),
+        _ => Ok(()),
+    }
 }
 
 /// Read the resolved config of a run directory.
@@ -76,6 +144,7 @@ pub fn load_run_config(root: &Path) -> Result<ExperimentConfig> {
 /// Continue a run directory from its checkpoints (finished runs are skipped), then report.
 pub fn resume(root: &Path, opts: &RunOptions) -> Result<()> {
     let cfg = load_run_config(root)?;
+    check_available(&cfg)?;
     execute(&cfg, root, opts)
 }
 
@@ -103,12 +172,16 @@ fn execute(cfg: &ExperimentConfig, root: &Path, opts: &RunOptions) -> Result<()>
         Kind::DeepQ(d) => run_deep_q(cfg, d, root, opts)?,
         Kind::ContinualSac(c) => run_continual_sac(cfg, c, root, opts)?,
     };
-    if opts.stop_after.is_none() {
+    if opts.stop_after.is_none() && opts.shard.is_none() {
         report(cfg, root)?;
     }
     let wall = started.elapsed().as_secs_f64();
+    let timing = match opts.shard {
+        Some(s) => format!("timing_shard_{}_of_{}.json", s.index, s.count),
+        None => "timing.json".into(),
+    };
     rundir::write_json_atomic(
-        &root.join("timing.json"),
+        &root.join(timing),
         &serde_json::json!({
             "wall_seconds": wall,
             "env_steps": steps,
@@ -118,20 +191,34 @@ fn execute(cfg: &ExperimentConfig, root: &Path, opts: &RunOptions) -> Result<()>
     )
 }
 
-/// Run `job(agent, seed_index, progress)` for every agent × seed, in parallel over
-/// `opts.threads` workers (default: one per core), advancing one progress bar of `total`
-/// units; returns the summed environment steps.
+/// Run `job(agent, seed_index, progress)` for every agent × seed (of `opts.shard` only, if
+/// set), in parallel over `opts.threads` workers (default: one per core), advancing one
+/// progress bar of `total` units over the whole grid (scaled to the shard's share); returns
+/// the summed environment steps.
 fn run_grid(
     cfg: &ExperimentConfig,
     n_agents: usize,
     total: u64,
+    unit: &str,
     opts: &RunOptions,
     job: impl Fn(usize, usize, &ProgressBar) -> Result<u64> + Sync,
 ) -> Result<u64> {
-    let jobs: Vec<(usize, usize)> = (0..n_agents)
+    let all: Vec<(usize, usize)> = (0..n_agents)
         .flat_map(|a| (0..cfg.seeds.len()).map(move |s| (a, s)))
         .collect();
-    let progress = progress_bar(opts.quiet, total, &cfg.name);
+    let n_all = all.len().max(1) as u64;
+    let jobs: Vec<(usize, usize)> = all
+        .into_iter()
+        .enumerate()
+        .filter(|(k, _)| opts.shard.is_none_or(|s| s.owns(*k)))
+        .map(|(_, j)| j)
+        .collect();
+    let total = total * jobs.len() as u64 / n_all;
+    let name = match opts.shard {
+        Some(s) => format!("{} [shard {s}]", cfg.name),
+        None => cfg.name.clone(),
+    };
+    let progress = progress_bar(opts.quiet, total, &name, unit);
     let work = || {
         jobs.par_iter()
             .map(|&(a, s)| job(a, s, &progress))
@@ -157,15 +244,22 @@ fn run_gridworld(
 ) -> Result<u64> {
     let per_run = g.schedule.epochs * g.episodes_per_epoch(cfg.scale);
     let total = per_run * (g.agents.len() * cfg.seeds.len()) as u64;
-    run_grid(cfg, g.agents.len(), total, opts, |a, s, progress| {
-        let (agent, seed) = (&g.agents[a], cfg.seeds[s]);
-        let ctl = RunControl {
-            stop_after: opts.stop_after,
-            progress: Some(progress.clone()),
-        };
-        let dir = gridworld_figures::run_dir(root, &agent.name, seed);
-        gridworld::run_one(g, cfg.scale, agent, seed, s == 0, &dir, &ctl)
-    })
+    run_grid(
+        cfg,
+        g.agents.len(),
+        total,
+        "episodes",
+        opts,
+        |a, s, progress| {
+            let (agent, seed) = (&g.agents[a], cfg.seeds[s]);
+            let ctl = RunControl {
+                stop_after: opts.stop_after,
+                progress: Some(progress.clone()),
+            };
+            let dir = gridworld_figures::run_dir(root, &agent.name, seed);
+            gridworld::run_one(g, cfg.scale, agent, seed, s == 0, &dir, &ctl)
+        },
+    )
 }
 
 fn run_deep_q(
@@ -179,15 +273,22 @@ fn run_deep_q(
         .iter()
         .map(|a| d.schedule(a, cfg.scale).total_episodes * cfg.seeds.len() as u64)
         .sum();
-    run_grid(cfg, d.agents.len(), total, opts, |a, s, progress| {
-        let (spec, seed) = (&d.agents[a], cfg.seeds[s]);
-        let ctl = deep_q::RunControl {
-            stop_after: opts.stop_after,
-            progress: Some(progress.clone()),
-        };
-        let dir = deep_q::run_dir(root, &spec.name, seed);
-        deep_q::run_one(d, cfg.scale, spec, seed, &dir, &ctl)
-    })
+    run_grid(
+        cfg,
+        d.agents.len(),
+        total,
+        "episodes",
+        opts,
+        |a, s, progress| {
+            let (spec, seed) = (&d.agents[a], cfg.seeds[s]);
+            let ctl = deep_q::RunControl {
+                stop_after: opts.stop_after,
+                progress: Some(progress.clone()),
+            };
+            let dir = deep_q::run_dir(root, &spec.name, seed);
+            deep_q::run_one(d, cfg.scale, spec, seed, &dir, &ctl)
+        },
+    )
 }
 
 fn run_continual_sac(
@@ -197,26 +298,33 @@ fn run_continual_sac(
     opts: &RunOptions,
 ) -> Result<u64> {
     let total = c.total_steps(cfg.scale) * (c.agents.len() * cfg.seeds.len()) as u64;
-    run_grid(cfg, c.agents.len(), total, opts, |a, s, progress| {
-        let (spec, seed) = (&c.agents[a], cfg.seeds[s]);
-        let ctl = continual_sac::RunControl {
-            stop_after: opts.stop_after,
-            progress: Some(progress.clone()),
-        };
-        let dir = gridworld_figures::run_dir(root, &spec.name, seed);
-        continual_sac::run_one(c, cfg.scale, spec, seed, &dir, &ctl)
-    })
+    run_grid(
+        cfg,
+        c.agents.len(),
+        total,
+        "steps",
+        opts,
+        |a, s, progress| {
+            let (spec, seed) = (&c.agents[a], cfg.seeds[s]);
+            let ctl = continual_sac::RunControl {
+                stop_after: opts.stop_after,
+                progress: Some(progress.clone()),
+            };
+            let dir = gridworld_figures::run_dir(root, &spec.name, seed);
+            continual_sac::run_one(c, cfg.scale, spec, seed, &dir, &ctl)
+        },
+    )
 }
 
-fn progress_bar(quiet: bool, total: u64, name: &str) -> ProgressBar {
+fn progress_bar(quiet: bool, total: u64, name: &str, unit: &str) -> ProgressBar {
     if quiet {
         return ProgressBar::hidden();
     }
     let bar = ProgressBar::new(total);
     bar.set_style(
-        ProgressStyle::with_template(
-            "{prefix} [{elapsed_precise}] {wide_bar} {pos}/{len} episodes ({per_sec}, ETA {eta})",
-        )
+        ProgressStyle::with_template(&format!(
+            "{{prefix}} [{{elapsed_precise}}] {{wide_bar}} {{pos}}/{{len}} {unit} ({{per_sec}}, ETA {{eta}})"
+        ))
         .expect("valid template"),
     );
     bar.set_prefix(name.to_string());

@@ -120,6 +120,60 @@ pub fn irm_term(mu: f32, raw_ls: f32, eps: f32) -> IrmTerm {
     }
 }
 
+/// `log N(atanh(a); μ, σ)` for one dimension: the pre-squash Gaussian log-density of a stored
+/// squashed action `a` (clamped to `±(1 − 1e-6)` so `atanh` stays finite), with `ls` the
+/// clipped log-std. The squash correction `−log(1 − a² + EPS)` is the same for every policy
+/// evaluated at the same `a`, so it cancels in importance ratios `π/µ` (eq. 5.16) and is
+/// added separately where the density itself is needed (eq. 5.15).
+#[inline]
+pub fn pre_squash_log_density(a: f32, mu: f32, ls: f32) -> f32 {
+    let u = a.clamp(-1.0 + 1e-6, 1.0 - 1e-6).atanh();
+    let z = (u - mu) * (-ls).exp();
+    -0.5 * z * z - ls - HALF_LOG_2PI
+}
+
+/// The squash correction of one dimension of a stored action: `−log(1 − a² + EPS)`.
+#[inline]
+pub fn squash_correction(a: f32) -> f32 {
+    -(1.0 - a * a + EPS).ln()
+}
+
+/// `KL(p ‖ q)` between two one-dimensional Gaussians `p = N(μ_p, e^{2 ls_p})`,
+/// `q = N(μ_q, e^{2 ls_q})`, and its derivatives. The tanh squash is the same bijection for
+/// both, so this is also the KL between the squashed policies (ReF-ER's eq. 5.17 and BRAC's
+/// divergence in eq. 5.19, summed over action dimensions):
+///
+/// `KL = ls_q − ls_p + (σ_p² + (μ_p − μ_q)²) / (2 σ_q²) − ½`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GaussianKl {
+    /// The divergence.
+    pub kl: f32,
+    /// `∂KL/∂μ_p = (μ_p − μ_q) / σ_q²`.
+    pub d_mu_p: f32,
+    /// `∂KL/∂ls_p = σ_p² / σ_q² − 1`.
+    pub d_ls_p: f32,
+    /// `∂KL/∂μ_q = (μ_q − μ_p) / σ_q²`.
+    pub d_mu_q: f32,
+    /// `∂KL/∂ls_q = 1 − (σ_p² + (μ_p − μ_q)²) / σ_q²`.
+    pub d_ls_q: f32,
+}
+
+/// [`GaussianKl`] of `p = (mu_p, ls_p)` and `q = (mu_q, ls_q)` (log-stds already clipped).
+#[inline]
+pub fn gaussian_kl(mu_p: f32, ls_p: f32, mu_q: f32, ls_q: f32) -> GaussianKl {
+    let inv_var_q = (-2.0 * ls_q).exp();
+    let var_p = (2.0 * ls_p).exp();
+    let diff = mu_p - mu_q;
+    let num = var_p + diff * diff;
+    GaussianKl {
+        kl: ls_q - ls_p + 0.5 * num * inv_var_q - 0.5,
+        d_mu_p: diff * inv_var_q,
+        d_ls_p: var_p * inv_var_q - 1.0,
+        d_mu_q: -diff * inv_var_q,
+        d_ls_q: 1.0 - num * inv_var_q,
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -183,6 +237,35 @@ mod tests {
             assert!(close(t.dh_dmu, num(|x| irm_h64(x, l, e), m)));
             assert!(close(t.dh_dls, num(|x| irm_h64(m, x, e), l)));
         }
+    }
+
+    #[test]
+    fn gaussian_kl_matches_its_definition_and_finite_differences() {
+        let kl64 = |mp: f64, lp: f64, mq: f64, lq: f64| {
+            // E_p[log p − log q] by the definition of both log-densities.
+            let (vp, vq) = ((2.0 * lp).exp(), (2.0 * lq).exp());
+            lq - lp + (vp + (mp - mq).powi(2)) / (2.0 * vq) - 0.5
+        };
+        for &(mp, lp, mq, lq) in &[
+            (0.3f32, -0.5f32, -0.2f32, 0.1f32),
+            (-1.2, 0.4, 0.5, -1.0),
+            (0.0, 0.0, 0.0, 0.0),
+        ] {
+            let k = gaussian_kl(mp, lp, mq, lq);
+            let (a, b, c, d) = (mp as f64, lp as f64, mq as f64, lq as f64);
+            let close = |x: f32, y: f64| (x as f64 - y).abs() < 2e-3 * y.abs().max(1.0);
+            assert!(close(k.kl, kl64(a, b, c, d)));
+            assert!(close(k.d_mu_p, num(|x| kl64(x, b, c, d), a)));
+            assert!(close(k.d_ls_p, num(|x| kl64(a, x, c, d), b)));
+            assert!(close(k.d_mu_q, num(|x| kl64(a, b, x, d), c)));
+            assert!(close(k.d_ls_q, num(|x| kl64(a, b, c, x), d)));
+        }
+        assert_eq!(gaussian_kl(0.4, -0.3, 0.4, -0.3).kl, 0.0);
+        // The pre-squash density of a drawn action is the draw's log-prob minus the squash
+        // correction.
+        let d = draw(0.2, -0.4, 0.9);
+        let lp = pre_squash_log_density(d.a, 0.2, -0.4) + squash_correction(d.a);
+        assert!((lp - d.log_prob).abs() < 1e-3, "{lp} vs {}", d.log_prob);
     }
 
     #[test]
