@@ -160,8 +160,8 @@ struct Exec {
     stop_after: Option<u64>,
     /// Run only slice i of n of the agent × seed grid (i is 0-based: 0/4 … 3/4): the units
     /// whose agent-major index is i mod n. Shards share the run directory and draw no figures;
-    /// when all have finished, `cascade plot <dir>` (or the same command without --shard,
-    /// which skips finished units) makes them.
+    /// when all have finished, `cascade plot <dir>` (or `cascade resume <dir>`, which skips
+    /// finished units) makes them.
     #[arg(long, value_name = "i/n", allow_hyphen_values = true)]
     shard: Option<run::Shard>,
     /// Print the n shell commands (one per shard, `--shard 0/n` … `--shard n-1/n`) that

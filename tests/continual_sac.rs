@@ -206,8 +206,8 @@ fn two_shards_then_plot_equal_one_run_and_options_resume_bit_identically() {
     ok(&["run", cfg, "--out", &sharded, "-q", "--shard", "0/2"]);
     ok(&["plot", sroot.to_str().unwrap()]);
     assert_eq!(metrics_files(&root), metrics_files(&sroot));
-    // The un-sharded command on a finished sharded directory skips every unit and re-plots.
-    ok(&["run", cfg, "--out", &sharded, "-q"]);
+    // `resume` on a finished sharded directory skips every unit and re-plots.
+    ok(&["resume", sroot.to_str().unwrap(), "-q"]);
     assert_eq!(metrics_files(&root), metrics_files(&sroot));
 
     // The options did something: IS weights above 1, ReF-ER's β moved, BRAC's KL logged.

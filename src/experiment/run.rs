@@ -12,10 +12,10 @@
 //! With `--shard i/n` ([`Shard`], `i` 0-based) an invocation runs only the units (one agent ×
 //! one seed) whose index in the agent-major grid is `i` modulo `n`, into the same layout;
 //! shards may run at the same time on different machines sharing the directory, or one
-//! after another. A shard does not draw the figures: once every shard has finished,
-//! `cascade plot <dir>` (or the same command without `--shard`, which skips finished units)
-//! does. Starting into a directory that already holds a run of the identical config continues
-//! it rather than failing, which is what lets shards and the final un-sharded call share it.
+//! after another. A shard joins a directory already holding a run of the identical config
+//! (any other `run` into an existing run directory refuses). A shard does not draw the
+//! figures: once every shard has finished, `cascade plot <dir>` does (or `cascade resume
+//! <dir>`, which skips the finished units, runs any a shard left unfinished, then plots).
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -88,9 +88,9 @@ impl std::fmt::Display for Shard {
     }
 }
 
-/// Start an experiment in `<out>/<name>`. A directory holding a run of the identical config
-/// is continued (finished units are skipped: this is how shards share it); one holding a
-/// different config is an error unless `overwrite`, which starts again.
+/// Start an experiment in `<out>/<name>`. A directory already holding a run is an error
+/// unless `overwrite` (which starts again) — except for a shard (`opts.shard`) and a run of
+/// the identical config, which is joined: that is how shards share one directory.
 pub fn start(
     cfg: &ExperimentConfig,
     out: &Path,
@@ -105,12 +105,15 @@ pub fn start(
         let same = std::fs::read_to_string(&existing).is_ok_and(|t| t == text);
         if overwrite {
             std::fs::remove_dir_all(&root).map_err(|e| Error::io(&root, e))?;
-        } else if !same {
+        } else if !(same && opts.shard.is_some()) {
+            let what = if same { "a run" } else { "a run of a different config" };
             return Err(Error::Invalid {
                 path: root,
-                message: "already holds a run of a different config: continue it with \
-                          `cascade resume <dir>`, or pass --overwrite to start again"
-                    .into(),
+                message: format!(
+                    "already holds {what}: continue it with `cascade resume <dir>` (which \
+                     skips finished units and draws the figures), or pass --overwrite to \
+                     start again"
+                ),
             });
         }
     }
