@@ -106,7 +106,11 @@ pub fn start(
         if overwrite {
             std::fs::remove_dir_all(&root).map_err(|e| Error::io(&root, e))?;
         } else if !(same && opts.shard.is_some()) {
-            let what = if same { "a run" } else { "a run of a different config" };
+            let what = if same {
+                "a run"
+            } else {
+                "a run of a different config"
+            };
             return Err(Error::Invalid {
                 path: root,
                 message: format!(
