@@ -215,6 +215,10 @@ pub struct ContinualSacConfig {
     /// smoke tests only — the thesis' experiments use the environment's.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub episode_steps: Option<u64>,
+    /// A line shown under every figure's title: how a dedicated reduced config departs from
+    /// the thesis' scale (`--scale` below 1 adds its own line).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub figure_note: Option<String>,
 }
 
 fn default_log_every() -> u64 {

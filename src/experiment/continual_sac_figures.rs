@@ -224,7 +224,13 @@ pub fn report(cfg: &ContinualSacConfig, scale: f64, seeds: &[u64], root: &Path) 
         log_x: false,
         log_y: false,
     };
-    let note = scale_note(scale, &format!("{} steps per run", total as u64));
+    let note = [
+        cfg.figure_note.clone(),
+        scale_note(scale, &format!("{} steps per run", total as u64)),
+    ]
+    .into_iter()
+    .flatten()
+    .reduce(|a, b| format!("{a} · {b}"));
     plot::write_line_figure(
         &root.join("returns"),
         &Figure {
