@@ -869,6 +869,25 @@ mod tests {
         ]
     }
 
+    /// A [`BatchRef`] over `toy_batch`'s fields.
+    fn as_batch(data: &[Vec<f32>; 5]) -> BatchRef<'_> {
+        BatchRef {
+            obs: &data[0],
+            action: &data[1],
+            reward: &data[2],
+            next_obs: &data[3],
+            terminated: &data[4],
+        }
+    }
+
+    /// A [`Behaviour`] over `toy_behaviour`'s fields.
+    fn as_behaviour(mu: &[Vec<f32>; 2]) -> Behaviour<'_> {
+        Behaviour {
+            mean: &mu[0],
+            log_std: &mu[1],
+        }
+    }
+
     /// The policy gradient pushed into π matches finite differences of J_π with Q fixed.
     #[test]
     fn policy_gradient_matches_finite_differences() {
@@ -913,7 +932,8 @@ mod tests {
         params.batch_size = n;
         let mut rng = crate::rng::stream(0, "sac-test");
         let data = toy_batch(n, od, ad, &mut rng);
-        let [bm, bls] = toy_behaviour(n, ad, &mut rng);
+        let behaviour = toy_behaviour(n, ad, &mut rng);
+        let [bm, bls] = &behaviour;
         let mut agent = Sac::new(od, ad, params.clone(), crate::rng::stream(1, "sac"));
         if let Some(b) = beta {
             agent.set_refer_beta(b);
@@ -984,17 +1004,8 @@ mod tests {
         };
         let pi0 = agent.pi.clone();
         let q10 = agent.q1.clone();
-        let b = BatchRef {
-            obs: &data[0],
-            action: &data[1],
-            reward: &data[2],
-            next_obs: &data[3],
-            terminated: &data[4],
-        };
-        let mu = Behaviour {
-            mean: &bm,
-            log_std: &bls,
-        };
+        let b = as_batch(&data);
+        let mu = as_behaviour(&behaviour);
         agent.update_off_policy(&b, Some(&mu), &[]);
         // `update` consumed the same noise (the rng was cloned above) and left π's gradient.
         let grads = agent.pi.grads().to_vec();
@@ -1039,13 +1050,7 @@ mod tests {
                     .map(|&l| squashed_gaussian::clip_log_std(l).0),
             );
         }
-        let b = BatchRef {
-            obs: &data[0],
-            action: &data[1],
-            reward: &data[2],
-            next_obs: &data[3],
-            terminated: &data[4],
-        };
+        let b = as_batch(&data);
         let mu = Behaviour {
             mean: &bm,
             log_std: &bls,
@@ -1097,18 +1102,9 @@ mod tests {
         let mut other = Sac::new(od, ad, refer, crate::rng::stream(8, "sac"));
         for _ in 0..5 {
             let data = toy_batch(n, od, ad, &mut rng);
-            let [bm, bls] = toy_behaviour(n, ad, &mut rng);
-            let b = BatchRef {
-                obs: &data[0],
-                action: &data[1],
-                reward: &data[2],
-                next_obs: &data[3],
-                terminated: &data[4],
-            };
-            let mu = Behaviour {
-                mean: &bm,
-                log_std: &bls,
-            };
+            let behaviour = toy_behaviour(n, ad, &mut rng);
+            let b = as_batch(&data);
+            let mu = as_behaviour(&behaviour);
             let s1 = plain.update_off_policy(&b, Some(&mu), &[]);
             let s2 = other.update_off_policy(&b, Some(&mu), &[]);
             assert_eq!(s2.far_fraction, 0.0);
@@ -1135,18 +1131,9 @@ mod tests {
         };
         let mut rng = crate::rng::stream(9, "beta-test");
         let data = toy_batch(n, od, ad, &mut rng);
-        let [bm, bls] = toy_behaviour(n, ad, &mut rng);
-        let b = BatchRef {
-            obs: &data[0],
-            action: &data[1],
-            reward: &data[2],
-            next_obs: &data[3],
-            terminated: &data[4],
-        };
-        let mu = Behaviour {
-            mean: &bm,
-            log_std: &bls,
-        };
+        let behaviour = toy_behaviour(n, ad, &mut rng);
+        let b = as_batch(&data);
+        let mu = as_behaviour(&behaviour);
         // c_max barely above 1: (almost) every sample is far.
         let mut tight = Sac::new(od, ad, params(1.000_01), crate::rng::stream(1, "s"));
         let s = tight.update_off_policy(&b, Some(&mu), &[]);
@@ -1168,13 +1155,7 @@ mod tests {
         };
         let mut rng = crate::rng::stream(2, "irm-test");
         let data = toy_batch(n, od, ad, &mut rng);
-        let b = BatchRef {
-            obs: &data[0],
-            action: &data[1],
-            reward: &data[2],
-            next_obs: &data[3],
-            terminated: &data[4],
-        };
+        let b = as_batch(&data);
         let mut agent = Sac::new(od, ad, params, crate::rng::stream(3, "sac"));
         let alpha = agent.alpha();
         let noise_rng = agent.rng.clone();
