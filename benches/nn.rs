@@ -131,6 +131,15 @@ fn sac_update(c: &mut Criterion) {
     g.bench_function("obs17_act6_2x256_b256", |b| {
         b.iter(|| black_box(agent.update(&batch, &[])))
     });
+    // MTR-IRM: the same update plus the penalty over 20 sub-buffer batches of 256 (Table 5.1).
+    let sub_obs: Vec<Vec<f32>> = (0..20).map(|_| random(n * od, &mut r)).collect();
+    let irm: Vec<(f32, BatchRef<'_>)> = sub_obs
+        .iter()
+        .map(|o| (1.0 / 20.0, BatchRef { obs: o, ..batch }))
+        .collect();
+    g.bench_function("obs17_act6_2x256_b256_irm20", |b| {
+        b.iter(|| black_box(agent.update(&batch, &irm)))
+    });
     g.finish();
 }
 
@@ -145,21 +154,26 @@ fn gemm_ceiling(c: &mut Criterion) {
     g.throughput(Throughput::Elements(2 * (m * m * m) as u64));
     g.bench_function("sgemm_256", |b| {
         b.iter(|| unsafe {
-            matrixmultiply::sgemm(
+            gemm::gemm(
                 m,
                 m,
                 m,
-                1.0,
-                a.as_ptr(),
-                m as isize,
-                1,
-                bm.as_ptr(),
-                m as isize,
-                1,
-                0.0,
                 out.as_mut_ptr(),
-                m as isize,
                 1,
+                m as isize,
+                false,
+                a.as_ptr(),
+                1,
+                m as isize,
+                bm.as_ptr(),
+                1,
+                m as isize,
+                1.0,
+                1.0,
+                false,
+                false,
+                false,
+                gemm::Parallelism::None,
             )
         })
     });

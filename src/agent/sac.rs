@@ -263,6 +263,7 @@ struct Scratch {
     q_target: Vec<f32>,
     logp: Vec<f32>,
     corr: Corrections,
+    irm: IrmScratch,
 }
 
 /// Per-sample terms of §5.8's corrections for one update.
@@ -560,6 +561,7 @@ impl Sac {
                 d2,
                 d_v,
                 d_pi,
+                irm: irm_scratch,
                 ..
             } = &mut *s;
             let (lambda, ad) = (params.lambda_irm, *act_dim);
@@ -575,7 +577,8 @@ impl Sac {
                     pi.backward(d_pi, 0, ws_pi);
                     // eq. 5.12: the IRM penalty, one batch per cascade sub-buffer.
                     if !irm.is_empty() {
-                        stats.irm_penalty = irm_penalty_grad(pi, rng, ad, lambda, irm, alpha);
+                        stats.irm_penalty =
+                            irm_penalty_grad(pi, rng, ad, lambda, irm, alpha, irm_scratch);
                     }
                     v.zero_grad();
                     v.backward(d_v, 0, ws_v);
@@ -721,7 +724,8 @@ impl Sac {
     #[cfg(test)]
     fn irm_penalty_grad(&mut self, irm: &[(f32, BatchRef<'_>)], alpha: f32) -> f32 {
         let (ad, lambda) = (self.act_dim, self.params.lambda_irm);
-        irm_penalty_grad(&mut self.pi, &mut self.rng, ad, lambda, irm, alpha)
+        let mut sc = IrmScratch::default();
+        irm_penalty_grad(&mut self.pi, &mut self.rng, ad, lambda, irm, alpha, &mut sc)
     }
 
     /// The networks, for checkpoints and inspection: `(name, network)`.
@@ -778,8 +782,18 @@ impl Sac {
     }
 }
 
+/// Reused buffers of the IRM penalty.
+#[derive(Debug, Clone, Default)]
+struct IrmScratch {
+    ws: Workspace,
+    obs: Vec<f32>,
+    d: Vec<f32>,
+}
+
 /// Adds `∂/∂φ [λ Σ_i w_i g_i²]` (eq. 5.12) to the policy `pi`'s gradients and returns the
 /// penalty; `irm` holds each cascade sub-buffer's weight `|D_i| / |D_cascade|` and batch.
+/// The sub-buffer batches go through the policy together (one forward and one backward over
+/// their concatenation, each row's output gradient scaled by its own sub-buffer's factor).
 fn irm_penalty_grad(
     pi: &mut Mlp,
     rng: &mut Rng,
@@ -787,37 +801,49 @@ fn irm_penalty_grad(
     lambda: f32,
     irm: &[(f32, BatchRef<'_>)],
     alpha: f32,
+    sc: &mut IrmScratch,
 ) -> f32 {
+    let rows: usize = irm.iter().map(|(_, b)| b.len()).sum();
+    if rows == 0 {
+        return 0.0;
+    }
+    sc.obs.clear();
+    for (_, b) in irm {
+        sc.obs.extend_from_slice(b.obs);
+    }
+    let out = pi.forward(&sc.obs, rows, 0, &mut sc.ws);
+    sc.d.clear();
+    sc.d.resize(rows * 2 * ad, 0.0);
     let mut penalty = 0.0;
-    let mut ws = Workspace::default();
+    let mut row0 = 0;
     for (weight, b) in irm {
         let n = b.len();
         if n == 0 {
             continue;
         }
-        let out = pi.forward(b.obs, n, 0, &mut ws).to_vec();
-        let eps: Vec<f32> = (0..n * ad)
-            .map(|_| StandardNormal.sample(&mut *rng))
-            .collect();
-        let terms: Vec<_> = (0..n * ad)
-            .map(|k| {
-                let (row, j) = (k / ad, k % ad);
-                irm_term(out[row * 2 * ad + j], out[row * 2 * ad + ad + j], eps[k])
-            })
-            .collect();
-        // g_i = α · mean over samples of Σ_j h
-        let g = alpha * terms.iter().map(|t| t.h).sum::<f32>() / n as f32;
+        // g_i = α · mean over samples of Σ_j h; `d` first holds ∂h/∂(μ, ls).
+        let mut sum_h = 0.0;
+        for k in 0..n * ad {
+            let (r, j) = ((row0 + k / ad) * 2 * ad, k % ad);
+            let t = irm_term(
+                out[r + j],
+                out[r + ad + j],
+                StandardNormal.sample(&mut *rng),
+            );
+            sum_h += t.h;
+            sc.d[r + j] = t.dh_dmu;
+            sc.d[r + ad + j] = t.dh_dls;
+        }
+        let g = alpha * sum_h / n as f32;
         penalty += lambda * weight * g * g;
         // ∂(λ w g²)/∂(μ, ls) = 2 λ w g · α/n · ∂h/∂(μ, ls)
         let c = 2.0 * lambda * weight * g * alpha / n as f32;
-        let mut d = vec![0.0f32; n * 2 * ad];
-        for (k, t) in terms.iter().enumerate() {
-            let (row, j) = (k / ad, k % ad);
-            d[row * 2 * ad + j] = c * t.dh_dmu;
-            d[row * 2 * ad + ad + j] = c * t.dh_dls;
+        for v in &mut sc.d[row0 * 2 * ad..(row0 + n) * 2 * ad] {
+            *v *= c;
         }
-        pi.backward(&d, 0, &mut ws);
+        row0 += n;
     }
+    pi.backward(&sc.d, 0, &mut sc.ws);
     penalty
 }
 

@@ -12,7 +12,7 @@
 //! Initialisation follows PyTorch's `nn.Linear` (`W`, `b` ~ U(−1/√in, 1/√in)), so results
 //! compare with PyTorch code. Batches are row-major `batch × width` slices. Forward passes
 //! write into a [`Workspace`] (reused, so steady-state training and acting allocate nothing);
-//! a batch of one uses plain matrix-vector loops, larger batches the `matrixmultiply` gemm.
+//! a batch of one uses plain matrix-vector loops, larger batches the `gemm` crate.
 
 use rand::Rng as _;
 
@@ -51,11 +51,14 @@ pub struct Workspace {
     batch: usize,
     /// `acts[l]`: input of layer l (`acts[0]` is the network input); `acts[L]` the output.
     acts: Vec<Vec<f32>>,
-    /// `z[l] = b + W x` of layer l (needed for the gain gradient).
+    /// `z[l] = b + W x` of layer l (needed for the gain gradient; kept by networks with task
+    /// gains only).
     z: Vec<Vec<f32>>,
     /// Gradient buffers for the backward pass.
     delta: Vec<f32>,
     delta_next: Vec<f32>,
+    /// Whether `delta` holds the input gradient (after [`Mlp::input_grad`]).
+    has_input_grad: bool,
 }
 
 impl Workspace {
@@ -64,8 +67,13 @@ impl Workspace {
         self.acts.last().map(Vec::as_slice).unwrap_or(&[])
     }
 
-    /// The input gradient of the last backward pass (`batch × in`).
+    /// The input gradient left by the last [`Mlp::input_grad`] (`batch × in`). Panics after a
+    /// forward or a [`Mlp::backward`], which does not compute it.
     pub fn input_grad(&self) -> &[f32] {
+        assert!(
+            self.has_input_grad,
+            "Workspace::input_grad needs a preceding Mlp::input_grad"
+        );
         &self.delta
     }
 }
@@ -237,37 +245,35 @@ impl Mlp {
             let (before, after) = ws.acts.split_at_mut(li + 1);
             let input = &before[li];
             let out = &mut after[0];
-            let z = &mut ws.z[li];
-            // z = W x (+ shared bias)
-            if batch == 1 {
-                matvec(
-                    &self.params[l.w..l.w + l.n_in * l.n_out],
-                    input,
-                    z,
-                    l.n_out,
-                    l.n_in,
-                );
-            } else {
-                gemm_xwt(
-                    input,
-                    &self.params[l.w..l.w + l.n_in * l.n_out],
-                    z,
-                    batch,
-                    l.n_in,
-                    l.n_out,
-                );
-            }
+            let w = &self.params[l.w..l.w + l.n_in * l.n_out];
             if self.n_tasks == 0 {
+                // y = relu(b + W x): the bias first, the product accumulated onto it, the
+                // ReLU in place (no z is kept: the backward pass needs only y).
                 let b = &self.params[l.b..l.b + l.n_out];
-                for row in z.chunks_exact_mut(l.n_out) {
-                    for (v, bi) in row.iter_mut().zip(b) {
+                if batch == 1 {
+                    matvec(w, input, out, l.n_out, l.n_in);
+                    for (v, bi) in out.iter_mut().zip(b) {
                         *v += bi;
                     }
+                } else {
+                    for row in out.chunks_exact_mut(l.n_out) {
+                        row.copy_from_slice(b);
+                    }
+                    gemm_xwt(input, w, out, batch, l.n_in, l.n_out, true);
                 }
-                for (o, &v) in out.iter_mut().zip(z.iter()) {
-                    *o = if li < last { v.max(0.0) } else { v };
+                if li < last {
+                    for v in out.iter_mut() {
+                        *v = v.max(0.0);
+                    }
                 }
             } else {
+                // z = W x; y = g (z + b), ReLU'd (z is kept for the gain gradient).
+                let z = &mut ws.z[li];
+                if batch == 1 {
+                    matvec(w, input, z, l.n_out, l.n_in);
+                } else {
+                    gemm_xwt(input, w, z, batch, l.n_in, l.n_out, false);
+                }
                 let base = task * self.task_block + l.task;
                 let g = &self.task_params[base..base + l.n_out];
                 let b = &self.task_params[base + l.n_out..base + 2 * l.n_out];
@@ -287,7 +293,8 @@ impl Mlp {
 
     /// Backward pass for the last forward in `ws`: given `d_out = ∂L/∂output`
     /// (`batch × out`), accumulate `∂L/∂params` (and task params of `task`) into the
-    /// gradients, and leave `∂L/∂input` in [`Workspace::input_grad`].
+    /// gradients. The gradient with respect to the input is not computed (the first layer's
+    /// `δ W` is skipped); [`Mlp::input_grad`] gives it.
     pub fn backward(&mut self, d_out: &[f32], task: usize, ws: &mut Workspace) {
         let mut grads = std::mem::take(&mut self.grads);
         let mut task_grads = std::mem::take(&mut self.task_grads);
@@ -347,6 +354,7 @@ impl Mlp {
         );
         ws.delta.clear();
         ws.delta.extend_from_slice(d_out);
+        ws.has_input_grad = grads.is_none();
         let last = self.layers.len() - 1;
         for li in (0..self.layers.len()).rev() {
             let l = self.layers[li];
@@ -406,11 +414,14 @@ impl Mlp {
                     gemm_dtx(delta, input, gw, batch, l.n_out, l.n_in);
                 }
             }
-            // ∂L/∂x = δ W
+            if li == 0 && !ws.has_input_grad {
+                break;
+            }
+            // ∂L/∂x = δ W (gemm overwrites `delta_next`; the batch-1 loop accumulates into 0s)
             let w = &self.params[l.w..l.w + l.n_in * l.n_out];
-            ws.delta_next.clear();
             ws.delta_next.resize(batch * l.n_in, 0.0);
             if batch == 1 {
+                ws.delta_next.fill(0.0);
                 for (o, &d) in delta.iter().enumerate() {
                     if d != 0.0 {
                         for (dx, &wi) in ws
@@ -431,13 +442,16 @@ impl Mlp {
 
     fn prepare(&self, ws: &mut Workspace, batch: usize) {
         ws.batch = batch;
+        ws.has_input_grad = false;
         ws.acts.resize_with(self.sizes.len(), Vec::new);
         ws.z.resize_with(self.layers.len(), Vec::new);
         for (a, &s) in ws.acts.iter_mut().zip(&self.sizes) {
             a.resize(batch * s, 0.0);
         }
-        for (z, l) in ws.z.iter_mut().zip(&self.layers) {
-            z.resize(batch * l.n_out, 0.0);
+        if self.n_tasks > 0 {
+            for (z, l) in ws.z.iter_mut().zip(&self.layers) {
+                z.resize(batch * l.n_out, 0.0);
+            }
         }
     }
 }
@@ -465,9 +479,10 @@ fn matvec(w: &[f32], x: &[f32], y: &mut [f32], rows: usize, cols: usize) {
 
 /// `C = A B` (`accumulate`: `C += A B`) for an `m × k` matrix `A` and a `k × n` matrix `B`
 /// given by their row and column strides, into row-major `C` (`m × n`). One place picks the
-/// gemm kernel: `matrixmultiply` (run-time AVX2/FMA dispatch, single-threaded). The `gemm`
-/// crate was measured beside it on this project's machine (256³ sgemm: 60 vs 85 GFLOP/s under
-/// the same load) and lost.
+/// gemm kernel: the `gemm` crate, single-threaded, with its AVX-512 kernels (`x86-v4`) chosen
+/// at run time where the CPU has them. Measured against `matrixmultiply` 0.3 (AVX2/FMA only)
+/// on this project's AVX-512 machine: 256³ 102 vs 79 GFLOP/s, 256×23×256 89 vs 73, and the
+/// `n = 1` output layers 38 vs 3.6 GFLOP/s.
 #[allow(clippy::too_many_arguments)]
 #[inline]
 fn sgemm(
@@ -487,28 +502,34 @@ fn sgemm(
     // SAFETY: the debug assertions above state the bounds every caller satisfies: the slices
     // hold every element these dimensions and strides address, and `c` does not alias them.
     unsafe {
-        matrixmultiply::sgemm(
+        gemm::gemm(
             m,
-            k,
             n,
-            1.0,
-            a.as_ptr(),
-            rsa as isize,
-            csa as isize,
-            b.as_ptr(),
-            rsb as isize,
-            csb as isize,
-            if accumulate { 1.0 } else { 0.0 },
+            k,
             c.as_mut_ptr(),
-            n as isize,
             1,
+            n as isize,
+            accumulate,
+            a.as_ptr(),
+            csa as isize,
+            rsa as isize,
+            b.as_ptr(),
+            csb as isize,
+            rsb as isize,
+            1.0,
+            1.0,
+            false,
+            false,
+            false,
+            gemm::Parallelism::None,
         );
     }
 }
 
-/// `Z = X Wᵀ` with `X` (`m × k`), `W` (`n × k`), `Z` (`m × n`), all row-major.
-fn gemm_xwt(x: &[f32], w: &[f32], z: &mut [f32], m: usize, k: usize, n: usize) {
-    sgemm(m, k, n, x, (k, 1), w, (1, k), false, z);
+/// `Z = X Wᵀ` (`accumulate`: `Z += X Wᵀ`) with `X` (`m × k`), `W` (`n × k`), `Z` (`m × n`),
+/// all row-major.
+fn gemm_xwt(x: &[f32], w: &[f32], z: &mut [f32], m: usize, k: usize, n: usize, accumulate: bool) {
+    sgemm(m, k, n, x, (k, 1), w, (1, k), accumulate, z);
 }
 
 /// `G += Dᵀ X` with `D` (`b × n`), `X` (`b × k`), `G` (`n × k`).
@@ -550,6 +571,7 @@ mod tests {
         let d: Vec<f32> = y.iter().zip(&t).map(|(a, b)| a - b).collect();
         net.zero_grad();
         net.backward(&d, task, &mut ws);
+        net.input_grad(&d, task, &mut ws);
         let dx = ws.input_grad().to_vec();
         let eps = 1e-2f32;
         let mut worst = 0.0f64;
