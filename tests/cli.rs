@@ -1,27 +1,13 @@
 //! End-to-end tests of the `cascade` command line at tiny scale: figures, determinism,
 //! resume after a stop or a kill, and clear errors for bad input.
 
+mod common;
+
 use std::fs;
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Command;
+
+use common::{cascade, metrics_files, ok, write};
 use std::time::{Duration, Instant};
-
-fn cascade(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_cascade"))
-        .args(args)
-        .output()
-        .expect("cascade runs")
-}
-
-fn ok(args: &[&str]) -> String {
-    let out = cascade(args);
-    assert!(
-        out.status.success(),
-        "cascade {args:?} failed:\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8(out.stdout).unwrap()
-}
 
 /// A small grid-world experiment: 5×5 grid, 4 epochs of 40 episodes, 2 seeds.
 const TINY: &str = r#"
@@ -42,38 +28,6 @@ fraction = 0.5
 good_policy_length = 8.0
 window = 5
 "#;
-
-fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
-    let p = dir.join(name);
-    fs::write(&p, text).unwrap();
-    p
-}
-
-/// Every metrics file of a run directory, by relative path (timing and TensorBoard files,
-/// which carry wall-clock times, excluded).
-fn metrics_files(root: &Path) -> Vec<(String, Vec<u8>)> {
-    let mut out = Vec::new();
-    let mut stack = vec![root.to_path_buf()];
-    while let Some(d) = stack.pop() {
-        for e in fs::read_dir(&d).unwrap() {
-            let p = e.unwrap().path();
-            if p.is_dir() {
-                if p.file_name().unwrap() != "tb" {
-                    stack.push(p);
-                }
-            } else {
-                let name = p.strip_prefix(root).unwrap().display().to_string();
-                if name.ends_with(".csv")
-                    || name.ends_with(".json") && !name.ends_with("timing.json")
-                {
-                    out.push((name, fs::read(&p).unwrap()));
-                }
-            }
-        }
-    }
-    out.sort();
-    out
-}
 
 #[test]
 fn tiny_run_writes_every_output_and_is_deterministic() {

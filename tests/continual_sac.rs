@@ -2,25 +2,11 @@
 //! schedule appended to the observation, and a stopped run resuming bit-identically with its
 //! whole replay database restored.
 
+mod common;
+
+use common::{cascade, metrics_files, ok};
 use std::fs;
 use std::path::Path;
-use std::process::{Command, Output};
-
-fn cascade(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_cascade"))
-        .args(args)
-        .output()
-        .expect("cascade runs")
-}
-
-fn ok(args: &[&str]) {
-    let out = cascade(args);
-    assert!(
-        out.status.success(),
-        "cascade {args:?} failed:\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-}
 
 const TINY: &str = r#"
 name = "sac_tiny"
@@ -127,29 +113,6 @@ fn irm_without_mtr_is_a_config_error() {
     assert!(!out.status.success());
     assert!(err.contains("continual_sac.agents[0].irm"), "{err}");
     assert!(!err.contains("panicked"), "{err}");
-}
-
-/// Every metrics file under `root` (CSV and JSON; timing and TensorBoard excluded).
-fn metrics_files(root: &Path) -> Vec<(String, Vec<u8>)> {
-    let mut out = Vec::new();
-    let mut stack = vec![root.to_path_buf()];
-    while let Some(d) = stack.pop() {
-        for e in fs::read_dir(&d).unwrap() {
-            let p = e.unwrap().path();
-            let name = p.strip_prefix(root).unwrap().display().to_string();
-            if p.is_dir() {
-                if p.file_name().unwrap() != "tb" {
-                    stack.push(p);
-                }
-            } else if (name.ends_with(".csv") || name.ends_with(".json"))
-                && !name.contains("timing")
-            {
-                out.push((name, fs::read(&p).unwrap()));
-            }
-        }
-    }
-    out.sort();
-    out
 }
 
 /// §5.8's options and the multitask (uniform) gravity, with two seeds: each of the two

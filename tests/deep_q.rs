@@ -3,61 +3,17 @@
 //! to an uninterrupted run, divergence that keeps its last good checkpoint, and one-line
 //! config errors.
 
+mod common;
+
 use std::fs;
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::path::Path;
+use std::process::Command;
+
+use common::{cascade, metrics_files, ok, write};
 use std::time::{Duration, Instant};
-
-fn cascade(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_cascade"))
-        .args(args)
-        .output()
-        .expect("cascade runs")
-}
-
-fn ok(args: &[&str]) -> String {
-    let out = cascade(args);
-    assert!(
-        out.status.success(),
-        "cascade {args:?} failed:\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8(out.stdout).unwrap()
-}
-
-fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
-    let p = dir.join(name);
-    fs::write(&p, text).unwrap();
-    p
-}
 
 fn json(path: &Path) -> serde_json::Value {
     serde_json::from_str(&fs::read_to_string(path).unwrap()).unwrap()
-}
-
-/// Every metrics file (CSV and JSON, timing and TensorBoard excluded) by relative path.
-fn metrics_files(root: &Path) -> Vec<(String, Vec<u8>)> {
-    let mut out = Vec::new();
-    let mut stack = vec![root.to_path_buf()];
-    while let Some(d) = stack.pop() {
-        for e in fs::read_dir(&d).unwrap() {
-            let p = e.unwrap().path();
-            if p.is_dir() {
-                if p.file_name().unwrap() != "tb" {
-                    stack.push(p);
-                }
-            } else {
-                let name = p.strip_prefix(root).unwrap().display().to_string();
-                if name.ends_with(".csv")
-                    || name.ends_with(".json") && !name.ends_with("timing.json")
-                {
-                    out.push((name, fs::read(&p).unwrap()));
-                }
-            }
-        }
-    }
-    out.sort();
-    out
 }
 
 /// Two tasks, a control and a Benna-Fusi agent with small networks: 4 epochs × 30 episodes.

@@ -44,7 +44,7 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use super::config::Check;
-use super::rundir::{self, CsvLog, Tensor};
+use super::rundir::{self, CsvLog, RunControl, Tensor};
 use super::tensorboard::EventWriter;
 use crate::agent::sac::{
     Act, BatchRef, Behaviour, ImportanceSampling, RefEr, Sac, SacParams, scale_action,
@@ -453,15 +453,6 @@ struct RunState {
 
 fn one() -> f32 {
     1.0
-}
-
-/// Options of one run that are not part of the config.
-#[derive(Debug, Clone, Default)]
-pub struct RunControl {
-    /// Stop (as if killed) after this many episodes of this invocation (resume tests).
-    pub stop_after: Option<u64>,
-    /// Progress bar, advanced by environment steps.
-    pub progress: Option<indicatif::ProgressBar>,
 }
 
 fn obs_f32(obs: &[f64], gravity: Option<f64>, out: &mut Vec<f32>) {

@@ -12,9 +12,9 @@ use std::path::Path;
 use serde::Serialize;
 
 use super::continual_sac::{ContinualSacConfig, files};
-use super::gridworld_figures::{run_dir, scale_note};
+use super::gridworld_figures::scale_note;
 use super::plot::{self, Figure, Panel, Series};
-use super::rundir;
+use super::rundir::{self, run_dir};
 use super::stats::{self, AcrossSeeds};
 use crate::error::Result;
 
@@ -235,9 +235,9 @@ pub fn report(cfg: &ContinualSacConfig, scale: f64, seeds: &[u64], root: &Path) 
         &root.join("returns"),
         &Figure {
             title: format!(
-                "SAC on {}: training and evaluation return (mean ± s.e., {} seeds)",
+                "SAC on {}: training and evaluation return (mean ± s.e., {})",
                 cfg.env.id(),
-                seeds.len()
+                plot::seeds(seeds.len())
             ),
             note: note.clone(),
             rows: 2,
@@ -271,9 +271,9 @@ pub fn report(cfg: &ContinualSacConfig, scale: f64, seeds: &[u64], root: &Path) 
             &root.join("eval_by_gravity"),
             &Figure {
                 title: format!(
-                    "SAC on {}: evaluation return at each gravity (mean ± s.e., {} seeds)",
+                    "SAC on {}: evaluation return at each gravity (mean ± s.e., {})",
                     cfg.env.id(),
-                    seeds.len()
+                    plot::seeds(seeds.len())
                 ),
                 note,
                 rows: panels.len(),

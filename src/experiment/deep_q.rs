@@ -56,11 +56,10 @@
 use std::collections::VecDeque;
 use std::path::Path;
 
-use indicatif::ProgressBar;
 use serde::{Deserialize, Serialize};
 
 use super::config::Check;
-use super::rundir::{self, CsvLog, Tensor};
+use super::rundir::{self, CsvLog, RunControl, Tensor};
 use super::tensorboard::EventWriter;
 use crate::agent::soft_q::{
     ChainSpec, Consolidation, Diverged, SoftQ, SoftQParams, SoftQState, TrainEvery, TrainStats,
@@ -774,21 +773,6 @@ struct RunState {
     tb_path: String,
     tb_len: u64,
     finished: bool,
-}
-
-/// Options of one run that are not part of the config.
-#[derive(Debug, Clone, Default)]
-pub struct RunControl {
-    /// Stop (as if killed) after this many episodes of this invocation, without a final
-    /// checkpoint. For resume tests.
-    pub stop_after: Option<u64>,
-    /// Progress bar to advance by one per training episode.
-    pub progress: Option<ProgressBar>,
-}
-
-/// The directory of one agent's run with one seed.
-pub fn run_dir(root: &Path, agent: &str, seed: u64) -> std::path::PathBuf {
-    root.join(agent).join(format!("seed_{seed}"))
 }
 
 /// Build the agent of `spec` for `seed`.

@@ -106,7 +106,7 @@ pub fn report(cfg: &DeepQConfig, scale: f64, seeds: &[u64], root: &Path) -> Resu
         let sched = cfg.schedule(spec, scale);
         let mut runs = Vec::new();
         for &seed in seeds {
-            runs.push(deep_q::read_epochs(&deep_q::run_dir(
+            runs.push(deep_q::read_epochs(&rundir::run_dir(
                 root, &spec.name, seed,
             ))?);
         }
@@ -156,7 +156,7 @@ pub fn report(cfg: &DeepQConfig, scale: f64, seeds: &[u64], root: &Path) -> Resu
         let curve = if cfg.report.kind == ReportKind::Curve {
             let mut tests = Vec::new();
             for &seed in seeds {
-                tests.push(deep_q::read_tests(&deep_q::run_dir(
+                tests.push(deep_q::read_tests(&rundir::run_dir(
                     root, &spec.name, seed,
                 ))?);
             }
@@ -385,8 +385,8 @@ fn plot_relearn(cfg: &DeepQConfig, s: &DeepQSummary, root: &Path) -> Result<()> 
             cfg,
             stem,
             &format!(
-                "time to (re)learn and mean reward per epoch, {} seeds",
-                s.seeds.len()
+                "time to (re)learn and mean reward per epoch, {}",
+                plot::seeds(s.seeds.len())
             ),
         ),
         note: note(cfg, s),
@@ -475,9 +475,9 @@ fn plot_curve(cfg: &DeepQConfig, s: &DeepQSummary, root: &Path) -> Result<()> {
             cfg,
             stem,
             &format!(
-                "{}: {window}-test-episode moving average of reward (mean ± 1 s.d., {} seeds)",
+                "{}: {window}-test-episode moving average of reward (mean ± 1 s.d., {})",
                 task.title(),
-                s.seeds.len()
+                plot::seeds(s.seeds.len())
             ),
         ),
         note: note(cfg, s),

@@ -15,11 +15,10 @@
 use std::collections::VecDeque;
 use std::path::Path;
 
-use indicatif::ProgressBar;
 use serde::{Deserialize, Serialize};
 
 use super::config::Check;
-use super::rundir::{self, CsvLog, Tensor};
+use super::rundir::{self, CsvLog, RunControl, Tensor};
 use super::tensorboard::EventWriter;
 use crate::agent::q_lambda::{Consolidation, QLambda, QLambdaParams};
 use crate::env::grid_world::{self, Corner, GridWorld};
@@ -400,16 +399,6 @@ pub mod files {
     pub const SNAPSHOT: &str = "values_snapshot.json";
     /// TensorBoard event files.
     pub const TB_DIR: &str = "tb";
-}
-
-/// Options of one run that are not part of the config.
-#[derive(Debug, Clone, Default)]
-pub struct RunControl {
-    /// Stop (as if killed) after this many episodes of this invocation, without a final
-    /// checkpoint. For resume tests.
-    pub stop_after: Option<u64>,
-    /// Progress bar to advance by one per episode.
-    pub progress: Option<ProgressBar>,
 }
 
 /// Run (or resume) one agent with one seed in `dir`; with `take_snapshot`, record the Fig 3.3

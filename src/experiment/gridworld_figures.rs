@@ -6,14 +6,9 @@ use serde::Serialize;
 
 use super::gridworld::{self, GridworldConfig, ValueSnapshot, files};
 use super::plot::{self, Figure, HeatMap, Panel, Series};
-use super::rundir;
+use super::rundir::{self, run_dir};
 use super::stats::{self, AcrossSeeds};
 use crate::error::{Error, Result};
-
-/// The directory of one agent's run with one seed.
-pub fn run_dir(root: &Path, agent: &str, seed: u64) -> std::path::PathBuf {
-    root.join(agent).join(format!("seed_{seed}"))
-}
 
 /// One agent's per-epoch results across seeds.
 #[derive(Debug, Clone, Serialize)]
@@ -111,9 +106,9 @@ fn plot_fig3_2(cfg: &GridworldConfig, s: &GridworldSummary, root: &Path) -> Resu
     };
     let fig = Figure {
         title: format!(
-            "Fig 3.2: grid world, goal switched every {} episodes (mean ± 1 s.d., {} seeds)",
+            "Fig 3.2: grid world, goal switched every {} episodes (mean ± 1 s.d., {})",
             s.episodes_per_epoch,
-            s.seeds.len()
+            plot::seeds(s.seeds.len())
         ),
         note: scale_note(
             s.scale,

@@ -136,6 +136,15 @@ pub struct HeatMap {
     pub values: Vec<Vec<f64>>,
 }
 
+/// "1 seed", "3 seeds": the seed count as figure titles write it.
+pub fn seeds(n: usize) -> String {
+    if n == 1 {
+        "1 seed".into()
+    } else {
+        format!("{n} seeds")
+    }
+}
+
 /// Writes `<stem>.png` and `<stem>.svg` (stem is a path without extension). Creates parent
 /// dirs.
 ///

@@ -24,8 +24,9 @@ use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
 
 use super::config::{ExperimentConfig, Kind};
-use super::gridworld::{self, RunControl};
+use super::gridworld;
 use super::gridworld_figures;
+use super::rundir::{RunControl, run_dir};
 use super::{
     continual_sac, continual_sac_figures, deep_q, deep_q_figures, effective_lr, replay_ages, rundir,
 };
@@ -193,7 +194,7 @@ fn execute(cfg: &ExperimentConfig, root: &Path, opts: &RunOptions) -> Result<()>
             "wall_seconds": wall,
             "env_steps": steps,
             "env_steps_per_second": steps as f64 / wall.max(1e-9),
-            "threads": rayon::current_num_threads(),
+            "threads": opts.threads.unwrap_or_else(rayon::current_num_threads),
         }),
     )
 }
@@ -263,7 +264,7 @@ fn run_gridworld(
                 stop_after: opts.stop_after,
                 progress: Some(progress.clone()),
             };
-            let dir = gridworld_figures::run_dir(root, &agent.name, seed);
+            let dir = run_dir(root, &agent.name, seed);
             gridworld::run_one(g, cfg.scale, agent, seed, s == 0, &dir, &ctl)
         },
     )
@@ -288,11 +289,11 @@ fn run_deep_q(
         opts,
         |a, s, progress| {
             let (spec, seed) = (&d.agents[a], cfg.seeds[s]);
-            let ctl = deep_q::RunControl {
+            let ctl = RunControl {
                 stop_after: opts.stop_after,
                 progress: Some(progress.clone()),
             };
-            let dir = deep_q::run_dir(root, &spec.name, seed);
+            let dir = run_dir(root, &spec.name, seed);
             deep_q::run_one(d, cfg.scale, spec, seed, &dir, &ctl)
         },
     )
@@ -313,11 +314,11 @@ fn run_continual_sac(
         opts,
         |a, s, progress| {
             let (spec, seed) = (&c.agents[a], cfg.seeds[s]);
-            let ctl = continual_sac::RunControl {
+            let ctl = RunControl {
                 stop_after: opts.stop_after,
                 progress: Some(progress.clone()),
             };
-            let dir = gridworld_figures::run_dir(root, &spec.name, seed);
+            let dir = run_dir(root, &spec.name, seed);
             continual_sac::run_one(c, cfg.scale, spec, seed, &dir, &ctl)
         },
     )

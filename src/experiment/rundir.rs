@@ -18,6 +18,21 @@ use serde::de::DeserializeOwned;
 
 use crate::error::{Error, Result};
 
+/// The directory of one agent's run with one seed: `<root>/<agent>/seed_<seed>`.
+pub fn run_dir(root: &Path, agent: &str, seed: u64) -> PathBuf {
+    root.join(agent).join(format!("seed_{seed}"))
+}
+
+/// Options of one run (one agent, one seed) that are not part of its config.
+#[derive(Debug, Clone, Default)]
+pub struct RunControl {
+    /// Stop (as if killed) after this many episodes of this invocation, without a final
+    /// checkpoint. For resume tests.
+    pub stop_after: Option<u64>,
+    /// Progress bar, advanced by the experiment's unit (episodes or environment steps).
+    pub progress: Option<indicatif::ProgressBar>,
+}
+
 /// Write `bytes` to `path` atomically (temporary file, then rename).
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     if let Some(dir) = path.parent() {
