@@ -166,8 +166,17 @@ def sb3_time(threads: int, steps: int, warmup: int, repeats: int, buffer_size: i
     for _ in range(200):
         model.replay_buffer.sample(BATCH)
     sample = (time.perf_counter() - t0) / 200
+    # torch's own 256^3 sgemm at this thread count: a second ceiling beside ours.
+    a, b = torch.randn(256, 256), torch.randn(256, 256)
+    for _ in range(50):
+        a @ b
+    reps = 2000
+    t0 = time.perf_counter()
+    for _ in range(reps):
+        a @ b
+    gemm = (time.perf_counter() - t0) / reps
     return {"threads": threads, "steps": steps, "update_s": statistics.median(per_update),
-            "all_s": per_update, "sample_s": sample}
+            "all_s": per_update, "sample_s": sample, "torch_gemm_s": gemm}
 
 
 def sb3_variants(all_threads: int) -> list[tuple[str, int, str | None]]:
@@ -369,15 +378,25 @@ def main() -> int:
                 cl = f"rayon {th}" if th else "rayon default"
                 print(f"  cascade ({cl:13s}) / {label:32s}: {ups / s_ups:6.2f}x updates/s, "
                       f"{ups * f_ours / (s_ups * f_sb3):6.2f}x GFLOP/s")
+    torch_1 = [r["torch_gemm_s"] for r in sb3.get("SB3 torch 1 thread", []) if "torch_gemm_s" in r]
     if ours:
         print()
-        print("sgemm_256 ceiling (matrixmultiply, single thread), measured in the same cargo bench runs:")
+        print("sgemm_256 ceiling, single thread: the gemm crate (AVX-512 kernels, as nn/ uses it), "
+              "measured in the same cargo bench runs"
+              + (", and torch's a @ b (MKL/oneDNN) in the SB3 1-thread runs" if torch_1 else "")
+              + "; the better of the two is the ceiling, times the threads used:")
+        if torch_1:
+            print(f"  torch sgemm_256 1 thread: {GEMM_FLOPS / med(torch_1) / 1e9:.2f} GFLOP/s")
         for th, ups in ours.items():
-            ceiling = GEMM_FLOPS / med(r["gemm_s"] for r in rust[th])
+            single = GEMM_FLOPS / med(r["gemm_s"] for r in rust[th])
+            if torch_1:
+                single = max(single, GEMM_FLOPS / med(torch_1))
+            n = th or os.cpu_count()
             gf = ups * f_ours
             cl = f"rayon {th}" if th else "rayon default"
-            print(f"  {cl:13s}: ceiling {ceiling / 1e9:.2f} GFLOP/s; our SAC update "
-                  f"{gf / 1e9:.2f} GFLOP/s = {100 * gf / ceiling:.1f}% of it")
+            print(f"  {cl:13s}: gemm crate {GEMM_FLOPS / med(r['gemm_s'] for r in rust[th]) / 1e9:.2f}"
+                  f" GFLOP/s; ceiling {n} x {single / 1e9:.2f}; our SAC update "
+                  f"{gf / 1e9:.2f} GFLOP/s = {100 * gf / (n * single):.1f}% of it")
     return 0
 
 
