@@ -6,7 +6,7 @@ mod common;
 use std::fs;
 use std::process::Command;
 
-use common::{cascade, metrics_files, ok, write};
+use common::{assert_has, cascade, metrics_files, ok, write};
 use std::time::{Duration, Instant};
 
 /// A small grid-world experiment: 5×5 grid, 4 epochs of 40 episodes, 2 seeds.
@@ -47,25 +47,27 @@ fn tiny_run_writes_every_output_and_is_deterministic() {
         "1",
     ]);
     let (ra, rb) = (a.join("tiny"), b.join("tiny"));
-    for f in [
-        "config.toml",
-        "summary.json",
-        "fig3_2.png",
-        "fig3_2.svg",
-        "fig3_3.png",
-        "fig3_3.svg",
-    ] {
-        assert!(ra.join(f).exists(), "missing {f}");
-    }
+    assert_has(
+        &ra,
+        &[
+            "config.toml",
+            "summary.json",
+            "fig3_2.png",
+            "fig3_2.svg",
+            "fig3_3.png",
+            "fig3_3.svg",
+        ],
+    );
     let run = ra.join("modified_benna_fusi/seed_3");
-    for f in [
-        "episodes.csv",
-        "epochs.csv",
-        "checkpoint.safetensors",
-        "values_snapshot.json",
-    ] {
-        assert!(run.join(f).exists(), "missing {f}");
-    }
+    assert_has(
+        &run,
+        &[
+            "episodes.csv",
+            "epochs.csv",
+            "checkpoint.safetensors",
+            "values_snapshot.json",
+        ],
+    );
     assert!(fs::read_dir(run.join("tb")).unwrap().count() >= 1);
     // Only the first seed takes the Fig 3.3 snapshot, and only agents with a chain.
     assert!(!ra.join("benna_fusi/seed_4/values_snapshot.json").exists());

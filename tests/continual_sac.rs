@@ -4,7 +4,7 @@
 
 mod common;
 
-use common::{cascade, metrics_files, ok};
+use common::{assert_has, cascade, metrics_files, ok};
 use std::fs;
 use std::path::Path;
 
@@ -65,14 +65,15 @@ fn every_buffer_runs_and_a_stopped_run_resumes_bit_identically() {
     let (whole, parts) = (tmp.path().join("whole"), tmp.path().join("parts"));
     ok(&["run", cfg, "--out", whole.to_str().unwrap(), "-q"]);
     let root = whole.join("sac_tiny");
-    for f in [
-        "returns.png",
-        "returns.svg",
-        "eval_by_gravity.png",
-        "summary.json",
-    ] {
-        assert!(root.join(f).exists(), "missing {f}");
-    }
+    assert_has(
+        &root,
+        &[
+            "returns.png",
+            "returns.svg",
+            "eval_by_gravity.png",
+            "summary.json",
+        ],
+    );
     let updates = fs::read_to_string(root.join("mtr_irm/seed_5/updates.csv")).unwrap();
     let last = updates.lines().last().unwrap();
     let irm: f64 = last.split(',').nth(4).unwrap().parse().unwrap();

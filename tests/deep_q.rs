@@ -9,7 +9,7 @@ use std::fs;
 use std::path::Path;
 use std::process::Command;
 
-use common::{cascade, metrics_files, ok, write};
+use common::{assert_has, cascade, metrics_files, ok, write};
 use std::time::{Duration, Instant};
 
 fn json(path: &Path) -> serde_json::Value {
@@ -66,24 +66,26 @@ fn tiny_deep_run_writes_every_output_and_is_deterministic() {
         "1",
     ]);
     let (ra, rb) = (a.join("tiny_deep"), b.join("tiny_deep"));
-    for f in [
-        "config.toml",
-        "summary.json",
-        "fig_tiny.png",
-        "fig_tiny.svg",
-        "timing.json",
-    ] {
-        assert!(ra.join(f).exists(), "missing {f}");
-    }
+    assert_has(
+        &ra,
+        &[
+            "config.toml",
+            "summary.json",
+            "fig_tiny.png",
+            "fig_tiny.svg",
+            "timing.json",
+        ],
+    );
     let run = ra.join("bf/seed_5");
-    for f in [
-        "episodes.csv",
-        "tests.csv",
-        "epochs.csv",
-        "checkpoint.safetensors",
-    ] {
-        assert!(run.join(f).exists(), "missing {f}");
-    }
+    assert_has(
+        &run,
+        &[
+            "episodes.csv",
+            "tests.csv",
+            "epochs.csv",
+            "checkpoint.safetensors",
+        ],
+    );
     assert!(fs::read_dir(run.join("tb")).unwrap().count() >= 1);
     let epochs = fs::read_to_string(run.join("epochs.csv")).unwrap();
     assert_eq!(epochs.lines().count(), 1 + 4);

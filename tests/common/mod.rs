@@ -32,6 +32,13 @@ pub fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
     p
 }
 
+/// Assert that each of `files` exists under `dir`.
+pub fn assert_has(dir: &Path, files: &[&str]) {
+    for f in files {
+        assert!(dir.join(f).exists(), "missing {}", dir.join(f).display());
+    }
+}
+
 /// Every metrics file of a run directory (CSV and JSON) by relative path, sorted; timing
 /// files and TensorBoard event files, which carry wall-clock times, excluded.
 pub fn metrics_files(root: &Path) -> Vec<(String, Vec<u8>)> {
