@@ -1173,34 +1173,45 @@ mod tests {
 
     #[test]
     fn irm_penalty_gradient_matches_finite_differences() {
-        let (od, ad, n) = (2, 2, 5);
+        // Two sub-buffer batches of different sizes and weights (they go through the policy
+        // as one concatenated batch).
+        let (od, ad) = (2, 2);
         let params = SacParams {
             hidden: vec![6],
             lambda_irm: 0.7,
             ..Default::default()
         };
         let mut rng = crate::rng::stream(2, "irm-test");
-        let data = toy_batch(n, od, ad, &mut rng);
-        let b = as_batch(&data);
+        let subs = [
+            (0.5f32, toy_batch(5, od, ad, &mut rng)),
+            (0.25, toy_batch(3, od, ad, &mut rng)),
+        ];
+        let irm: Vec<(f32, BatchRef<'_>)> = subs.iter().map(|(w, d)| (*w, as_batch(d))).collect();
         let mut agent = Sac::new(od, ad, params, crate::rng::stream(3, "sac"));
         let alpha = agent.alpha();
         let noise_rng = agent.rng.clone();
+        // λ Σ_i w_i g_i², evaluated batch by batch with the same noise stream.
         let penalty = |pi: &Mlp| -> f64 {
             let mut r = noise_rng.clone();
-            let mut ws = Workspace::default();
-            let out = pi.forward(&data[0], n, 0, &mut ws).to_vec();
-            let eps: Vec<f32> = (0..n * ad).map(|_| StandardNormal.sample(&mut r)).collect();
-            let mut g = 0.0f64;
-            for (k, &e) in eps.iter().enumerate() {
-                let (row, j) = (k / ad, k % ad);
-                g += irm_term(out[row * 2 * ad + j], out[row * 2 * ad + ad + j], e).h as f64;
+            let mut total = 0.0f64;
+            for (w, data) in &subs {
+                let n = data[2].len();
+                let mut ws = Workspace::default();
+                let out = pi.forward(&data[0], n, 0, &mut ws).to_vec();
+                let mut g = 0.0f64;
+                for k in 0..n * ad {
+                    let (row, j) = (k / ad, k % ad);
+                    let e = StandardNormal.sample(&mut r);
+                    g += irm_term(out[row * 2 * ad + j], out[row * 2 * ad + ad + j], e).h as f64;
+                }
+                let g = alpha as f64 * g / n as f64;
+                total += 0.7 * *w as f64 * g * g;
             }
-            let g = alpha as f64 * g / n as f64;
-            0.7 * 0.5 * g * g
+            total
         };
         let pi0 = agent.pi.clone();
         agent.pi.zero_grad();
-        let p = agent.irm_penalty_grad(&[(0.5, b)], alpha);
+        let p = agent.irm_penalty_grad(&irm, alpha);
         assert!((p as f64 - penalty(&pi0)).abs() < 1e-4 * penalty(&pi0).max(1.0));
         let grads = agent.pi.grads().to_vec();
         let h = 1e-3f32;
