@@ -15,7 +15,9 @@
 //!
 //! Beside them, `baseline/random_row_copy` copies 256 rows of the same width from random
 //! places in a slab of `N` rows into one contiguous buffer: the plain memory cost of a batch
-//! (each random row costs a few cache-line and TLB misses), against which `sample` reads.
+//! (each random row costs a few cache-line and TLB misses), against which `sample` reads. The
+//! buffers' slabs ask Linux for transparent huge pages (`madvise`), the baseline's plain `Vec`
+//! does not, so where THP is in `madvise` mode the buffers save the TLB misses and can beat it.
 //!
 //! Goal: ≥ 10 M transitions/s. Before the measurements, the bench prints each buffer's memory
 //! (`ReplayBuffer::heap_bytes`, every allocation) against the raw transition bytes

@@ -385,11 +385,13 @@ pub struct Storage {
 impl Storage {
     fn new(dims: Dims, capacity: usize) -> Self {
         let layout = Layout::new(dims);
+        let mut data = vec![0.0; capacity * layout.words];
+        advise_huge_pages(&mut data);
         Self {
             dims,
             capacity,
             layout,
-            data: vec![0.0; capacity * layout.words],
+            data,
             steps: vec![0; capacity],
             inserted: 0,
         }
@@ -540,6 +542,28 @@ impl Storage {
         split(l.mean, &mut out.mean);
         split(l.log_std, &mut out.log_std);
     }
+}
+
+/// Ask Linux to back the 2 MiB-aligned interior of `v` with transparent huge pages (where the
+/// system allows them on request: `/sys/kernel/mm/transparent_hugepage/enabled` = `madvise`
+/// or `always`). A batch draws records from random places in the slab; with 4 KiB pages
+/// nearly every draw also misses the TLB. A hint only: failure changes nothing.
+fn advise_huge_pages(v: &mut [f32]) {
+    #[cfg(target_os = "linux")]
+    {
+        const HUGE: usize = 2 << 20;
+        let start = v.as_mut_ptr() as usize;
+        let end = start + std::mem::size_of_val(v);
+        let first = start.next_multiple_of(HUGE);
+        if end > first + HUGE {
+            let len = (end - first) / HUGE * HUGE;
+            // SAFETY: the range lies inside `v`'s allocation; MADV_HUGEPAGE changes how the
+            // pages are backed, never their contents.
+            unsafe { libc::madvise(first as *mut libc::c_void, len, libc::MADV_HUGEPAGE) };
+        }
+    }
+    #[cfg(not(target_os = "linux"))]
+    let _ = v;
 }
 
 /// A sampled batch, owned by the caller and refilled by every [`ReplayBuffer::sample`]:
@@ -1149,11 +1173,14 @@ impl ReplayParts {
                 layout.words
             )));
         }
+        let mut data = std::mem::take(&mut self.data);
+        // Already written: the kernel's khugepaged collapses the range into huge pages later.
+        advise_huge_pages(&mut data);
         Ok(Storage {
             dims: self.dims,
             capacity: self.capacity,
             layout,
-            data: std::mem::take(&mut self.data),
+            data,
             steps: std::mem::take(&mut self.steps),
             inserted: self.inserted,
         })
