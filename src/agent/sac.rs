@@ -1,7 +1,7 @@
 //! Soft actor-critic as used in chapter 5 (§5.2.1): twin Q networks with the clipped double-Q
 //! minimum, a state-value network `V` with a Polyak-averaged target copy, a tanh-squashed
 //! diagonal-Gaussian policy, and automatic entropy tuning toward a target entropy — the
-//! stable-baselines SAC [HRE+18] the thesis adapted. Optionally the MTR-IRM policy penalty
+//! stable-baselines SAC \[HRE+18\] the thesis adapted. Optionally the MTR-IRM policy penalty
 //! (eq. 5.12–5.13).
 //!
 //! One update on a batch `(s, a, r, s', d)`, every loss evaluated with the parameters from
@@ -97,7 +97,7 @@ pub enum ImportanceSampling {
 }
 
 /// ReF-ER's constants (eq. 5.16–5.18). The thesis gives none; the defaults are those of
-/// ReF-ER's paper [NK19]: `C = 4` (here held constant, without NK19's annealing of `c_max`),
+/// ReF-ER's paper \[NK19\]: `C = 4` (here held constant, without NK19's annealing of `c_max`),
 /// `D = 0.1`, and `η` = NK19's learning rate 1e-4.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]

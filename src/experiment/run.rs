@@ -14,8 +14,9 @@
 //! shards may run at the same time on different machines sharing the directory, or one
 //! after another. A shard joins a directory already holding a run of the identical config
 //! (any other `run` into an existing run directory refuses). A shard does not draw the
-//! figures: once every shard has finished, `cascade plot <dir>` does (or `cascade resume
-//! <dir>`, which skips the finished units, runs any a shard left unfinished, then plots).
+//! figures: once every shard has finished, `cascade plot <dir>` does (or
+//! `cascade resume <dir>`, which skips the finished units, runs any a shard left unfinished,
+//! then plots).
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;

@@ -1,4 +1,4 @@
-//! Adam [KB14] over a flat parameter vector, with PyTorch's update rule
+//! Adam \[KB14\] over a flat parameter vector, with PyTorch's update rule
 //! (`p −= lr · m̂ / (√v̂ + eps)`, bias-corrected moments), so hyperparameters carry over.
 
 use serde::{Deserialize, Serialize};
