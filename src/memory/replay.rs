@@ -386,13 +386,15 @@ impl Storage {
     fn new(dims: Dims, capacity: usize) -> Self {
         let layout = Layout::new(dims);
         let mut data = vec![0.0; capacity * layout.words];
+        let mut steps = vec![0; capacity];
         advise_huge_pages(&mut data);
+        advise_huge_pages(&mut steps);
         Self {
             dims,
             capacity,
             layout,
             data,
-            steps: vec![0; capacity],
+            steps,
             inserted: 0,
         }
     }
@@ -548,14 +550,14 @@ impl Storage {
 /// system allows them on request: `/sys/kernel/mm/transparent_hugepage/enabled` = `madvise`
 /// or `always`). A batch draws records from random places in the slab; with 4 KiB pages
 /// nearly every draw also misses the TLB. A hint only: failure changes nothing.
-fn advise_huge_pages(v: &mut [f32]) {
+fn advise_huge_pages<T>(v: &mut [T]) {
     #[cfg(target_os = "linux")]
     {
         const HUGE: usize = 2 << 20;
         let start = v.as_mut_ptr() as usize;
         let end = start + std::mem::size_of_val(v);
         let first = start.next_multiple_of(HUGE);
-        if end > first + HUGE {
+        if end >= first + HUGE {
             let len = (end - first) / HUGE * HUGE;
             // SAFETY: the range lies inside `v`'s allocation; MADV_HUGEPAGE changes how the
             // pages are backed, never their contents.
@@ -1173,15 +1175,19 @@ impl ReplayParts {
                 layout.words
             )));
         }
-        let mut data = std::mem::take(&mut self.data);
-        // Already written: the kernel's khugepaged collapses the range into huge pages later.
+        let (mut data, mut steps) = (
+            std::mem::take(&mut self.data),
+            std::mem::take(&mut self.steps),
+        );
+        // Already written: the kernel's khugepaged collapses the ranges into huge pages later.
         advise_huge_pages(&mut data);
+        advise_huge_pages(&mut steps);
         Ok(Storage {
             dims: self.dims,
             capacity: self.capacity,
             layout,
             data,
-            steps: std::mem::take(&mut self.steps),
+            steps,
             inserted: self.inserted,
         })
     }
