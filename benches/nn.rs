@@ -9,7 +9,7 @@
 use std::hint::black_box;
 
 use cascade_rl::agent::sac::{BatchRef, Sac, SacParams};
-use cascade_rl::nn::{Adam, AdamParams, Mlp, Workspace};
+use cascade_rl::nn::{Adam, AdamParams, Mlp, Workspace, mlp};
 use cascade_rl::rng;
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use rand::Rng as _;
@@ -153,28 +153,9 @@ fn gemm_ceiling(c: &mut Criterion) {
     // Elements = FLOPs, so criterion's "elem/s" is FLOP/s.
     g.throughput(Throughput::Elements(2 * (m * m * m) as u64));
     g.bench_function("sgemm_256", |b| {
-        b.iter(|| unsafe {
-            gemm::gemm(
-                m,
-                m,
-                m,
-                out.as_mut_ptr(),
-                1,
-                m as isize,
-                false,
-                a.as_ptr(),
-                1,
-                m as isize,
-                bm.as_ptr(),
-                1,
-                m as isize,
-                1.0,
-                1.0,
-                false,
-                false,
-                false,
-                gemm::Parallelism::None,
-            )
+        b.iter(|| {
+            mlp::gemm_xwt(&a, &bm, &mut out, m, m, m, false);
+            black_box(out[0])
         })
     });
     g.finish();

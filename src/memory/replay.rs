@@ -385,17 +385,29 @@ pub struct Storage {
 impl Storage {
     fn new(dims: Dims, capacity: usize) -> Self {
         let layout = Layout::new(dims);
-        let mut data = vec![0.0; capacity * layout.words];
-        let mut steps = vec![0; capacity];
+        let data = vec![0.0; capacity * layout.words];
+        Self::with_slab(dims, capacity, data, vec![0; capacity], 0)
+    }
+
+    /// A storage over an existing slab and step array (shapes checked by the caller), both
+    /// advised to use huge pages. Fresh allocations get them as they are first written;
+    /// already-written ones (a restored checkpoint) when the kernel's khugepaged collapses them.
+    fn with_slab(
+        dims: Dims,
+        capacity: usize,
+        mut data: Vec<f32>,
+        mut steps: Vec<u64>,
+        inserted: u64,
+    ) -> Self {
         advise_huge_pages(&mut data);
         advise_huge_pages(&mut steps);
         Self {
             dims,
             capacity,
-            layout,
+            layout: Layout::new(dims),
             data,
             steps,
-            inserted: 0,
+            inserted,
         }
     }
 
@@ -1175,21 +1187,13 @@ impl ReplayParts {
                 layout.words
             )));
         }
-        let (mut data, mut steps) = (
+        Ok(Storage::with_slab(
+            self.dims,
+            self.capacity,
             std::mem::take(&mut self.data),
             std::mem::take(&mut self.steps),
-        );
-        // Already written: the kernel's khugepaged collapses the ranges into huge pages later.
-        advise_huge_pages(&mut data);
-        advise_huge_pages(&mut steps);
-        Ok(Storage {
-            dims: self.dims,
-            capacity: self.capacity,
-            layout,
-            data,
-            steps,
-            inserted: self.inserted,
-        })
+            self.inserted,
+        ))
     }
 
     fn parts_of(s: &Storage, state: PartsState, heap_keys: Vec<u64>, slots: Vec<u32>) -> Self {

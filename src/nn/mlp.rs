@@ -527,8 +527,20 @@ fn sgemm(
 }
 
 /// `Z = X Wᵀ` (`accumulate`: `Z += X Wᵀ`) with `X` (`m × k`), `W` (`n × k`), `Z` (`m × n`),
-/// all row-major.
-fn gemm_xwt(x: &[f32], w: &[f32], z: &mut [f32], m: usize, k: usize, n: usize, accumulate: bool) {
+/// all row-major: the product of every batched forward pass, public so that benchmarks time
+/// the very kernel the networks use (`benches/nn.rs`' matrix-multiply ceiling).
+///
+/// # Panics
+/// In debug builds, if a slice is shorter than its dimensions need.
+pub fn gemm_xwt(
+    x: &[f32],
+    w: &[f32],
+    z: &mut [f32],
+    m: usize,
+    k: usize,
+    n: usize,
+    accumulate: bool,
+) {
     sgemm(m, k, n, x, (k, 1), w, (1, k), accumulate, z);
 }
 
