@@ -72,6 +72,9 @@ use std::collections::HashSet;
 use std::sync::{Mutex, OnceLock};
 
 use mujoco_rs::prelude::{MjData, MjModel};
+
+/// `mjSTATE_INTEGRATION`: every field `mj_step` reads.
+const INTEGRATION_STATE: u32 = mujoco_rs::mujoco_c::mjtState::mjSTATE_INTEGRATION as u32;
 use rand::Rng as _;
 use rand_distr::StandardNormal;
 
@@ -535,6 +538,21 @@ impl MujocoEnv {
         // mj_resetData leaves the model, and so the gravity, as it is.
         self.data.reset();
         self.set_state(qpos, qvel)
+    }
+
+    /// MuJoCo's whole integration state (`mj_getState` with `mjSTATE_INTEGRATION`: time,
+    /// positions, velocities, activations, warm-start accelerations, …), so that a restored
+    /// env continues bit for bit (checkpoints taken mid-episode).
+    pub fn physics_state(&self) -> Vec<f64> {
+        self.data.state(INTEGRATION_STATE).to_vec()
+    }
+
+    /// Restore what [`Self::physics_state`] returned; an error if its length does not fit
+    /// this model.
+    pub fn set_physics_state(&mut self, state: &[f64]) -> Result<()> {
+        self.data
+            .set_state(state, INTEGRATION_STATE)
+            .map_err(|e| Error::Env(format!("{}: physics state does not fit: {e:?}", self.id)))
     }
 
     /// The random stream (for checkpoints).

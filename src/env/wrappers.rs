@@ -35,6 +35,11 @@ impl<E> TimeLimit<E> {
     pub fn elapsed(&self) -> u64 {
         self.elapsed
     }
+
+    /// Set the steps taken in the current episode (checkpoint restore).
+    pub fn set_elapsed(&mut self, elapsed: u64) {
+        self.elapsed = elapsed;
+    }
 }
 
 impl<E: Env> Env for TimeLimit<E> {

@@ -14,6 +14,7 @@ use super::continual_sac::ContinualSacConfig;
 use super::deep_q::DeepQConfig;
 use super::effective_lr::EffectiveLrConfig;
 use super::gridworld::GridworldConfig;
+use super::policy_consolidation::PolicyConsolidationConfig;
 use super::replay_ages::ReplayAgesConfig;
 use crate::error::{Error, Result};
 
@@ -45,6 +46,10 @@ pub struct ExperimentConfig {
     /// SAC with a replay database under changing gravity (§5.2–5.4, Fig 5.4–5.8).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub continual_sac: Option<ContinualSacConfig>,
+    /// PPO and policy consolidation on alternating or single MuJoCo tasks (§4.4.1, Fig
+    /// 4.2, 4.4–4.6).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub policy_consolidation: Option<PolicyConsolidationConfig>,
 }
 
 fn default_seeds() -> Vec<u64> {
@@ -68,6 +73,8 @@ pub enum Kind<'a> {
     DeepQ(&'a DeepQConfig),
     /// `[continual_sac]`.
     ContinualSac(&'a ContinualSacConfig),
+    /// `[policy_consolidation]`.
+    PolicyConsolidation(&'a PolicyConsolidationConfig),
 }
 
 impl ExperimentConfig {
@@ -110,6 +117,9 @@ impl ExperimentConfig {
         if let Some(x) = &self.continual_sac {
             found.push(Kind::ContinualSac(x));
         }
+        if let Some(x) = &self.policy_consolidation {
+            found.push(Kind::PolicyConsolidation(x));
+        }
         found
     }
 
@@ -142,7 +152,7 @@ impl ExperimentConfig {
             self.sections().len() == 1,
             "<root>",
             "needs exactly one experiment section: [gridworld], [effective_lr], [replay_ages], \
-             [deep_q] or [continual_sac]",
+             [deep_q], [continual_sac] or [policy_consolidation]",
         )?;
         match self.kind() {
             Kind::Gridworld(g) => g.validate(&check),
@@ -150,6 +160,7 @@ impl ExperimentConfig {
             Kind::ReplayAges(r) => r.validate(&check, self.scale),
             Kind::DeepQ(d) => d.validate(&check),
             Kind::ContinualSac(c) => c.validate(&check),
+            Kind::PolicyConsolidation(p) => p.validate(&check),
         }
     }
 

@@ -44,7 +44,7 @@ pub struct AgentCurves {
 
 /// Mean of `value` per step bin, for rows `(step, value)`: [`BINS`] bins, or one per row
 /// when there are fewer rows (so sparse evaluations do not leave empty bins).
-fn binned(rows: &[(f64, f64)], total: f64) -> Vec<Option<f64>> {
+pub(crate) fn binned(rows: &[(f64, f64)], total: f64) -> Vec<Option<f64>> {
     let bins = bins_for(rows.len());
     let mut sum = vec![0.0; bins];
     let mut n = vec![0usize; bins];
@@ -60,17 +60,17 @@ fn binned(rows: &[(f64, f64)], total: f64) -> Vec<Option<f64>> {
         .collect()
 }
 
-fn bins_for(rows: usize) -> usize {
+pub(crate) fn bins_for(rows: usize) -> usize {
     rows.clamp(1, BINS)
 }
 
-fn bin_centres(bins: usize, total: f64) -> Vec<f64> {
+pub(crate) fn bin_centres(bins: usize, total: f64) -> Vec<f64> {
     (0..bins)
         .map(|b| (b as f64 + 0.5) * total / bins as f64)
         .collect()
 }
 
-fn last_tenth(rows: &[(f64, f64)], total: f64) -> Option<f64> {
+pub(crate) fn last_tenth(rows: &[(f64, f64)], total: f64) -> Option<f64> {
     let tail: Vec<f64> = rows
         .iter()
         .filter(|(s, _)| *s > 0.9 * total)

@@ -11,6 +11,7 @@
 //! | [`deep_q`], [`deep_q_figures`] | §3.3.2–3.3.3, §3.7: Fig 3.4–3.11 (soft Q-learning, CartPole / Catcher) |
 //! | [`replay_ages`] | §5.3: Fig 5.2 |
 //! | [`continual_sac`], [`continual_sac_figures`] | §5.2–5.4: SAC with FIFO / reservoir / MTR / MTR-IRM replay under changing gravity |
+//! | [`policy_consolidation`], [`policy_consolidation_figures`] | §4.4: PPO baselines and policy consolidation on alternating / single MuJoCo tasks |
 //! | [`stats`] | mean ± s.d. over seeds |
 //! | [`plot`] | PNG + SVG figures |
 //! | [`tensorboard`] | TensorBoard scalar event files |
@@ -25,6 +26,8 @@ pub mod effective_lr;
 pub mod gridworld;
 pub mod gridworld_figures;
 pub mod plot;
+pub mod policy_consolidation;
+pub mod policy_consolidation_figures;
 pub mod replay_ages;
 pub mod run;
 pub mod rundir;

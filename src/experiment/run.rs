@@ -29,7 +29,8 @@ use super::gridworld;
 use super::gridworld_figures;
 use super::rundir::{RunControl, run_dir};
 use super::{
-    continual_sac, continual_sac_figures, deep_q, deep_q_figures, effective_lr, replay_ages, rundir,
+    continual_sac, continual_sac_figures, deep_q, deep_q_figures, effective_lr,
+    policy_consolidation, policy_consolidation_figures, replay_ages, rundir,
 };
 use crate::error::{Error, Result};
 
@@ -134,6 +135,7 @@ pub fn start(
 fn check_available(cfg: &ExperimentConfig) -> Result<()> {
     match cfg.kind() {
         Kind::ContinualSac(c) => c.check_available(),
+        Kind::PolicyConsolidation(p) => p.check_available(),
         _ => Ok(()),
     }
 }
@@ -170,6 +172,9 @@ fn report(cfg: &ExperimentConfig, root: &Path) -> Result<()> {
         Kind::ReplayAges(r) => replay_ages::run(r, cfg.scale, &cfg.seeds, root),
         Kind::DeepQ(d) => deep_q_figures::report(d, cfg.scale, &cfg.seeds, root).map(|_| ()),
         Kind::ContinualSac(c) => continual_sac_figures::report(c, cfg.scale, &cfg.seeds, root),
+        Kind::PolicyConsolidation(p) => {
+            policy_consolidation_figures::report(p, cfg.scale, &cfg.seeds, root)
+        }
     }
 }
 
@@ -180,6 +185,7 @@ fn execute(cfg: &ExperimentConfig, root: &Path, opts: &RunOptions) -> Result<()>
         Kind::EffectiveLr(_) | Kind::ReplayAges(_) => 0,
         Kind::DeepQ(d) => run_deep_q(cfg, d, root, opts)?,
         Kind::ContinualSac(c) => run_continual_sac(cfg, c, root, opts)?,
+        Kind::PolicyConsolidation(p) => run_policy_consolidation(cfg, p, root, opts)?,
     };
     if opts.stop_after.is_none() && opts.shard.is_none() {
         report(cfg, root)?;
@@ -321,6 +327,31 @@ fn run_continual_sac(
             };
             let dir = run_dir(root, &spec.name, seed);
             continual_sac::run_one(c, cfg.scale, spec, seed, &dir, &ctl)
+        },
+    )
+}
+
+fn run_policy_consolidation(
+    cfg: &ExperimentConfig,
+    p: &policy_consolidation::PolicyConsolidationConfig,
+    root: &Path,
+    opts: &RunOptions,
+) -> Result<u64> {
+    let total = p.total_steps(cfg.scale) * (p.agents.len() * cfg.seeds.len()) as u64;
+    run_grid(
+        cfg,
+        p.agents.len(),
+        total,
+        "steps",
+        opts,
+        |a, s, progress| {
+            let (spec, seed) = (&p.agents[a], cfg.seeds[s]);
+            let ctl = RunControl {
+                stop_after: opts.stop_after,
+                progress: Some(progress.clone()),
+            };
+            let dir = run_dir(root, &spec.name, seed);
+            policy_consolidation::run_one(p, cfg.scale, spec, seed, &dir, &ctl)
         },
     )
 }

@@ -5,10 +5,10 @@
 //! | module | thesis | the cascade |
 //! | --- | --- | --- |
 //! | [`synapse`] | ch. 3, Benna-Fusi synapse | variables `u_1 .. u_N` per parameter |
+//! | [`policy`] | ch. 4, policy consolidation | policies `π_1 .. π_N`, KL-linked |
 //! | [`replay`] | ch. 5, multi-timescale replay | FIFO sub-buffers at growing timescales |
-//!
-//! Policy consolidation (ch. 4) joins this module in a later issue.
 
+pub mod policy;
 pub mod replay;
 pub mod synapse;
 

@@ -172,6 +172,21 @@ impl Mlp {
         &self.grads
     }
 
+    /// Gradients of the shared parameters, mutable (e.g. to clip them by their norm).
+    pub fn grads_mut(&mut self) -> &mut [f32] {
+        &mut self.grads
+    }
+
+    /// Layer `l`'s weight matrix (`out × in`, row-major) and shared bias, mutable, for a
+    /// network without tasks (e.g. for another initialisation, [`crate::nn::init`]).
+    pub fn layer_mut(&mut self, l: usize) -> (&mut [f32], &mut [f32]) {
+        assert_eq!(self.n_tasks, 0, "layer_mut is for networks without tasks");
+        let layer = self.layers[l];
+        let (w, b) =
+            self.params[layer.w..layer.b + layer.n_out].split_at_mut(layer.n_in * layer.n_out);
+        (w, b)
+    }
+
     /// Shared parameters and their gradients together (for an optimiser step).
     pub fn params_and_grads(&mut self) -> (&mut [f32], &[f32]) {
         (&mut self.params, &self.grads)

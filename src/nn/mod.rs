@@ -10,6 +10,7 @@
 
 pub mod adam;
 pub mod checkpoint;
+pub mod init;
 pub mod mlp;
 pub mod squashed_gaussian;
 

@@ -1,0 +1,240 @@
+//! Figures and `summary.json` of a chapter-4 run directory: the training return on the
+//! current task over environment steps, per agent, mean ± s.d. over seeds as the thesis'
+//! Fig 4.2, 4.4b, 4.5 and 4.6 plot (episodes binned by the step they ended at); with
+//! evaluations (Fig 4.4a), each policy of the cascade on the evaluation env.
+//!
+//! The summary gives per agent and seed the mean training return over the whole run (the
+//! "average performance" the thesis' "performs better on average" speaks of), over its last
+//! tenth, and per task, with the agents ranked by the whole-run mean.
+
+use std::path::Path;
+
+use serde::Serialize;
+
+use super::continual_sac_figures::{bin_centres, binned, bins_for, last_tenth};
+use super::gridworld_figures::scale_note;
+use super::plot::{self, Figure, Panel, Series};
+use super::policy_consolidation::{PolicyConsolidationConfig, files};
+use super::rundir::{self, run_dir};
+use super::stats::{self, AcrossSeeds, MeanSd};
+use crate::error::Result;
+
+/// One agent's numbers.
+#[derive(Debug, Clone, Serialize)]
+pub struct AgentSummary {
+    /// Agent name.
+    pub name: String,
+    /// Bin centres (environment steps).
+    pub steps: Vec<f64>,
+    /// Training episode return per bin, across seeds.
+    pub train_return: AcrossSeeds,
+    /// Mean training return over the whole run, per seed.
+    pub mean_return: Vec<Option<f64>>,
+    /// Mean training return over the last tenth of the run, per seed.
+    pub final_return: Vec<Option<f64>>,
+    /// Mean training return on each task, per seed: `[task][seed]`.
+    pub mean_return_per_task: Vec<Vec<Option<f64>>>,
+    /// Evaluation curves per policy (`π1`, `π2`, …), if the run evaluated.
+    pub eval: Vec<(String, AcrossSeeds)>,
+    /// Bin centres of the evaluation curves.
+    pub eval_steps: Vec<f64>,
+}
+
+fn mean(v: &[f64]) -> Option<f64> {
+    (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+}
+
+/// Summarise every run under `root` and draw the figures.
+pub fn report(
+    cfg: &PolicyConsolidationConfig,
+    scale: f64,
+    seeds: &[u64],
+    root: &Path,
+) -> Result<()> {
+    let total = cfg.total_steps(scale) as f64;
+    let mut agents = Vec::new();
+    for a in &cfg.agents {
+        let (mut curves, mut mean_return, mut final_return) = (vec![], vec![], vec![]);
+        let mut per_task = vec![Vec::new(); cfg.tasks.len()];
+        let mut evals: Vec<(usize, Vec<Vec<Option<f64>>>)> = Vec::new();
+        let (mut bins, mut eval_bins) = (1, 1);
+        for &seed in seeds {
+            let dir = run_dir(root, &a.name, seed);
+            let ep = rundir::read_csv(&dir.join(files::EPISODES))?;
+            // (step, task, return)
+            let rows: Vec<(f64, f64, f64)> = ep
+                .rows
+                .iter()
+                .filter_map(|r| {
+                    Some((
+                        r.get(1).copied()??,
+                        r.get(2).copied()??,
+                        r.get(3).copied()??,
+                    ))
+                })
+                .collect();
+            let sr: Vec<(f64, f64)> = rows.iter().map(|r| (r.0, r.2)).collect();
+            bins = bins.max(bins_for(sr.len()).min(100));
+            curves.push(binned(&sr, total));
+            mean_return.push(mean(&sr.iter().map(|r| r.1).collect::<Vec<_>>()));
+            final_return.push(last_tenth(&sr, total));
+            for (t, v) in per_task.iter_mut().enumerate() {
+                let r: Vec<f64> = rows
+                    .iter()
+                    .filter(|r| r.1 as usize == t)
+                    .map(|r| r.2)
+                    .collect();
+                v.push(mean(&r));
+            }
+            if cfg.eval.is_some() {
+                let ev = rundir::read_csv(&dir.join(files::EVALS))?;
+                let erows: Vec<(f64, usize, f64)> = ev
+                    .rows
+                    .iter()
+                    .filter_map(|r| {
+                        Some((
+                            r.first().copied()??,
+                            r.get(1).copied()?? as usize,
+                            r.get(2).copied()??,
+                        ))
+                    })
+                    .collect();
+                let n_pol = erows.iter().map(|r| r.1).max().unwrap_or(0);
+                for k in 1..=n_pol {
+                    let rows: Vec<(f64, f64)> = erows
+                        .iter()
+                        .filter(|r| r.1 == k)
+                        .map(|r| (r.0, r.2))
+                        .collect();
+                    eval_bins = eval_bins.max(bins_for(rows.len()));
+                    match evals.iter_mut().find(|(p, _)| *p == k) {
+                        Some((_, c)) => c.push(binned(&rows, total)),
+                        None => evals.push((k, vec![binned(&rows, total)])),
+                    }
+                }
+            }
+        }
+        agents.push(AgentSummary {
+            name: a.name.clone(),
+            steps: bin_centres(bins, total),
+            train_return: stats::across_seeds(curves),
+            mean_return,
+            final_return,
+            mean_return_per_task: per_task,
+            eval: evals
+                .into_iter()
+                .map(|(k, c)| (format!("π{k}"), stats::across_seeds(c)))
+                .collect(),
+            eval_steps: bin_centres(eval_bins, total),
+        });
+    }
+    let table: Vec<serde_json::Value> = agents
+        .iter()
+        .map(|a| {
+            let per_task: Vec<MeanSd> = a
+                .mean_return_per_task
+                .iter()
+                .map(|v| stats::mean_sd(v))
+                .collect();
+            serde_json::json!({
+                "agent": a.name,
+                "mean_return": stats::mean_sd(&a.mean_return),
+                "final_return": stats::mean_sd(&a.final_return),
+                "mean_return_per_task": per_task,
+            })
+        })
+        .collect();
+    let mut ranking: Vec<(String, f64)> = agents
+        .iter()
+        .filter_map(|a| Some((a.name.clone(), stats::mean_sd(&a.mean_return).mean?)))
+        .collect();
+    ranking.sort_by(|x, y| y.1.total_cmp(&x.1));
+    rundir::write_json_atomic(
+        &root.join("summary.json"),
+        &serde_json::json!({
+            "scale": scale,
+            "total_steps": total,
+            "tasks": cfg.tasks,
+            "switch_every": cfg.switch_every,
+            "seeds": seeds,
+            "definitions": "mean_return: mean training-episode return over the whole run; final_return: over episodes ending in the last 10 % of the steps; per seed, then mean ± s.d. over seeds",
+            "table": table,
+            "ranking_mean_return": ranking.iter().map(|r| &r.0).collect::<Vec<_>>(),
+            "agents": &agents,
+        }),
+    )?;
+    let series = |name: &str, steps: &[f64], c: &AcrossSeeds| Series {
+        label: name.to_string(),
+        x: steps.to_vec(),
+        y: c.mean.iter().map(|v| v.unwrap_or(f64::NAN)).collect(),
+        err: Some(c.sd.iter().map(|v| v.unwrap_or(f64::NAN)).collect()),
+    };
+    let note = [
+        cfg.figure_note.clone(),
+        scale_note(scale, &format!("{} steps per run", total as u64)),
+    ]
+    .into_iter()
+    .flatten()
+    .reduce(|a, b| format!("{a} · {b}"));
+    let tasks = cfg.tasks.join(" ↔ ");
+    let setting = if cfg.tasks.len() > 1 {
+        format!("{tasks}, switching every {} steps", cfg.switch_every)
+    } else {
+        tasks.clone()
+    };
+    plot::write_line_figure(
+        &root.join("reward"),
+        &Figure {
+            title: format!(
+                "{setting}: training reward on the current task (mean ± s.d., {})",
+                plot::seeds(seeds.len())
+            ),
+            note: note.clone(),
+            rows: 1,
+            cols: 1,
+            panels: vec![Panel {
+                title: "training episode return".into(),
+                x_label: "environment steps".into(),
+                y_label: "reward".into(),
+                series: agents
+                    .iter()
+                    .map(|a| series(&a.name, &a.steps, &a.train_return))
+                    .collect(),
+                log_x: false,
+                log_y: false,
+            }],
+        },
+    )?;
+    let with_eval: Vec<&AgentSummary> = agents.iter().filter(|a| !a.eval.is_empty()).collect();
+    if let (Some(e), false) = (&cfg.eval, with_eval.is_empty()) {
+        plot::write_line_figure(
+            &root.join("eval_policies"),
+            &Figure {
+                title: format!(
+                    "Policies of the cascade evaluated on {} (deterministic, mean ± s.d., {})",
+                    e.env,
+                    plot::seeds(seeds.len())
+                ),
+                note,
+                rows: with_eval.len(),
+                cols: 1,
+                panels: with_eval
+                    .iter()
+                    .map(|a| Panel {
+                        title: a.name.clone(),
+                        x_label: "environment steps".into(),
+                        y_label: "reward".into(),
+                        series: a
+                            .eval
+                            .iter()
+                            .map(|(k, c)| series(k, &a.eval_steps, c))
+                            .collect(),
+                        log_x: false,
+                        log_y: false,
+                    })
+                    .collect(),
+            },
+        )?;
+    }
+    Ok(())
+}
