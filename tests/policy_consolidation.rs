@@ -74,7 +74,7 @@ fn every_objective_runs_and_a_stopped_run_resumes_bit_identically() {
             .lines()
             .next()
             .unwrap()
-            .contains("kl_1_2,kl_2_3,steps_per_second")
+            .ends_with("kl_1_2,kl_2_3")
     );
     assert_eq!(updates.lines().count(), 1 + 10);
     let evals = std::fs::read_to_string(root.join("pc/seed_3/evals.csv")).unwrap();

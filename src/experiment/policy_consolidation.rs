@@ -12,7 +12,8 @@
 //!   `VecNormalize` for every task; off by default.
 //! - **Metrics**: `episodes.csv` — every finished training episode (raw return, on the
 //!   current task); `updates.csv` + TensorBoard — CleanRL's per-update diagnostics and the
-//!   KL between neighbouring policies; `evals.csv` — optional deterministic evaluations of
+//!   KL between neighbouring policies (steps per second in TensorBoard only: the CSV files
+//!   are bit-identical across runs); `evals.csv` — optional deterministic evaluations of
 //!   every policy of the cascade on a fixed env (Fig 4.4a) every `eval.every` steps.
 //! - **Scale**: `--scale` runs the first fraction of the steps with the same switching
 //!   period (fewer switches), whole rollouts (the last one may pass the total).
@@ -339,7 +340,8 @@ pub mod files {
 pub const EPISODE_COLUMNS: [&str; 5] = ["episode", "step", "task", "return", "length"];
 /// Columns of `evals.csv`.
 pub const EVAL_COLUMNS: [&str; 3] = ["step", "policy", "return"];
-/// The first columns of `updates.csv` (then `kl_1_2` … `kl_(N−1)_N`, `steps_per_second`).
+/// The first columns of `updates.csv` (then `kl_1_2` … `kl_(N−1)_N`). Steps per second, a
+/// wall-clock figure, goes to TensorBoard only, so that the CSV files are deterministic.
 pub const UPDATE_COLUMNS: [&str; 12] = [
     "update",
     "step",
@@ -434,7 +436,6 @@ pub fn run_one(
     let ck_path = dir.join(files::CHECKPOINT);
     let mut update_columns: Vec<String> = UPDATE_COLUMNS.iter().map(|s| s.to_string()).collect();
     update_columns.extend((1..n_nets).map(|k| format!("kl_{k}_{}", k + 1)));
-    update_columns.push("steps_per_second".into());
     let update_header: Vec<&str> = update_columns.iter().map(String::as_str).collect();
 
     let mut raw_obs: Vec<f64>;
@@ -501,7 +502,7 @@ pub fn run_one(
                     env_elapsed: Vec::new(),
                     env_started: started,
                     adam_t: Vec::new(),
-                    next_eval: 0,
+                    next_eval: cfg.eval.as_ref().map_or(0, |e| e.every),
                     episodes_len: 0,
                     updates_len: 0,
                     evals_len: 0,
@@ -603,7 +604,6 @@ pub fn run_one(
             Some(stats.grad_norm),
         ];
         row.extend(stats.neighbour_kl.iter().map(|&v| Some(v)));
-        row.push(Some(sps));
         updates.row(&row)?;
         let s = st.step as i64;
         for (tag, v) in [
@@ -646,6 +646,7 @@ pub fn run_one(
             st.updates_len = updates.flush()?;
             st.evals_len = evals.flush()?;
             st.tb_len = tb.flush()?;
+            st.eval_rng = eval_rng.clone();
             save(&ck_path, &mut st, &agent, &envs, &raw_obs, ep_return)?;
         }
     }
