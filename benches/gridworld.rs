@@ -15,6 +15,7 @@
 
 use cascade_rl::agent::{Consolidation, QLambda, QLambdaParams};
 use cascade_rl::env::{Corner, Env, GridWorld, TimeLimit};
+use cascade_rl::memory::FlowScaling;
 use cascade_rl::rng;
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 
@@ -108,6 +109,7 @@ fn bench_agents(c: &mut Criterion) {
                 n_variables: 3,
                 g12: 1e-5,
                 trace_scale: 10.0,
+                scaling: FlowScaling::Inflow,
             },
         ),
     ];

@@ -7,7 +7,8 @@
 //! - `deep_f32_100000x30`: a network-sized vector, 100,000 parameters × N = 30 variables, `f32`,
 //!   `g12 = 0.001625`, `dt = 64` (the deep agent of thesis §3.3.2);
 //! - `tabular_f64_500x3`: the grid-world Q-table, 500 pairs × N = 3 variables, `f64`,
-//!   `g12 = 1e-5`, `dt = 1` (Table 3.1), with `step` and `step_scaled` (the modified agent).
+//!   `g12 = 1e-5`, `dt = 1` (Table 3.1), with `step` and `step_scaled` (the modified agent;
+//!   `step_scaled` scales inflows only, `step_scaled_all_flows` every flow).
 //!
 //! Each case has two baselines over the same number of values (`len × N` of the same type):
 //! - `bandwidth_1r1w`: `x = x · a + b` over one buffer: every value read once and written once;
@@ -23,7 +24,7 @@
 
 use std::hint::black_box;
 
-use cascade_rl::memory::{BennaFusiChain, ChainParams};
+use cascade_rl::memory::{BennaFusiChain, ChainParams, FlowScaling};
 use cascade_rl::rng;
 use criterion::measurement::WallTime;
 use criterion::{BenchmarkGroup, Criterion, Throughput, criterion_group, criterion_main};
@@ -150,9 +151,14 @@ fn bench_chain(c: &mut Criterion) {
         // The modified agent passes `10 · e(s, a)`; traces lie in [0, 1].
         let (mut chain, mut u1) = make_chain::<f64>(case, TRACE_SCALE);
         let scale = uniform::<f64>(&mut rng::stream(2, case.name), case.len, 0.0, TRACE_SCALE);
-        group.bench_function("step_scaled", |b| {
-            b.iter(|| chain.step_scaled(black_box(&mut u1), black_box(&scale)))
-        });
+        for (label, which) in [
+            ("step_scaled", FlowScaling::Inflow),
+            ("step_scaled_all_flows", FlowScaling::AllFlows),
+        ] {
+            group.bench_function(label, |b| {
+                b.iter(|| chain.step_scaled(black_box(&mut u1), black_box(&scale), which))
+            });
+        }
         baselines::<f64>(&mut group, case);
         group.finish();
     }

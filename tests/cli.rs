@@ -260,6 +260,18 @@ fn bad_input_gets_one_clear_line() {
         )),
         &["gridworld.agents[0].consolidation", "unknown variant"],
     );
+    fails_with(
+        Some(&format!(
+            "{base}[[gridworld.agents]]\nname = \"m\"\nconsolidation = \"modified\"\n\
+             trace_scaling = \"both\"\n"
+        )),
+        &[
+            "gridworld.agents[0].trace_scaling",
+            "unknown variant `both`",
+            "inflow",
+            "all_flows",
+        ],
+    );
     fails_with(Some("name = \"x\"\n"), &["exactly one experiment section"]);
     fails_with(Some("name = \"x\"\n[gridworld\n"), &["<toml>", "line"]);
     fails_with(None, &["does_not_exist.toml", "No such file"]);

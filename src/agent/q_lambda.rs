@@ -7,8 +7,12 @@
 //! 3. `Q ← Q + η δ e` for every pair (eq. 3.9) — for the Benna-Fusi agents this is `Δw`,
 //!    written into `u_1 = Q^1`;
 //! 4. Benna-Fusi agents: one Euler step of the chain with `Δt = 1` (eq. 3.4–3.5); the modified
-//!    agent scales every conductance of pair `(s, a)` by `trace_scale · e(s, a)`, so only
-//!    parameters in use are consolidated.
+//!    agent scales flows of pair `(s, a)` by `trace_scale · e(s, a)`, so only parameters in use
+//!    are consolidated. Which flows is a [`FlowScaling`]: by default only the flow from
+//!    `Q^k(s,a)` into `Q^(k+1)(s,a)` (§3.3.1's wording; the `mod_inflow` option of the thesis
+//!    author's `benna_fusi.py`), so deeper values still flow back into an unvisited pair's
+//!    `Q^1`; [`FlowScaling::AllFlows`] scales every conductance of the pair, freezing
+//!    unvisited pairs.
 //!
 //! "Naive" Q(λ): traces are not cut after exploratory actions (unlike Watkins's Q(λ)).
 //! Traces are reset to zero at the start of each episode, and a trace that decays below
@@ -18,7 +22,7 @@
 use rand::Rng as _;
 use serde::{Deserialize, Serialize};
 
-use crate::memory::{BennaFusiChain, ChainError, ChainParams};
+use crate::memory::{BennaFusiChain, ChainError, ChainParams, FlowScaling};
 use crate::rng::Rng;
 
 /// Traces below this are set to zero (see the module docs).
@@ -61,7 +65,7 @@ pub enum Consolidation {
         /// `g_(1,2)`.
         g12: f64,
     },
-    /// As `BennaFusi`, with the flows of pair (s, a) scaled by `trace_scale · e(s, a)`.
+    /// As `BennaFusi`, with flows of pair (s, a) scaled by `trace_scale · e(s, a)`.
     Modified {
         /// Variables per chain `N`.
         n_variables: usize,
@@ -69,6 +73,8 @@ pub enum Consolidation {
         g12: f64,
         /// The eligibility-trace multiple (10 in Table 3.1).
         trace_scale: f64,
+        /// Which flows the trace scales (see the module docs).
+        scaling: FlowScaling,
     },
 }
 
@@ -80,11 +86,13 @@ impl Consolidation {
             Consolidation::BennaFusi { n_variables, g12 } => {
                 ChainParams::new(n_variables, g12, 1.0, true, 1.0).map(Some)
             }
-            // Traces are at most 1, so the largest flow scale is `trace_scale`.
+            // Traces are at most 1, so the largest flow scale is `trace_scale` (under
+            // `Inflow` the check is conservative: only inflows are scaled, and clipped).
             Consolidation::Modified {
                 n_variables,
                 g12,
                 trace_scale,
+                ..
             } => ChainParams::new(n_variables, g12, 1.0, true, trace_scale).map(Some),
         }
     }
@@ -99,8 +107,9 @@ pub struct QLambda {
     q: Vec<f64>,
     trace: Vec<f64>,
     chain: Option<BennaFusiChain<f64>>,
-    /// `Some(trace_scale)` for the modified agent; `scale` is its per-pair flow scale.
-    trace_scale: Option<f64>,
+    /// `Some((trace_scale, scaling))` for the modified agent; `scale` is its per-pair flow
+    /// scale.
+    trace_scale: Option<(f64, FlowScaling)>,
     scale: Vec<f64>,
     rng: Rng,
 }
@@ -119,7 +128,11 @@ impl QLambda {
             .chain_params()?
             .map(|p| BennaFusiChain::zeros(p, len));
         let trace_scale = match consolidation {
-            Consolidation::Modified { trace_scale, .. } => Some(trace_scale),
+            Consolidation::Modified {
+                trace_scale,
+                scaling,
+                ..
+            } => Some((trace_scale, scaling)),
             _ => None,
         };
         Ok(Self {
@@ -189,11 +202,11 @@ impl QLambda {
         if let Some(chain) = &mut self.chain {
             match self.trace_scale {
                 None => chain.step(&mut self.q),
-                Some(k) => {
+                Some((k, which)) => {
                     for (s, e) in self.scale.iter_mut().zip(&self.trace) {
                         *s = k * e;
                     }
-                    chain.step_scaled(&mut self.q, &self.scale);
+                    chain.step_scaled(&mut self.q, &self.scale, which);
                 }
             }
         }
@@ -340,18 +353,51 @@ mod tests {
         assert_eq!(ag.values(2).len(), 4);
     }
 
-    #[test]
-    fn modified_agent_only_consolidates_traced_pairs() {
-        let mut ag = agent(Consolidation::Modified {
+    fn modified(scaling: FlowScaling) -> QLambda {
+        agent(Consolidation::Modified {
             n_variables: 3,
             g12: 0.01,
             trace_scale: 10.0,
-        });
+            scaling,
+        })
+    }
+
+    #[test]
+    fn all_flows_modified_agent_only_consolidates_traced_pairs() {
+        let mut ag = modified(FlowScaling::AllFlows);
         ag.q_mut()[7] = 5.0; // never visited: no trace, so no flow
         ag.update(0, 0, 1.0, 1, false);
         assert_eq!(ag.table(2)[7], 0.0);
         assert_eq!(ag.q()[7], 5.0);
         assert!(ag.table(2)[0] > 0.0);
+    }
+
+    /// The two readings of §3.3.1 differ on a pair that is not visited: under `Inflow` its
+    /// deeper values still flow back into `Q^1` (and `Q^1` does not flow into them); under
+    /// `AllFlows` nothing moves.
+    #[test]
+    fn inflow_modified_agent_recalls_into_unvisited_pairs() {
+        let (mut inflow, mut all) = (
+            modified(FlowScaling::Inflow),
+            modified(FlowScaling::AllFlows),
+        );
+        for ag in [&mut inflow, &mut all] {
+            ag.chain_mut().unwrap().hidden_mut(2)[7] = 4.0;
+            ag.q_mut()[6] = 5.0;
+            ag.update(0, 0, 1.0, 1, false);
+        }
+        // Inflow: Q^1(7) += g12 · (4 − 0) = 0.04; Q^2(7) gets no inflow from Q^1, loses
+        // g23 · 4 / C2 = 0.005 · 4 / 2 = 0.01 towards Q^3.
+        assert!((inflow.q()[7] - 0.04).abs() < 1e-15, "{}", inflow.q()[7]);
+        assert!((inflow.table(2)[7] - 3.99).abs() < 1e-15);
+        // Q^1(6) = 5 relaxes towards Q^2(6) = 0, but Q^2(6) receives nothing.
+        assert!(inflow.q()[6] < 5.0);
+        assert_eq!(inflow.table(2)[6], 0.0);
+        // All flows: the unvisited pairs are frozen.
+        assert_eq!((all.q()[7], all.table(2)[7]), (0.0, 4.0));
+        assert_eq!((all.q()[6], all.table(2)[6]), (5.0, 0.0));
+        // The visited pair consolidates under both.
+        assert!(inflow.table(2)[0] > 0.0 && all.table(2)[0] > 0.0);
     }
 
     #[test]
@@ -360,6 +406,7 @@ mod tests {
             n_variables: 3,
             g12: 0.2,
             trace_scale: 10.0,
+            scaling: FlowScaling::Inflow,
         };
         assert!(matches!(
             c.chain_params(),

@@ -25,6 +25,7 @@ use crate::env::grid_world::{self, Corner, GridWorld};
 use crate::env::schedule::TaskSwitch;
 use crate::env::{Env, TimeLimit};
 use crate::error::{Error, Result};
+use crate::memory::FlowScaling;
 use crate::rng::{self, Rng};
 
 /// The `[gridworld]` section. Defaults are Table 3.1 and §3.3.1.
@@ -127,6 +128,14 @@ pub struct AgentSpec {
     /// The eligibility-trace multiple of the modified agent (Table 3.1: 10).
     #[serde(default = "default_trace_scale")]
     pub trace_scale: f64,
+    /// Which flows of a pair the modified agent scales by `trace_scale · e(s,a)`:
+    /// `"inflow"` (default; §3.3.1, "the flow from Q^k(s,a) to Q^(k+1)(s,a)", and the
+    /// `mod_inflow` option of the thesis author's `benna_fusi.py`: only what flows into the
+    /// deeper variable, the scaled conductance clipped at 1) or `"all_flows"` (both directions
+    /// and the leak, unclipped; this crate's reading before issue 11). Ignored by the other
+    /// agents.
+    #[serde(default)]
+    pub trace_scaling: FlowScaling,
     /// Overrides `q_lambda.learning_rate` for this agent.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub learning_rate: Option<f64>,
@@ -149,6 +158,7 @@ fn default_agents() -> Vec<AgentSpec> {
         n_variables: default_n_variables(),
         g12: default_g12(),
         trace_scale: default_trace_scale(),
+        trace_scaling: FlowScaling::default(),
         learning_rate: None,
     };
     vec![
@@ -171,6 +181,7 @@ impl AgentSpec {
                 n_variables: self.n_variables,
                 g12: self.g12,
                 trace_scale: self.trace_scale,
+                scaling: self.trace_scaling,
             },
         }
     }

@@ -12,4 +12,4 @@
 pub mod replay;
 pub mod synapse;
 
-pub use synapse::{BennaFusiChain, ChainError, ChainParams};
+pub use synapse::{BennaFusiChain, ChainError, ChainParams, FlowScaling};

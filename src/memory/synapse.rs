@@ -36,9 +36,38 @@
 //!   conserved while a gate is closed). All gates start open; [`BennaFusiChain::set_backflow`]
 //!   sets one, [`BennaFusiChain::open_backflow_at`] applies the thesis' schedule. The leak of
 //!   `u_N` is never gated.
+//!
+//! # Scaled flows (the modified agent of §3.3.1)
+//! [`BennaFusiChain::step_scaled`] multiplies flows of parameter i by a per-parameter scale
+//! `s_i` (the modified tabular agent passes `trace_scale · e_t(s,a)`); [`FlowScaling`] says
+//! which flows. The default, [`FlowScaling::Inflow`], is the thesis' sentence read literally
+//! ("the flow from `Q^k(s,a)` to `Q^(k+1)(s,a)` … was scaled by a multiple of the eligibility
+//! trace", §3.3.1) and what the `mod_inflow` option of the thesis author's public
+//! `benna_fusi.py` computes: only the inflow of each deeper variable is scaled,
+//! `u_(k+1) += dt/C_(k+1) · min(s_i g_(k,k+1), 1/dt) (u_k − u_(k+1))`, with the scaled
+//! conductance clipped as in that code (the clip is `1` there, where `dt` is folded into the
+//! conductances); the pull of `u_(k+1)` on `u_k` and the leak keep their plain conductances,
+//! so a parameter with `s_i = 0` still relaxes towards its deeper variables (mass is not
+//! conserved while `s_i ≠ 1`). [`FlowScaling::AllFlows`] scales every conductance of the
+//! parameter, both directions and the leak, without a clip: a parameter with `s_i = 0` is
+//! frozen.
 
 use num_traits::Float;
+use serde::{Deserialize, Serialize};
 use thiserror::Error;
+
+/// Which flows of a parameter [`BennaFusiChain::step_scaled`] multiplies by its scale (see the
+/// module docs, "Scaled flows").
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FlowScaling {
+    /// Only the flow from `u_k` into `u_(k+1)`, the scaled conductance clipped at `1/dt`
+    /// (thesis §3.3.1; `mod_inflow` in the thesis author's `benna_fusi.py`). The default.
+    #[default]
+    Inflow,
+    /// Every conductance of the parameter: both directions between neighbours and the leak.
+    AllFlows,
+}
 
 /// Why a chain setting was rejected.
 #[derive(Debug, Clone, PartialEq, Error)]
@@ -170,6 +199,8 @@ pub struct BennaFusiChain<T> {
     /// Per-variable `dt / C_k` and `g_(k,k+1)` in `T`, cached for the hot loop.
     dt_over_c: Vec<T>,
     g: Vec<T>,
+    /// `1 / dt`: the clip of a scaled inflow conductance under [`FlowScaling::Inflow`].
+    g_max: T,
     /// Per variable k (index k-1): 1 when `u_(k+1)` flows back into `u_k`, 0 when that
     /// backflow gate is closed (§3.3.2); the last entry (the leak) is always 1.
     back: Vec<T>,
@@ -191,6 +222,7 @@ impl<T: Float> BennaFusiChain<T> {
             hidden: vec![T::zero(); n * len],
             dt_over_c,
             g,
+            g_max: cast(1.0 / params.dt()),
             back: vec![T::one(); n],
             carry: vec![T::zero(); len],
             params,
@@ -319,11 +351,12 @@ impl<T: Float> BennaFusiChain<T> {
         self.step_impl(u1, None::<&[T]>, None);
     }
 
-    /// [`Self::step`] with every conductance of parameter i multiplied by `scale[i]`
-    /// (the modified Benna-Fusi agent of §3.3.1 passes `10 · e_t(s,a)`).
-    pub fn step_scaled(&mut self, u1: &mut [T], scale: &[T]) {
+    /// [`Self::step`] with the flows of parameter i that `which` names multiplied by
+    /// `scale[i]` (the modified Benna-Fusi agent of §3.3.1 passes `10 · e_t(s,a)`; see the
+    /// module docs, "Scaled flows").
+    pub fn step_scaled(&mut self, u1: &mut [T], scale: &[T], which: FlowScaling) {
         assert_eq!(scale.len(), self.len, "one flow scale per parameter");
-        self.step_impl(u1, None::<&[T]>, Some(scale));
+        self.step_impl(u1, None::<&[T]>, Some((scale, which)));
     }
 
     /// The literal eq. 3.4: `u_1 += dt/C_1 · (Δw + g12 (u_2 − u_1))`, with eq. 3.5 for k > 1,
@@ -333,7 +366,7 @@ impl<T: Float> BennaFusiChain<T> {
         self.step_impl(u1, Some(dw), None);
     }
 
-    fn step_impl(&mut self, u1: &mut [T], dw: Option<&[T]>, scale: Option<&[T]>) {
+    fn step_impl(&mut self, u1: &mut [T], dw: Option<&[T]>, scale: Option<Scale<'_, T>>) {
         assert_eq!(u1.len(), self.len, "u1 must have one entry per parameter");
         #[cfg(target_arch = "x86_64")]
         if std::arch::is_x86_feature_detected!("avx2") {
@@ -348,7 +381,12 @@ impl<T: Float> BennaFusiChain<T> {
     /// the same results as the portable build, 8 lanes at a time).
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
-    unsafe fn step_blocks_avx2(&mut self, u1: &mut [T], dw: Option<&[T]>, scale: Option<&[T]>) {
+    unsafe fn step_blocks_avx2(
+        &mut self,
+        u1: &mut [T],
+        dw: Option<&[T]>,
+        scale: Option<Scale<'_, T>>,
+    ) {
         self.step_blocks(u1, dw, scale);
     }
 
@@ -357,7 +395,7 @@ impl<T: Float> BennaFusiChain<T> {
     /// read and written once per step (each parameter's chain is independent, so blocking
     /// does not change any result).
     #[inline(always)]
-    fn step_blocks(&mut self, u1: &mut [T], dw: Option<&[T]>, scale: Option<&[T]>) {
+    fn step_blocks(&mut self, u1: &mut [T], dw: Option<&[T]>, scale: Option<Scale<'_, T>>) {
         let (n, len) = (self.params.n_variables(), self.len);
         let mut b0 = 0;
         while b0 < len {
@@ -381,7 +419,7 @@ impl<T: Float> BennaFusiChain<T> {
                     &lower[b0..b1],
                     carry,
                     (self.g[k], self.dt_over_c[k], self.back[k]),
-                    scale.map(|s| &s[b0..b1]),
+                    scale.map(|(s, which)| (&s[b0..b1], which, self.g_max)),
                     input,
                 );
             }
@@ -390,37 +428,46 @@ impl<T: Float> BennaFusiChain<T> {
     }
 }
 
+/// A per-parameter flow scale and which flows it scales.
+type Scale<'a, T> = (&'a [T], FlowScaling);
+
 /// Parameters per block of [`BennaFusiChain::step`]: two variables' worth of a block plus its
 /// flows (3 × 2 KiB in f32) fit in any L1 data cache.
 const STEP_BLOCK: usize = 512;
 
 /// One variable's Euler update, `u_k += dt/C_k · (in + input − back · out)` with
-/// `out = s · g_(k,k+1) · (u_k − u_(k+1))` and `back` the backflow gate (1 open, 0 closed);
-/// then `in ← out` for the next variable down.
+/// `out = g_(k,k+1) · (u_k − u_(k+1))` and `back` the backflow gate (1 open, 0 closed);
+/// then `in ← out` for the next variable down. With a scale `s`: under
+/// [`FlowScaling::AllFlows`] `out` is multiplied by `s` for both; under
+/// [`FlowScaling::Inflow`] only the `in` passed down is, as `min(s · g, g_max) · (u_k − u_(k+1))`.
 #[inline(always)]
 fn flow_pass<T: Float>(
     uk: &mut [T],
     below: &[T],
     carry: &mut [T],
     (g, dt_c, back): (T, T, T),
-    scale: Option<&[T]>,
+    scale: Option<(&[T], FlowScaling, T)>,
     input: Option<&[T]>,
 ) {
     let n = uk.len();
     let (below, carry) = (&below[..n], &mut carry[..n]);
-    let scale = scale.map(|s| &s[..n]);
     let input = input.map(|d| &d[..n]);
     for i in 0..n {
-        let mut out = g * (uk[i] - below[i]);
-        if let Some(s) = scale {
-            out = out * s[i];
-        }
+        let diff = uk[i] - below[i];
+        let (out, down) = match scale {
+            None => (g * diff, g * diff),
+            Some((s, FlowScaling::AllFlows, _)) => {
+                let f = g * diff * s[i];
+                (f, f)
+            }
+            Some((s, FlowScaling::Inflow, g_max)) => (g * diff, (s[i] * g).min(g_max) * diff),
+        };
         let mut delta = carry[i] - back * out;
         if let Some(dw) = input {
             delta = delta + dw[i];
         }
         uk[i] = uk[i] + dt_c * delta;
-        carry[i] = out;
+        carry[i] = down;
     }
 }
 
@@ -538,11 +585,69 @@ mod tests {
         let (mut u, mut v) = (vec![1.0, 1.0], vec![1.0, 1.0]);
         for _ in 0..5 {
             plain.step(&mut u);
-            scaled.step_scaled(&mut v, &[1.0, 0.0]);
+            scaled.step_scaled(&mut v, &[1.0, 0.0], FlowScaling::AllFlows);
         }
         assert_eq!(u[0], v[0]);
         assert_eq!(v[1], 1.0);
         assert_eq!(scaled.hidden(2)[1], 0.0);
+    }
+
+    /// N = 3, g12 = 0.5, dt = 1, leak: g = (0.5, 0.25, 0.125), C = (1, 2, 4); u = (0, 1, 0).
+    /// Scale 0 under `Inflow`: u1 += 0.5 · (1 − 0) = 0.5; u2 gets no inflow and loses
+    /// 0.25 · (1 − 0) / 2 = 0.125 to u3's direction; u3 gets no inflow (its leak is 0).
+    /// Under `AllFlows` the same scale freezes the whole chain.
+    #[test]
+    fn inflow_scaling_keeps_the_backflow_and_all_flows_freezes() {
+        let p = ChainParams::new(3, 0.5, 1.0, true, 1.0).unwrap();
+        let start = |p: &ChainParams| {
+            let mut c = BennaFusiChain::<f64>::zeros(p.clone(), 1);
+            c.hidden_mut(2)[0] = 1.0;
+            c
+        };
+        let mut inflow = start(&p);
+        let mut u = vec![0.0];
+        inflow.step_scaled(&mut u, &[0.0], FlowScaling::Inflow);
+        assert_eq!(
+            (u[0], inflow.hidden(2)[0], inflow.hidden(3)[0]),
+            (0.5, 0.875, 0.0)
+        );
+        let mut all = start(&p);
+        let mut v = vec![0.0];
+        all.step_scaled(&mut v, &[0.0], FlowScaling::AllFlows);
+        assert_eq!((v[0], all.hidden(2)[0], all.hidden(3)[0]), (0.0, 1.0, 0.0));
+    }
+
+    #[test]
+    fn inflow_scale_one_is_plain_and_large_scales_are_clipped() {
+        let p = ChainParams::new(3, 0.5, 1.0, true, 1.0).unwrap();
+        let mut plain = BennaFusiChain::<f64>::zeros(p.clone(), 1);
+        let mut scaled = BennaFusiChain::<f64>::zeros(p.clone(), 1);
+        let (mut u, mut v) = (vec![1.0], vec![1.0]);
+        for _ in 0..5 {
+            plain.step(&mut u);
+            scaled.step_scaled(&mut v, &[1.0], FlowScaling::Inflow);
+        }
+        assert_eq!(u, v);
+        assert_eq!(plain.hidden_all(), scaled.hidden_all());
+        // Scale 100: u2's inflow conductance 0.5 · 100 is clipped at 1/dt = 1, so
+        // u2 += 1/2 · 1 · (1 − 0) = 0.5 while u1 loses only its plain 0.5 · (1 − 0).
+        let mut clipped = BennaFusiChain::<f64>::zeros(p, 1);
+        let mut w = vec![1.0];
+        clipped.step_scaled(&mut w, &[100.0], FlowScaling::Inflow);
+        assert_eq!((w[0], clipped.hidden(2)[0]), (0.5, 0.5));
+    }
+
+    #[test]
+    fn flow_scaling_names_are_checked() {
+        #[derive(Deserialize)]
+        struct Cfg {
+            scaling: FlowScaling,
+        }
+        let ok: Cfg = toml::from_str("scaling = \"all_flows\"").unwrap();
+        assert_eq!(ok.scaling, FlowScaling::AllFlows);
+        let err = toml::from_str::<Cfg>("scaling = \"both\"").err().unwrap();
+        assert!(err.to_string().contains("inflow"), "{err}");
+        assert_eq!(FlowScaling::default(), FlowScaling::Inflow);
     }
 
     #[test]
