@@ -258,6 +258,31 @@ fn bad_deep_config_gets_one_clear_line() {
         TINY.replace("figures = [\"fig_tiny\"]", "figures = []"),
         &["deep_q.report.figures"],
     );
+    check(
+        TINY.replace(
+            "[deep_q.agent]",
+            "[deep_q.env]\ncart_pole_obs = { mean = [0, 0, 0, 0], std = [0.75, 0.75, 0, 0.3] }\n\
+             [deep_q.agent]",
+        ),
+        &["deep_q.env.cart_pole_obs.std[2]", "> 0"],
+    );
+    check(
+        TINY.replace(
+            "[deep_q.agent]",
+            "[deep_q.env]\ncatcher_obs = { mean = [0, 0, 0], std = [1, 1, 1, 1] }\n\
+             [deep_q.agent]",
+        ),
+        &["deep_q.env.catcher_obs.mean"],
+    );
+    check(
+        TINY.replace("hidden = [16, 8]", "hidden = [16, 8]\ntruncation = \"cut\""),
+        &[
+            "deep_q.agent.truncation",
+            "unknown variant `cut`",
+            "bootstrap",
+            "terminal",
+        ],
+    );
 }
 
 /// Every deep figure of chapter 3 through `cascade reproduce` at a tiny scale, one seed.

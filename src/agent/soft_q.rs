@@ -15,8 +15,9 @@
 //!   the thesis' "cost function similar to DQN", as the thesis author's public TensorFlow
 //!   code builds it: the target network's Q-vector with the taken action's entry replaced by
 //!   `y`). [`OtherActions::Ignore`] leaves them out (Keras-DQN style, `L = ½ (Q(s, a) − y)²`).
-//!   `d` is 1 only at a terminal state: a time-limit truncation bootstraps (Gymnasium
-//!   semantics; `bootstrap_on_truncation = false` treats it as terminal).
+//!   `d` is 1 at a terminal state; at a time-limit truncation it is 0 with
+//!   [`Truncation::Bootstrap`] (default; Gymnasium semantics) and 1 with
+//!   [`Truncation::Terminal`] (as the thesis author's public TensorFlow code stores it).
 //! - **Acting** (eq. 3.12): ε-greedy *over the soft policy* `π(a|s) ∝ exp(Q(s, a) / α)`:
 //!   with probability ε a uniform action, otherwise a draw from `π`. ε starts every epoch at
 //!   `epsilon_start` (1) and is multiplied by `epsilon_decay` (0.9995) after every training
@@ -90,6 +91,19 @@ pub enum OtherActions {
     Ignore,
 }
 
+/// How the last transition of an episode cut by its time limit is learnt from (the thesis
+/// is silent).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Truncation {
+    /// Bootstrap from the next state, `d = 0` (Gymnasium's `truncated`; the default).
+    Bootstrap,
+    /// Treat it as terminal, `d = 1`, as the thesis author's public TensorFlow script does
+    /// (gym's CartPole-v1 reports `done` at step 500; the script sets `done` at Catcher's
+    /// step 500).
+    Terminal,
+}
+
 /// The policy of test episodes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -139,8 +153,9 @@ pub struct SoftQParams {
     pub loss: Loss,
     /// Targets of the actions not taken.
     pub other_actions: OtherActions,
-    /// Bootstrap from the next state when an episode is truncated by its time limit.
-    pub bootstrap_on_truncation: bool,
+    /// The time-limit transition: `"bootstrap"` (default) or `"terminal"` (the thesis
+    /// author's code; see [`Truncation`]).
+    pub truncation: Truncation,
     /// Policy of test episodes.
     pub test_policy: TestPolicy,
 }
@@ -165,7 +180,7 @@ impl Default for SoftQParams {
             epsilon_min: 0.0,
             loss: Loss::Mse,
             other_actions: OtherActions::TargetNetwork,
-            bootstrap_on_truncation: true,
+            truncation: Truncation::Bootstrap,
             test_policy: TestPolicy::Greedy,
         }
     }
@@ -678,7 +693,7 @@ impl SoftQ {
         assert!(action < self.n_actions, "action {action} out of range");
         to_f32(&mut self.s.x, obs);
         to_f32(&mut self.s.x_next, next_obs);
-        let done = terminated || (truncated && !self.params.bootstrap_on_truncation);
+        let done = terminated || (truncated && self.params.truncation == Truncation::Terminal);
         self.replay
             .push(&self.s.x, action, reward as f32, &self.s.x_next, done);
         if self.params.train_every == TrainEvery::Step {
@@ -1299,6 +1314,33 @@ mod tests {
         assert_eq!((stats.updates, a.replay_len()), (1, 1));
         assert_eq!(a.state().since_chain_step, 0);
         assert_eq!(a.end_episode().unwrap(), None);
+    }
+
+    /// A truncated transition bootstraps under `Bootstrap` and is stored as terminal under
+    /// `Terminal`; a real termination is terminal under both.
+    #[test]
+    fn truncation_setting_decides_whether_the_time_limit_bootstraps() {
+        let s = [0.0, 0.1, 0.0, -0.1];
+        for (truncation, want) in [(Truncation::Bootstrap, 0.0), (Truncation::Terminal, 1.0)] {
+            let params = SoftQParams {
+                truncation,
+                ..SoftQParams::default()
+            };
+            let mut a = SoftQ::new(
+                4,
+                2,
+                1,
+                params,
+                Consolidation::None,
+                crate::rng::stream(0, "a"),
+            )
+            .unwrap();
+            a.observe(&s, 0, 1.0, &s, false, true).unwrap();
+            a.observe(&s, 0, 1.0, &s, true, false).unwrap();
+            a.observe(&s, 0, 1.0, &s, false, false).unwrap();
+            assert_eq!(a.replay.done[..3], [want, 1.0, 0.0], "{truncation:?}");
+        }
+        assert_eq!(SoftQParams::default().truncation, Truncation::Bootstrap);
     }
 
     #[test]

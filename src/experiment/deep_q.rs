@@ -37,13 +37,24 @@
 //! window, stopped early — so a reduced figure is the beginning of the full one.
 //!
 //! # Decisions where the thesis is silent
-//! - Catcher observations are PLE's game state (paddle x, paddle velocity, fruit x, fruit y
-//!   in pixels and pixels per frame) divided by the 64-pixel screen size
-//!   (`env.catcher_obs_scale = 1/64`; 1 gives the raw state). The thesis does not say; with
-//!   the raw state the online control agent had not learnt Catcher after 3,000 episodes,
-//!   with the scaled one it catches ≈ 11 fruit per episode after 600, as §3.3.3 reports
-//!   ("all agents were able to learn a consistently good policy"). PLE's game-over reward is
-//!   0 here (the thesis states only the +1 / −1 of catching and missing).
+//! - Observations are normalised per component, `(x − mean) / std` ([`ObsNorm`]; the thesis
+//!   does not say). `env.cart_pole_obs` (CartPole and CartPoleLong) defaults to the raw
+//!   state; `env.catcher_obs` (PLE's game state: paddle x, paddle velocity, fruit x, fruit y
+//!   in pixels and pixels per frame) to the state divided by the 64-pixel screen size. The
+//!   thesis author's public TensorFlow script divides Cart-Pole's state by the fixed scales
+//!   `[0.75, 0.75, 0.07, 0.3]` and standardises Catcher's with the means
+//!   `[29.9, 0.16, 22.5, 24.7]` and standard deviations `[13.9, 2.04, 17.4, 23.4]`
+//!   ([`ObsNorm::AUTHOR_CART_POLE`], [`ObsNorm::AUTHOR_CATCHER`]); the reproduction configs
+//!   `experiments/fig3_*.toml` use those. With Catcher's raw state the online control agent
+//!   had not learnt Catcher after 3,000 episodes, with the /64 one it catches ≈ 11 fruit per
+//!   episode after 600, as §3.3.3 reports ("all agents were able to learn a consistently
+//!   good policy"). PLE's game-over reward is 0 here (the thesis states only the +1 / −1 of
+//!   catching and missing).
+//! - The 500-step limit: `agent.truncation` (`agent::soft_q::Truncation`) says whether the
+//!   last transition of a time-limited episode bootstraps (`"bootstrap"`, the default,
+//!   Gymnasium's semantics) or is terminal (`"terminal"`, as the thesis author's code stores
+//!   it — gym's CartPole-v1 reports `done` at the limit and the script sets `done` at step 500
+//!   of Catcher); the reproduction configs follow the author.
 //! - Each task's environment keeps one random stream across its epochs; the test copies have
 //!   their own.
 //! - Several tasks share the network with one set of task gains and biases per distinct task;
@@ -171,13 +182,82 @@ fn default_thresholds() -> PerTask {
     }
 }
 
+/// A per-component observation normalisation `(x − mean) / std`, applied to every
+/// observation of the task (training and test episodes).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ObsNorm {
+    /// Subtracted from each component.
+    pub mean: [f64; OBS_DIM],
+    /// Divides each component after the mean is subtracted (finite, > 0).
+    pub std: [f64; OBS_DIM],
+}
+
+impl ObsNorm {
+    /// The raw state.
+    pub const IDENTITY: Self = Self {
+        mean: [0.0; OBS_DIM],
+        std: [1.0; OBS_DIM],
+    };
+    /// Catcher's state divided by the 64-pixel screen size (this crate's default; exactly
+    /// the earlier `catcher_obs_scale = 1/64`, as 64 is a power of two).
+    pub const CATCHER_SCREEN: Self = Self {
+        mean: [0.0; OBS_DIM],
+        std: [64.0; OBS_DIM],
+    };
+    /// Cart-Pole (cart position, cart velocity, pole angle, pole angular velocity) divided by
+    /// fixed scales, as the thesis author's public TensorFlow script does
+    /// (`state_means = [0, 0, 0, 0]`, `state_stds = [0.75, 0.75, 0.07, 0.3]`).
+    pub const AUTHOR_CART_POLE: Self = Self {
+        mean: [0.0; OBS_DIM],
+        std: [0.75, 0.75, 0.07, 0.3],
+    };
+    /// Catcher (paddle x, paddle velocity, fruit x, fruit y) standardised with the means and
+    /// standard deviations of the thesis author's public TensorFlow script.
+    pub const AUTHOR_CATCHER: Self = Self {
+        mean: [29.88745927, 0.15930137, 22.5392288, 24.73781436],
+        std: [13.89457683, 2.04087944, 17.41686248, 23.38546788],
+    };
+
+    fn is_identity(&self) -> bool {
+        *self == Self::IDENTITY
+    }
+
+    /// `(x − mean) / std` per component.
+    pub fn apply(&self, mut obs: Vec<f64>) -> Vec<f64> {
+        if !self.is_identity() {
+            for ((x, m), s) in obs.iter_mut().zip(&self.mean).zip(&self.std) {
+                *x = (*x - m) / s;
+            }
+        }
+        obs
+    }
+
+    fn validate(&self, c: &Check<'_>, field: &str) -> Result<()> {
+        for i in 0..OBS_DIM {
+            c.ensure(
+                self.mean[i].is_finite(),
+                &format!("{field}.mean[{i}]"),
+                &format!("must be a finite number, got {}", self.mean[i]),
+            )?;
+            c.positive(&format!("{field}.std[{i}]"), self.std[i])?;
+        }
+        Ok(())
+    }
+}
+
 /// `[deep_q.env]`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct DeepEnvConfig {
-    /// Multiplies every Catcher observation (default 1/64, the screen size; 1: PLE's raw
-    /// state).
-    pub catcher_obs_scale: f64,
+    /// Normalisation of CartPole's and CartPoleLong's observations (the thesis is silent;
+    /// default: the raw state, [`ObsNorm::IDENTITY`]; the thesis author's code:
+    /// [`ObsNorm::AUTHOR_CART_POLE`], which the reproduction configs use).
+    pub cart_pole_obs: ObsNorm,
+    /// Normalisation of Catcher's observations (the thesis is silent; default: the state
+    /// / 64, [`ObsNorm::CATCHER_SCREEN`]; the thesis author's code:
+    /// [`ObsNorm::AUTHOR_CATCHER`], which the reproduction configs use).
+    pub catcher_obs: ObsNorm,
     /// Catcher's game-over reward (PLE: −5; the thesis states none, so 0).
     pub catcher_loss_reward: f64,
     /// CartPoleLong's pole half-length (CartPole-v1: 0.5).
@@ -187,7 +267,8 @@ pub struct DeepEnvConfig {
 impl Default for DeepEnvConfig {
     fn default() -> Self {
         Self {
-            catcher_obs_scale: 1.0 / 64.0,
+            cart_pole_obs: ObsNorm::IDENTITY,
+            catcher_obs: ObsNorm::CATCHER_SCREEN,
             catcher_loss_reward: 0.0,
             long_half_length: cart_pole::LONG_HALF_LENGTH,
         }
@@ -385,7 +466,8 @@ impl DeepQConfig {
         c.at_least("deep_q.max_steps", self.max_steps, 1)?;
         c.at_least("deep_q.test_every", self.test_every, 1)?;
         let e = &self.env;
-        c.positive("deep_q.env.catcher_obs_scale", e.catcher_obs_scale)?;
+        e.cart_pole_obs.validate(c, "deep_q.env.cart_pole_obs")?;
+        e.catcher_obs.validate(c, "deep_q.env.catcher_obs")?;
         c.ensure(
             e.catcher_loss_reward.is_finite(),
             "deep_q.env.catcher_loss_reward",
@@ -588,11 +670,12 @@ impl DeepQConfig {
     }
 }
 
-/// A task's environment: CartPole(-Long) or Catcher inside the step limit.
+/// A task's environment: CartPole(-Long) or Catcher inside the step limit, with its
+/// observation normalisation.
 #[derive(Debug, Clone)]
 enum TaskEnv {
-    CartPole(TimeLimit<CartPole>),
-    Catcher(TimeLimit<Catcher>, f64),
+    CartPole(TimeLimit<CartPole>, ObsNorm),
+    Catcher(TimeLimit<Catcher>, ObsNorm),
 }
 
 impl TaskEnv {
@@ -604,58 +687,46 @@ impl TaskEnv {
                     env.set_half_length(cfg.env.long_half_length);
                 }
                 env.set_rng(rng);
-                TaskEnv::CartPole(TimeLimit::new(env, cfg.max_steps))
+                TaskEnv::CartPole(TimeLimit::new(env, cfg.max_steps), cfg.env.cart_pole_obs)
             }
             TaskKind::Catcher => {
                 let mut env = Catcher::new();
                 env.set_loss_reward(cfg.env.catcher_loss_reward);
                 env.set_rng(rng);
-                TaskEnv::Catcher(
-                    TimeLimit::new(env, cfg.max_steps),
-                    cfg.env.catcher_obs_scale,
-                )
+                TaskEnv::Catcher(TimeLimit::new(env, cfg.max_steps), cfg.env.catcher_obs)
             }
         }
     }
 
     fn rng(&self) -> &Rng {
         match self {
-            TaskEnv::CartPole(e) => e.inner().rng(),
+            TaskEnv::CartPole(e, _) => e.inner().rng(),
             TaskEnv::Catcher(e, _) => e.inner().rng(),
         }
     }
 
     fn set_rng(&mut self, rng: Rng) {
         match self {
-            TaskEnv::CartPole(e) => e.inner_mut().set_rng(rng),
+            TaskEnv::CartPole(e, _) => e.inner_mut().set_rng(rng),
             TaskEnv::Catcher(e, _) => e.inner_mut().set_rng(rng),
         }
     }
 
     fn reset(&mut self) -> Vec<f64> {
         match self {
-            TaskEnv::CartPole(e) => e.reset(None),
-            TaskEnv::Catcher(e, s) => scaled(e.reset(None), *s),
+            TaskEnv::CartPole(e, n) => n.apply(e.reset(None)),
+            TaskEnv::Catcher(e, n) => n.apply(e.reset(None)),
         }
     }
 
     fn step(&mut self, a: usize) -> Step<Vec<f64>> {
-        match self {
-            TaskEnv::CartPole(e) => e.step(&a),
-            TaskEnv::Catcher(e, s) => {
-                let mut st = e.step(&a);
-                st.obs = scaled(st.obs, *s);
-                st
-            }
-        }
+        let (mut st, n) = match self {
+            TaskEnv::CartPole(e, n) => (e.step(&a), *n),
+            TaskEnv::Catcher(e, n) => (e.step(&a), *n),
+        };
+        st.obs = n.apply(st.obs);
+        st
     }
-}
-
-fn scaled(mut obs: Vec<f64>, s: f64) -> Vec<f64> {
-    if s != 1.0 {
-        obs.iter_mut().for_each(|v| *v *= s);
-    }
-    obs
 }
 
 /// CartPole and Catcher both observe 4 numbers and take 2 actions (the thesis trains both on
@@ -1142,4 +1213,28 @@ pub fn read_tests(dir: &Path) -> Result<Vec<TestEpisode>> {
             })
         })
         .collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn observation_normalisation_is_per_component_and_keeps_the_old_catcher_scale() {
+        let raw = vec![32.0, -3.0, 10.5, 63.0];
+        assert_eq!(ObsNorm::IDENTITY.apply(raw.clone()), raw);
+        // `std = 64` is bit for bit the former `catcher_obs_scale = 1/64`.
+        let by_64: Vec<f64> = raw.iter().map(|v| v * (1.0 / 64.0)).collect();
+        assert_eq!(ObsNorm::CATCHER_SCREEN.apply(raw.clone()), by_64);
+        let cp = ObsNorm::AUTHOR_CART_POLE.apply(vec![0.75, -1.5, 0.035, 0.3]);
+        assert_eq!(cp, [1.0, -2.0, 0.5, 1.0]);
+        let c =
+            ObsNorm::AUTHOR_CATCHER.apply(vec![29.88745927 + 13.89457683, 0.15930137, 0.0, 0.0]);
+        assert!((c[0] - 1.0).abs() < 1e-12 && c[1] == 0.0 && c[2] < 0.0 && c[3] < 0.0);
+        let d = DeepEnvConfig::default();
+        assert_eq!(
+            (d.cart_pole_obs, d.catcher_obs),
+            (ObsNorm::IDENTITY, ObsNorm::CATCHER_SCREEN)
+        );
+    }
 }
