@@ -44,8 +44,8 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use super::config::Check;
-use super::rundir::{self, CsvLog, RunControl, Tensor};
-use super::tensorboard::EventWriter;
+use super::rundir::{RunControl, Tensor};
+use super::runloop::{self, Layout, Marks, Resumable, Start, Unit};
 use crate::agent::sac::{
     Act, BatchRef, Behaviour, ImportanceSampling, RefEr, Sac, SacParams, scale_action,
 };
@@ -429,6 +429,20 @@ const UPDATE_COLUMNS: [&str; 14] = [
     "brac_kl",
 ];
 
+/// The run directory's logs (indices into [`Unit::logs`]), event file and checkpoint.
+const LAYOUT: Layout<3> = Layout {
+    logs: [
+        (files::EPISODES, &EPISODE_COLUMNS),
+        (files::EVALS, &EVAL_COLUMNS),
+        (files::UPDATES, &UPDATE_COLUMNS),
+    ],
+    tb_dir: files::TB_DIR,
+    checkpoint: files::CHECKPOINT,
+};
+const EPISODES: usize = 0;
+const EVALS: usize = 1;
+const UPDATES: usize = 2;
+
 /// Scalar state of a run, saved in the checkpoint beside the tensors.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 struct RunState {
@@ -449,6 +463,21 @@ struct RunState {
     tb_path: String,
     tb_len: u64,
     finished: bool,
+}
+
+impl Resumable<3> for RunState {
+    fn marks(&mut self) -> Marks<'_, 3> {
+        Marks {
+            csv_lens: [
+                &mut self.episodes_len,
+                &mut self.evals_len,
+                &mut self.updates_len,
+            ],
+            tb_path: &mut self.tb_path,
+            tb_len: &mut self.tb_len,
+            finished: &mut self.finished,
+        }
+    }
 }
 
 fn one() -> f32 {
@@ -497,55 +526,44 @@ pub fn run_one(
     let mut replay_rng = rng::stream(seed, "replay");
     let mut eval_rng = rng::stream(seed, "eval");
     let env_seed = rng::derive_seed(seed, "env");
-    let ck_path = dir.join(files::CHECKPOINT);
+    let ck_path = LAYOUT.checkpoint_path(dir);
 
-    let (mut st, mut episodes, mut evals, mut updates, mut tb) =
-        match rundir::load_checkpoint::<RunState>(&ck_path)? {
-            Some(ck) => {
-                let st = ck.state;
-                if st.finished {
-                    return Ok(0);
-                }
-                restore_agent(&mut agent, &ck.f32s, &st, &ck_path)?;
-                replay = restore_replay(st.replay.clone(), &ck.f32s, &ck_path)?;
-                env.set_rng_state(st.env_rng.clone());
-                replay_rng = st.replay_rng.clone();
-                eval_rng = st.eval_rng.clone();
-                let e = CsvLog::resume(&dir.join(files::EPISODES), st.episodes_len)?;
-                let v = CsvLog::resume(&dir.join(files::EVALS), st.evals_len)?;
-                let u = CsvLog::resume(&dir.join(files::UPDATES), st.updates_len)?;
-                let tb = EventWriter::resume(Path::new(&st.tb_path), st.tb_len)?;
-                (st, e, v, u, tb)
-            }
-            None => {
-                let e = CsvLog::create(&dir.join(files::EPISODES), &EPISODE_COLUMNS)?;
-                let v = CsvLog::create(&dir.join(files::EVALS), &EVAL_COLUMNS)?;
-                let u = CsvLog::create(&dir.join(files::UPDATES), &UPDATE_COLUMNS)?;
-                let tb = EventWriter::create(&dir.join(files::TB_DIR))?;
-                let st = RunState {
-                    step: 0,
-                    episode: 0,
-                    agent_rng: agent.rng().clone(),
-                    env_rng: env.rng_state(),
-                    eval_rng: eval_rng.clone(),
-                    replay_rng: replay_rng.clone(),
-                    log_alpha: agent.log_alpha(),
-                    refer_beta: agent.refer_beta(),
-                    adam_t: Vec::new(),
-                    replay: replay.to_parts(),
-                    episodes_len: 0,
-                    evals_len: 0,
-                    updates_len: 0,
-                    tb_path: tb.path().display().to_string(),
-                    tb_len: 0,
-                    finished: false,
-                };
-                (st, e, v, u, tb)
-            }
-        };
-    if let Some(p) = &ctl.progress {
-        p.inc(st.step);
-    }
+    let (mut st, mut unit) = match Unit::start::<RunState>(dir, &LAYOUT)? {
+        Start::Finished => return Ok(0),
+        Start::Resume(mut ck) => {
+            let st = &ck.state;
+            restore_agent(&mut agent, &ck.f32s, st, &ck_path)?;
+            replay = restore_replay(st.replay.clone(), &ck.f32s, &ck_path)?;
+            env.set_rng_state(st.env_rng.clone());
+            replay_rng = st.replay_rng.clone();
+            eval_rng = st.eval_rng.clone();
+            let unit = Unit::resume(dir, &LAYOUT, ctl, &mut ck.state)?;
+            (ck.state, unit)
+        }
+        Start::Fresh => {
+            let unit = Unit::create(dir, &LAYOUT, ctl)?;
+            let st = RunState {
+                step: 0,
+                episode: 0,
+                agent_rng: agent.rng().clone(),
+                env_rng: env.rng_state(),
+                eval_rng: eval_rng.clone(),
+                replay_rng: replay_rng.clone(),
+                log_alpha: agent.log_alpha(),
+                refer_beta: agent.refer_beta(),
+                adam_t: Vec::new(),
+                replay: replay.to_parts(),
+                episodes_len: 0,
+                evals_len: 0,
+                updates_len: 0,
+                tb_path: unit.tb_path(),
+                tb_len: 0,
+                finished: false,
+            };
+            (st, unit)
+        }
+    };
+    unit.progress(st.step);
 
     let mut batch = Batch::new(dims, cfg.sac.batch_size);
     let nb = replay.as_mtr().map(|m| m.nb()).unwrap_or(0);
@@ -554,11 +572,10 @@ pub fn run_one(
         .collect();
     let (mut obs, mut next) = (Vec::with_capacity(obs_dim), Vec::with_capacity(obs_dim));
     let mut steps_this_call = 0u64;
-    let mut episodes_this_call = 0u64;
-    let mut next_checkpoint = (st.step / cfg.checkpoint_every + 1) * cfg.checkpoint_every;
     let append = cfg.append_gravity;
 
     while st.step < total {
+        let episode_start = st.step;
         // One episode (the environment is seeded on the run's first reset only).
         let g = schedule.value_at_seeded(st.step, seed);
         env.set_gravity(g);
@@ -653,7 +670,8 @@ pub fn run_one(
                         stats.refer_beta as f64,
                         stats.brac_kl as f64,
                     ];
-                    updates.row(&row.map(Some))?;
+                    unit.logs[UPDATES].row(&row.map(Some))?;
+                    let tb = &mut unit.tb;
                     for (name, v) in UPDATE_COLUMNS.iter().zip(row).skip(1) {
                         tb.add_scalar(&format!("update/{name}"), v as f32, st.step as i64)?;
                     }
@@ -666,19 +684,17 @@ pub fn run_one(
                 break;
             }
         }
-        if let Some(p) = &ctl.progress {
-            p.inc(len);
-        }
-        episodes.row(&[
+        unit.progress(len);
+        unit.logs[EPISODES].row(&[
             Some(st.episode as f64),
             Some(st.step as f64),
             Some(ret),
             Some(len as f64),
             Some(env.gravity()),
         ])?;
-        tb.add_scalar("episode/return", ret as f32, st.step as i64)?;
+        unit.tb
+            .add_scalar("episode/return", ret as f32, st.step as i64)?;
         st.episode += 1;
-        episodes_this_call += 1;
 
         if st.episode % cfg.eval.every_episodes == 0 {
             let gravities = if cfg.eval.gravities.is_empty() {
@@ -697,35 +713,35 @@ pub fn run_one(
                         &high,
                         &mut eval_rng,
                     );
-                    evals.row(&[
+                    unit.logs[EVALS].row(&[
                         Some(st.episode as f64),
                         Some(st.step as f64),
                         Some(g),
                         Some(r),
                     ])?;
-                    tb.add_scalar(&format!("eval/return_g{g}"), r as f32, st.step as i64)?;
+                    unit.tb
+                        .add_scalar(&format!("eval/return_g{g}"), r as f32, st.step as i64)?;
                 }
             }
         }
         let finished = st.step >= total;
-        if finished || st.step >= next_checkpoint {
-            next_checkpoint = (st.step / cfg.checkpoint_every + 1) * cfg.checkpoint_every;
-            st.finished = finished;
-            st.episodes_len = episodes.flush()?;
-            st.evals_len = evals.flush()?;
-            st.updates_len = updates.flush()?;
-            st.tb_len = tb.flush()?;
-            save(
+        // At the first episode boundary after each `checkpoint_every` steps.
+        if finished || runloop::crossed(cfg.checkpoint_every, episode_start, st.step) {
+            let named = save(
                 &mut st,
                 &mut agent,
                 &replay,
                 env.as_ref(),
                 &replay_rng,
                 &eval_rng,
-                &ck_path,
-            )?;
+            );
+            let tensors: Vec<(&str, Tensor<'_>)> = named
+                .iter()
+                .map(|(n, v)| (n.as_str(), Tensor::F32(v)))
+                .collect();
+            unit.checkpoint(&mut st, finished, &tensors)?;
         }
-        if ctl.stop_after.is_some_and(|n| episodes_this_call >= n) && !finished {
+        if unit.stop_now(finished) {
             return Ok(steps_this_call);
         }
     }
@@ -769,6 +785,8 @@ fn evaluate(
     }
 }
 
+/// Put the agent's scalars, the random streams and the replay database's bookkeeping in `st`;
+/// returns the tensors of the checkpoint (networks, Adam moments, the replay slab).
 fn save(
     st: &mut RunState,
     agent: &mut Sac,
@@ -776,8 +794,7 @@ fn save(
     env: &dyn ContinuousEnv,
     replay_rng: &Rng,
     eval_rng: &Rng,
-    path: &Path,
-) -> Result<()> {
+) -> Vec<(String, Vec<f32>)> {
     st.agent_rng = agent.rng().clone();
     st.env_rng = env.rng_state();
     st.replay_rng = replay_rng.clone();
@@ -798,11 +815,7 @@ fn save(
     // The replay slab is large: store it as a tensor rather than inside the JSON state.
     let data = std::mem::take(&mut st.replay.data);
     named.push(("replay.data".into(), data));
-    let tensors: Vec<(&str, Tensor<'_>)> = named
-        .iter()
-        .map(|(n, v)| (n.as_str(), Tensor::F32(v)))
-        .collect();
-    rundir::save_checkpoint(path, &tensors, st)
+    named
 }
 
 fn restore_agent(

@@ -59,7 +59,8 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use super::config::Check;
-use super::rundir::{self, CsvLog, RunControl, Tensor};
+use super::rundir::{self, RunControl, Tensor};
+use super::runloop::{self, Layout, Marks, Resumable, Start, Unit};
 use super::tensorboard::EventWriter;
 use crate::agent::soft_q::{
     ChainSpec, Consolidation, Diverged, SoftQ, SoftQParams, SoftQState, TrainEvery, TrainStats,
@@ -712,6 +713,20 @@ pub mod files {
     pub const TB_DIR: &str = "tb";
 }
 
+/// The run directory's logs (indices into [`Unit::logs`]), event file and checkpoint.
+const LAYOUT: Layout<3> = Layout {
+    logs: [
+        (files::EPISODES, &EPISODE_COLUMNS),
+        (files::TESTS, &TEST_COLUMNS),
+        (files::EPOCHS, &EPOCH_COLUMNS),
+    ],
+    tb_dir: files::TB_DIR,
+    checkpoint: files::CHECKPOINT,
+};
+const EPISODES: usize = 0;
+const TESTS: usize = 1;
+const EPOCHS: usize = 2;
+
 /// Running per-epoch measurements.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 struct EpochTracker {
@@ -775,6 +790,21 @@ struct RunState {
     finished: bool,
 }
 
+impl Resumable<3> for RunState {
+    fn marks(&mut self) -> Marks<'_, 3> {
+        Marks {
+            csv_lens: [
+                &mut self.episodes_csv_len,
+                &mut self.tests_csv_len,
+                &mut self.epochs_csv_len,
+            ],
+            tb_path: &mut self.tb_path,
+            tb_len: &mut self.tb_len,
+            finished: &mut self.finished,
+        }
+    }
+}
+
 /// Build the agent of `spec` for `seed`.
 pub fn build_agent(
     cfg: &DeepQConfig,
@@ -821,13 +851,11 @@ pub fn run_one(
         .collect();
     let who = format!("agent {} seed {seed}", spec.name);
 
-    let ck_path = dir.join(files::CHECKPOINT);
-    let (mut state, mut logs, mut tb) = match rundir::load_checkpoint::<RunState>(&ck_path)? {
-        Some(ck) => {
-            let st = ck.state;
-            if st.finished {
-                return Ok(0);
-            }
+    let ck_path = LAYOUT.checkpoint_path(dir);
+    let (mut state, mut unit) = match Unit::start::<RunState>(dir, &LAYOUT)? {
+        Start::Finished => return Ok(0),
+        Start::Resume(mut ck) => {
+            let st = &ck.state;
             agent
                 .restore(&st.agent, &ck.f32s)
                 .map_err(|e| Error::Invalid {
@@ -846,21 +874,11 @@ pub fn run_one(
             for (e, r) in test_envs.iter_mut().zip(&st.test_env_rngs) {
                 e.set_rng(r.clone());
             }
-            let logs = Logs {
-                episodes: CsvLog::resume(&dir.join(files::EPISODES), st.episodes_csv_len)?,
-                tests: CsvLog::resume(&dir.join(files::TESTS), st.tests_csv_len)?,
-                epochs: CsvLog::resume(&dir.join(files::EPOCHS), st.epochs_csv_len)?,
-            };
-            let tb = EventWriter::resume(Path::new(&st.tb_path), st.tb_len)?;
-            (st, logs, tb)
+            let unit = Unit::resume(dir, &LAYOUT, ctl, &mut ck.state)?;
+            (ck.state, unit)
         }
-        None => {
-            let logs = Logs {
-                episodes: CsvLog::create(&dir.join(files::EPISODES), &EPISODE_COLUMNS)?,
-                tests: CsvLog::create(&dir.join(files::TESTS), &TEST_COLUMNS)?,
-                epochs: CsvLog::create(&dir.join(files::EPOCHS), &EPOCH_COLUMNS)?,
-            };
-            let tb = EventWriter::create(&dir.join(files::TB_DIR))?;
+        Start::Fresh => {
+            let unit = Unit::create(dir, &LAYOUT, ctl)?;
             let st = RunState {
                 episode: 0,
                 total_steps: 0,
@@ -871,16 +889,14 @@ pub fn run_one(
                 episodes_csv_len: 0,
                 tests_csv_len: 0,
                 epochs_csv_len: 0,
-                tb_path: tb.path().display().to_string(),
+                tb_path: unit.tb_path(),
                 tb_len: 0,
                 finished: false,
             };
-            (st, logs, tb)
+            (st, unit)
         }
     };
-    if let Some(p) = &ctl.progress {
-        p.inc(state.episode);
-    }
+    unit.progress(state.episode);
 
     let diverged = |d: Diverged, episode: u64| {
         Error::Run(format!(
@@ -889,7 +905,6 @@ pub fn run_one(
         ))
     };
     let mut steps_this_call = 0u64;
-    let mut episodes_this_call = 0u64;
     let mut tb_acc = TbAccumulator::default();
 
     while state.episode < sched.total_episodes {
@@ -942,7 +957,7 @@ pub fn run_one(
         state.tracker.episodes += 1;
         state.tracker.train_return_sum += ret;
         let has_stats = stats.updates > 0;
-        logs.episodes.row(&[
+        unit.logs[EPISODES].row(&[
             Some(ep as f64),
             Some(epoch as f64),
             Some(ti as f64),
@@ -956,7 +971,7 @@ pub fn run_one(
         ])?;
         tb_acc.add(ret, length, &stats);
         if tb_acc.episodes == 100 {
-            tb_acc.write(&mut tb, ep as i64, epsilon)?;
+            tb_acc.write(&mut unit.tb, ep as i64, epsilon)?;
         }
 
         // A test episode every `test_every` training episodes of the epoch.
@@ -979,7 +994,7 @@ pub fn run_one(
             let mean = state
                 .tracker
                 .test(tret, &cfg.metrics, cfg.metrics.threshold.get(kind));
-            logs.tests.row(&[
+            unit.logs[TESTS].row(&[
                 Some((ep + 1) as f64),
                 Some(epoch as f64),
                 Some(ti as f64),
@@ -988,7 +1003,7 @@ pub fn run_one(
                 Some(tret),
                 mean,
             ])?;
-            tb.add_scalar(
+            unit.tb.add_scalar(
                 &format!("test/return_{}", kind.name()),
                 tret as f32,
                 ep as i64,
@@ -996,11 +1011,11 @@ pub fn run_one(
         }
 
         state.episode += 1;
-        episodes_this_call += 1;
         let epoch_done = state.episode % epe == 0 || state.episode == sched.total_episodes;
         if epoch_done {
             let row = state.tracker.row(epoch, ti);
-            logs.epochs.row(&row)?;
+            unit.logs[EPOCHS].row(&row)?;
+            let tb = &mut unit.tb;
             let step = epoch as i64;
             if let Some(t) = state.tracker.time_to_learn {
                 tb.add_scalar("epoch/time_to_learn", t as f32, step)?;
@@ -1014,39 +1029,26 @@ pub fn run_one(
             }
         }
         let finished = state.episode == sched.total_episodes;
-        if finished || epoch_done || state.episode % ck_every == 0 {
+        if finished || epoch_done || runloop::crossed(ck_every, ep, state.episode) {
             agent
                 .check_finite()
                 .map_err(|d| diverged(d, state.episode - 1))?;
-            state.finished = finished;
             state.agent = agent.state();
             state.env_rngs = envs.iter().map(|e| e.rng().clone()).collect();
             state.test_env_rngs = test_envs.iter().map(|e| e.rng().clone()).collect();
-            state.episodes_csv_len = logs.episodes.flush()?;
-            state.tests_csv_len = logs.tests.flush()?;
-            state.epochs_csv_len = logs.epochs.flush()?;
-            state.tb_len = tb.flush()?;
             let named = agent.tensors();
             let tensors: Vec<(&str, Tensor<'_>)> = named
                 .iter()
                 .map(|(n, t)| (n.as_str(), Tensor::F32(t)))
                 .collect();
-            rundir::save_checkpoint(&ck_path, &tensors, &state)?;
+            unit.checkpoint(&mut state, finished, &tensors)?;
         }
-        if let Some(p) = &ctl.progress {
-            p.inc(1);
-        }
-        if ctl.stop_after.is_some_and(|n| episodes_this_call >= n) && !finished {
+        unit.progress(1);
+        if unit.stop_now(finished) {
             return Ok(steps_this_call);
         }
     }
     Ok(steps_this_call)
-}
-
-struct Logs {
-    episodes: CsvLog,
-    tests: CsvLog,
-    epochs: CsvLog,
 }
 
 fn merge(total: &mut TrainStats, s: &TrainStats) {

@@ -18,8 +18,8 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use super::config::Check;
-use super::rundir::{self, CsvLog, RunControl, Tensor};
-use super::tensorboard::EventWriter;
+use super::rundir::{self, RunControl, Tensor};
+use super::runloop::{self, Layout, Marks, Resumable, Start, Unit};
 use crate::agent::q_lambda::{Consolidation, QLambda, QLambdaParams};
 use crate::env::grid_world::{self, Corner, GridWorld};
 use crate::env::schedule::TaskSwitch;
@@ -372,6 +372,17 @@ struct RunState {
     finished: bool,
 }
 
+impl Resumable<2> for RunState {
+    fn marks(&mut self) -> Marks<'_, 2> {
+        Marks {
+            csv_lens: [&mut self.episodes_csv_len, &mut self.epochs_csv_len],
+            tb_path: &mut self.tb_path,
+            tb_len: &mut self.tb_len,
+            finished: &mut self.finished,
+        }
+    }
+}
+
 /// The Fig 3.3 snapshot of one run.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ValueSnapshot {
@@ -400,6 +411,18 @@ pub mod files {
     /// TensorBoard event files.
     pub const TB_DIR: &str = "tb";
 }
+
+/// The run directory's logs (indices into [`Unit::logs`]), event file and checkpoint.
+const LAYOUT: Layout<2> = Layout {
+    logs: [
+        (files::EPISODES, &EPISODE_COLUMNS),
+        (files::EPOCHS, &EPOCH_COLUMNS),
+    ],
+    tb_dir: files::TB_DIR,
+    checkpoint: files::CHECKPOINT,
+};
+const EPISODES: usize = 0;
+const EPOCHS: usize = 1;
 
 /// Run (or resume) one agent with one seed in `dir`; with `take_snapshot`, record the Fig 3.3
 /// value functions (for agents with a chain). Returns the environment steps taken by this
@@ -440,51 +463,40 @@ pub fn run_one(
     .map_err(|err| Error::Run(format!("agent {}: {err}", agent_spec.name)))?;
     let env_seed = rng::derive_seed(seed, "env");
 
-    let ck_path = dir.join(files::CHECKPOINT);
-    let (mut state, mut episodes_log, mut epochs_log, mut tb) =
-        match rundir::load_checkpoint::<RunState>(&ck_path)? {
-            Some(ck) => {
-                let st = ck.state;
-                if st.finished {
-                    return Ok(0);
-                }
-                restore_tables(&mut agent, &ck.f64s, &ck_path)?;
-                agent.set_rng(st.agent_rng.clone());
-                env.inner_mut().set_rng(st.env_rng.clone());
-                let episodes_log = CsvLog::resume(&dir.join(files::EPISODES), st.episodes_csv_len)?;
-                let epochs_log = CsvLog::resume(&dir.join(files::EPOCHS), st.epochs_csv_len)?;
-                let tb = EventWriter::resume(Path::new(&st.tb_path), st.tb_len)?;
-                (st, episodes_log, epochs_log, tb)
-            }
-            None => {
-                let episodes_log = CsvLog::create(&dir.join(files::EPISODES), &EPISODE_COLUMNS)?;
-                let epochs_log = CsvLog::create(&dir.join(files::EPOCHS), &EPOCH_COLUMNS)?;
-                let tb = EventWriter::create(&dir.join(files::TB_DIR))?;
-                let st = RunState {
-                    episode: 0,
-                    total_steps: 0,
-                    agent_rng: agent.rng().clone(),
-                    env_rng: env.inner().rng().clone(),
-                    tracker: EpochTracker::default(),
-                    episodes_csv_len: 0,
-                    epochs_csv_len: 0,
-                    tb_path: tb.path().display().to_string(),
-                    tb_len: 0,
-                    finished: false,
-                };
-                (st, episodes_log, epochs_log, tb)
-            }
-        };
-    if let Some(p) = &ctl.progress {
-        p.inc(state.episode);
-    }
+    let (mut state, mut unit) = match Unit::start::<RunState>(dir, &LAYOUT)? {
+        Start::Finished => return Ok(0),
+        Start::Resume(mut ck) => {
+            let ck_path = LAYOUT.checkpoint_path(dir);
+            restore_tables(&mut agent, &ck.f64s, &ck_path)?;
+            agent.set_rng(ck.state.agent_rng.clone());
+            env.inner_mut().set_rng(ck.state.env_rng.clone());
+            let unit = Unit::resume(dir, &LAYOUT, ctl, &mut ck.state)?;
+            (ck.state, unit)
+        }
+        Start::Fresh => {
+            let unit = Unit::create(dir, &LAYOUT, ctl)?;
+            let st = RunState {
+                episode: 0,
+                total_steps: 0,
+                agent_rng: agent.rng().clone(),
+                env_rng: env.inner().rng().clone(),
+                tracker: EpochTracker::default(),
+                episodes_csv_len: 0,
+                epochs_csv_len: 0,
+                tb_path: unit.tb_path(),
+                tb_len: 0,
+                finished: false,
+            };
+            (st, unit)
+        }
+    };
+    unit.progress(state.episode);
 
     let snapshot_episode = (cfg.snapshot.epoch * epe
         + (cfg.snapshot.fraction * epe as f64).floor() as u64)
         .min(total_episodes - 1);
     let has_chain = agent.chain().is_some();
     let mut steps_this_call = 0u64;
-    let mut episodes_this_call = 0u64;
     let mut tb_length_sum = 0u64;
 
     while state.episode < total_episodes {
@@ -511,7 +523,7 @@ pub fn run_one(
         state.total_steps += length;
         steps_this_call += length;
         state.tracker.record(length, rewarded, ret, &cfg.metrics);
-        episodes_log.row(&[
+        unit.logs[EPISODES].row(&[
             Some(ep as f64),
             Some(epoch as f64),
             Some(task as f64),
@@ -521,7 +533,7 @@ pub fn run_one(
         ])?;
         tb_length_sum += length;
         if (ep + 1) % 100 == 0 {
-            tb.add_scalar(
+            unit.tb.add_scalar(
                 "episode/length_mean100",
                 tb_length_sum as f32 / 100.0,
                 ep as i64,
@@ -543,11 +555,11 @@ pub fn run_one(
         }
 
         state.episode += 1;
-        episodes_this_call += 1;
         let epoch_done = state.episode % epe == 0;
         if epoch_done {
             let row = state.tracker.row(epoch, task);
-            epochs_log.row(&row)?;
+            unit.logs[EPOCHS].row(&row)?;
+            let tb = &mut unit.tb;
             let step = epoch as i64;
             let t = &state.tracker;
             for (tag, v) in [
@@ -568,47 +580,21 @@ pub fn run_one(
             state.tracker = EpochTracker::default();
         }
         let finished = state.episode == total_episodes;
-        if finished || state.episode % ck_every == 0 {
-            state.finished = finished;
-            checkpoint(
-                &mut state,
-                &agent,
-                &env,
-                &mut episodes_log,
-                &mut epochs_log,
-                &mut tb,
-                &ck_path,
-            )?;
+        if finished || runloop::crossed(ck_every, ep, state.episode) {
+            state.agent_rng = agent.rng().clone();
+            state.env_rng = env.inner().rng().clone();
+            let mut tensors = vec![("q", Tensor::F64(agent.q()))];
+            if let Some(chain) = agent.chain() {
+                tensors.push(("hidden", Tensor::F64(chain.hidden_all())));
+            }
+            unit.checkpoint(&mut state, finished, &tensors)?;
         }
-        if let Some(p) = &ctl.progress {
-            p.inc(1);
-        }
-        if ctl.stop_after.is_some_and(|n| episodes_this_call >= n) && !finished {
+        unit.progress(1);
+        if unit.stop_now(finished) {
             return Ok(steps_this_call);
         }
     }
     Ok(steps_this_call)
-}
-
-fn checkpoint(
-    state: &mut RunState,
-    agent: &QLambda,
-    env: &TimeLimit<GridWorld>,
-    episodes_log: &mut CsvLog,
-    epochs_log: &mut CsvLog,
-    tb: &mut EventWriter,
-    path: &Path,
-) -> Result<()> {
-    state.episodes_csv_len = episodes_log.flush()?;
-    state.epochs_csv_len = epochs_log.flush()?;
-    state.tb_len = tb.flush()?;
-    state.agent_rng = agent.rng().clone();
-    state.env_rng = env.inner().rng().clone();
-    let mut tensors = vec![("q", Tensor::F64(agent.q()))];
-    if let Some(chain) = agent.chain() {
-        tensors.push(("hidden", Tensor::F64(chain.hidden_all())));
-    }
-    rundir::save_checkpoint(path, &tensors, state)
 }
 
 fn restore_tables(

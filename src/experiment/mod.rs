@@ -6,6 +6,7 @@
 //! | [`catalog`] | the thesis figures `cascade reproduce` knows |
 //! | [`run`] | start / resume / re-plot a run directory |
 //! | [`rundir`] | atomic files, resumable logs, checkpoints |
+//! | [`runloop`] | the skeleton each experiment's `run_one` shares: open or resume a unit's logs, checkpoint cadence, progress, stop |
 //! | [`gridworld`], [`gridworld_figures`] | §3.3.1: Fig 3.2, Fig 3.3 |
 //! | [`effective_lr`] | §3.8: Fig 3.12 |
 //! | [`deep_q`], [`deep_q_figures`] | §3.3.2–3.3.3, §3.7: Fig 3.4–3.11 (soft Q-learning, CartPole / Catcher) |
@@ -28,6 +29,7 @@ pub mod plot;
 pub mod replay_ages;
 pub mod run;
 pub mod rundir;
+pub mod runloop;
 pub mod stats;
 pub mod tensorboard;
 

@@ -1,0 +1,403 @@
+//! The skeleton every experiment's `run_one` shares: open or resume one unit's logs (one
+//! agent, one seed), checkpoint them on a cadence with the agent's tensors, count progress and
+//! stop on request.
+//!
+//! What it does not do is the experiment: the loop itself (episodes, steps, rollouts), what a
+//! row holds, when to evaluate, and what the agent's state and tensors are stay in the
+//! experiment's `run_one`, which reads top to bottom as a CleanRL script does. A unit's files
+//! are any number of named CSV logs, one TensorBoard event file and one checkpoint
+//! ([`Layout`]); the experiment's own serde state records how long each log was at the last
+//! checkpoint through [`Resumable`], so resuming cuts them back to those lengths and the
+//! state's JSON keeps the experiment's own field names.
+//!
+//! Nothing here assumes episodes: the unit of progress (the bar's position), of `stop_after`
+//! (see [`Unit::stop_now`]) and of the checkpoint cadence (see [`crossed`]) is whatever the
+//! caller counts.
+//!
+//! # Example
+//! A step-based loop (collect a rollout, then one update) with two logs:
+//! ```no_run
+//! use std::path::Path;
+//! use cascade_rl::error::Result;
+//! use cascade_rl::experiment::rundir::{RunControl, Tensor};
+//! use cascade_rl::experiment::runloop::{self, Layout, Marks, Resumable, Start, Unit};
+//! use serde::{Deserialize, Serialize};
+//!
+//! const LAYOUT: Layout<2> = Layout {
+//!     logs: [
+//!         ("episodes.csv", &["episode", "step", "return"]),
+//!         ("updates.csv", &["update", "step", "loss"]),
+//!     ],
+//!     tb_dir: "tb",
+//!     checkpoint: "checkpoint.safetensors",
+//! };
+//! const EPISODES: usize = 0;
+//! const UPDATES: usize = 1;
+//!
+//! #[derive(Serialize, Deserialize)]
+//! struct State {
+//!     step: u64,
+//!     update: u64,
+//!     episode: u64,
+//!     episodes_len: u64,
+//!     updates_len: u64,
+//!     tb_path: String,
+//!     tb_len: u64,
+//!     finished: bool,
+//! }
+//!
+//! impl Resumable<2> for State {
+//!     fn marks(&mut self) -> Marks<'_, 2> {
+//!         Marks {
+//!             csv_lens: [&mut self.episodes_len, &mut self.updates_len],
+//!             tb_path: &mut self.tb_path,
+//!             tb_len: &mut self.tb_len,
+//!             finished: &mut self.finished,
+//!         }
+//!     }
+//! }
+//!
+//! fn run_one(dir: &Path, ctl: &RunControl, total_updates: u64) -> Result<u64> {
+//!     let mut weights = vec![0.0f32; 8]; // the agent
+//!     let (mut st, mut unit) = match Unit::start::<State>(dir, &LAYOUT)? {
+//!         Start::Finished => return Ok(0),
+//!         Start::Resume(mut ck) => {
+//!             weights.copy_from_slice(&ck.f32s["weights"]);
+//!             let unit = Unit::resume(dir, &LAYOUT, ctl, &mut ck.state)?;
+//!             (ck.state, unit)
+//!         }
+//!         Start::Fresh => {
+//!             let unit = Unit::create(dir, &LAYOUT, ctl)?;
+//!             let st = State {
+//!                 step: 0, update: 0, episode: 0, episodes_len: 0, updates_len: 0,
+//!                 tb_path: unit.tb_path(), tb_len: 0, finished: false,
+//!             };
+//!             (st, unit)
+//!         }
+//!     };
+//!     unit.progress(st.step);
+//!     let mut steps_this_call = 0;
+//!     while st.update < total_updates {
+//!         for _ in 0..2048 {
+//!             // act, step; at the end of an episode:
+//!             // unit.logs[EPISODES].row(&[Some(st.episode as f64), ...])?;
+//!             st.step += 1;
+//!         }
+//!         steps_this_call += 2048;
+//!         // update the agent, then:
+//!         st.update += 1;
+//!         unit.logs[UPDATES].row(&[Some(st.update as f64), Some(st.step as f64), Some(0.0)])?;
+//!         unit.tb.add_scalar("train/loss", 0.0, st.step as i64)?;
+//!         let finished = st.update == total_updates;
+//!         if finished || runloop::crossed(10, st.update - 1, st.update) {
+//!             unit.checkpoint(&mut st, finished, &[("weights", Tensor::F32(&weights))])?;
+//!         }
+//!         unit.progress(2048);
+//!         if unit.stop_now(finished) {
+//!             break;
+//!         }
+//!     }
+//!     Ok(steps_this_call)
+//! }
+//! ```
+
+use std::path::{Path, PathBuf};
+
+use serde::Serialize;
+use serde::de::DeserializeOwned;
+
+use super::rundir::{self, CsvLog, Loaded, RunControl, Tensor};
+use super::tensorboard::EventWriter;
+use crate::error::Result;
+
+/// The files of one unit's run directory: `N` CSV logs, a TensorBoard directory and a
+/// checkpoint, named relative to the directory.
+#[derive(Debug, Clone, Copy)]
+pub struct Layout<const N: usize> {
+    /// Each log's file name and header, in the order of [`Unit::logs`] and
+    /// [`Marks::csv_lens`].
+    pub logs: [(&'static str, &'static [&'static str]); N],
+    /// The directory of the TensorBoard event file.
+    pub tb_dir: &'static str,
+    /// The checkpoint's file name.
+    pub checkpoint: &'static str,
+}
+
+/// How a unit starts, from its checkpoint (see [`Unit::start`]).
+#[derive(Debug)]
+pub enum Start<S> {
+    /// The checkpoint says the run finished: there is nothing to do.
+    Finished,
+    /// A checkpoint to restore the agent from; then [`Unit::resume`] with its state.
+    Resume(Loaded<S>),
+    /// No checkpoint: build a fresh state after [`Unit::create`].
+    Fresh,
+}
+
+/// Where an experiment's checkpoint state records what the skeleton needs to resume its
+/// logs: borrowed from the state's own fields, so its JSON keeps their names.
+#[derive(Debug)]
+pub struct Marks<'a, const N: usize> {
+    /// Each log's length in bytes at the checkpoint, in the order of [`Layout::logs`].
+    pub csv_lens: [&'a mut u64; N],
+    /// The TensorBoard event file (set once, when the run starts).
+    pub tb_path: &'a mut String,
+    /// The event file's length in bytes at the checkpoint.
+    pub tb_len: &'a mut u64,
+    /// Whether the checkpoint is the run's last.
+    pub finished: &'a mut bool,
+}
+
+/// An experiment's checkpoint state (its own serde struct), with `N` logs.
+pub trait Resumable<const N: usize>: Serialize + DeserializeOwned {
+    /// The fields that hold the logs' lengths, the event file and the finished flag.
+    fn marks(&mut self) -> Marks<'_, N>;
+}
+
+impl<const N: usize> Layout<N> {
+    /// The checkpoint's path in `dir`.
+    pub fn checkpoint_path(&self, dir: &Path) -> PathBuf {
+        dir.join(self.checkpoint)
+    }
+}
+
+/// One unit's open logs and TensorBoard writer, its checkpoint, and this invocation's
+/// progress and stop request.
+#[derive(Debug)]
+pub struct Unit<const N: usize> {
+    /// The CSV logs, in the order of [`Layout::logs`].
+    pub logs: [CsvLog; N],
+    /// The TensorBoard event file.
+    pub tb: EventWriter,
+    checkpoint: PathBuf,
+    ctl: RunControl,
+    stops_counted: u64,
+}
+
+impl<const N: usize> Unit<N> {
+    /// Read the checkpoint in `dir`, if any, and say how the unit starts. Nothing is opened
+    /// yet, so a checkpoint the agent refuses leaves the logs untouched.
+    pub fn start<S: Resumable<N>>(dir: &Path, layout: &Layout<N>) -> Result<Start<S>> {
+        Ok(
+            match rundir::load_checkpoint::<S>(&layout.checkpoint_path(dir))? {
+                None => Start::Fresh,
+                Some(mut ck) => {
+                    if *ck.state.marks().finished {
+                        Start::Finished
+                    } else {
+                        Start::Resume(ck)
+                    }
+                }
+            },
+        )
+    }
+
+    /// Start a fresh unit in `dir`: create (or overwrite) the logs with their headers and a
+    /// new event file.
+    pub fn create(dir: &Path, layout: &Layout<N>, ctl: &RunControl) -> Result<Self> {
+        let logs = try_array(&layout.logs, |(name, header)| {
+            CsvLog::create(&dir.join(name), header)
+        })?;
+        let tb = EventWriter::create(&dir.join(layout.tb_dir))?;
+        Ok(Self::new(logs, tb, dir, layout, ctl))
+    }
+
+    /// Resume a unit in `dir` from its checkpoint's `state`: cut the logs and the event file
+    /// back to their lengths at the checkpoint and reopen them for appending.
+    pub fn resume<S: Resumable<N>>(
+        dir: &Path,
+        layout: &Layout<N>,
+        ctl: &RunControl,
+        state: &mut S,
+    ) -> Result<Self> {
+        let marks = state.marks();
+        let mut lens = marks.csv_lens.iter().map(|len| **len);
+        let logs = try_array(&layout.logs, |(name, _)| {
+            CsvLog::resume(&dir.join(name), lens.next().expect("N lengths"))
+        })?;
+        let tb = EventWriter::resume(Path::new(marks.tb_path.as_str()), *marks.tb_len)?;
+        Ok(Self::new(logs, tb, dir, layout, ctl))
+    }
+
+    fn new(
+        logs: [CsvLog; N],
+        tb: EventWriter,
+        dir: &Path,
+        layout: &Layout<N>,
+        ctl: &RunControl,
+    ) -> Self {
+        Self {
+            logs,
+            tb,
+            checkpoint: layout.checkpoint_path(dir),
+            ctl: ctl.clone(),
+            stops_counted: 0,
+        }
+    }
+
+    /// The event file's path as a fresh state records it ([`Marks::tb_path`]).
+    pub fn tb_path(&self) -> String {
+        self.tb.path().display().to_string()
+    }
+
+    /// The checkpoint's path.
+    pub fn checkpoint_path(&self) -> &Path {
+        &self.checkpoint
+    }
+
+    /// Take a checkpoint: flush the logs and the event file, record their lengths and
+    /// `finished` in `state`, and write `tensors` with `state` atomically. The caller has
+    /// already put everything else (random streams, counters, the agent's scalars) in
+    /// `state`.
+    pub fn checkpoint<S: Resumable<N>>(
+        &mut self,
+        state: &mut S,
+        finished: bool,
+        tensors: &[(&str, Tensor<'_>)],
+    ) -> Result<()> {
+        let marks = state.marks();
+        *marks.finished = finished;
+        for (log, len) in self.logs.iter_mut().zip(marks.csv_lens) {
+            *len = log.flush()?;
+        }
+        *marks.tb_len = self.tb.flush()?;
+        rundir::save_checkpoint(&self.checkpoint, tensors, state)
+    }
+
+    /// Advance the progress bar (if any) by `n` of its units.
+    pub fn progress(&self, n: u64) {
+        if let Some(p) = &self.ctl.progress {
+            p.inc(n);
+        }
+    }
+
+    /// Count one unit of [`RunControl::stop_after`] done by this invocation (an episode in
+    /// the episode-based loops; whatever the caller counts in others) and say whether to stop
+    /// now, as if killed: `stop_after` is reached and the run is not `finished`.
+    pub fn stop_now(&mut self, finished: bool) -> bool {
+        self.stops_counted += 1;
+        self.ctl.stop_after.is_some_and(|n| self.stops_counted >= n) && !finished
+    }
+}
+
+/// Whether counting from `from` to `to` (`from <= to`) reached a multiple of `every`: the
+/// cadence of checkpoints and evaluations, for counters that move by one (episodes, updates)
+/// or by many (environment steps at an episode's end). `every` must not be 0.
+pub fn crossed(every: u64, from: u64, to: u64) -> bool {
+    to / every > from / every
+}
+
+/// `f` over `specs`, stopping at the first error, as an array.
+fn try_array<T, U, const N: usize>(
+    specs: &[T; N],
+    mut f: impl FnMut(&T) -> Result<U>,
+) -> Result<[U; N]> {
+    let mut out = Vec::with_capacity(N);
+    for s in specs {
+        out.push(f(s)?);
+    }
+    Ok(out
+        .try_into()
+        .unwrap_or_else(|_| unreachable!("one per spec")))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use serde::Deserialize;
+
+    #[test]
+    fn crossed_is_a_multiple_reached() {
+        assert!(crossed(5, 4, 5));
+        assert!(!crossed(5, 5, 6));
+        assert!(crossed(5, 3, 12));
+        assert!(!crossed(5, 5, 9));
+        assert!(!crossed(5, 0, 0));
+        assert!(crossed(1, 0, 1));
+    }
+
+    #[derive(Debug, Serialize, Deserialize)]
+    struct St {
+        n: u64,
+        a_len: u64,
+        b_len: u64,
+        tb_path: String,
+        tb_len: u64,
+        finished: bool,
+    }
+
+    impl Resumable<2> for St {
+        fn marks(&mut self) -> Marks<'_, 2> {
+            Marks {
+                csv_lens: [&mut self.a_len, &mut self.b_len],
+                tb_path: &mut self.tb_path,
+                tb_len: &mut self.tb_len,
+                finished: &mut self.finished,
+            }
+        }
+    }
+
+    const LAYOUT: Layout<2> = Layout {
+        logs: [("a.csv", &["x"]), ("b.csv", &["y", "z"])],
+        tb_dir: "tb",
+        checkpoint: "ck.safetensors",
+    };
+
+    #[test]
+    fn a_resumed_unit_cuts_its_logs_back_to_the_checkpoint() {
+        let dir = tempfile::tempdir().unwrap();
+        let dir = dir.path();
+        let ctl = RunControl {
+            stop_after: Some(2),
+            progress: None,
+        };
+        assert!(matches!(
+            Unit::start::<St>(dir, &LAYOUT).unwrap(),
+            Start::Fresh
+        ));
+        let mut unit = Unit::create(dir, &LAYOUT, &ctl).unwrap();
+        let mut st = St {
+            n: 0,
+            a_len: 0,
+            b_len: 0,
+            tb_path: unit.tb_path(),
+            tb_len: 0,
+            finished: false,
+        };
+        let w = [1.5f32];
+        unit.logs[0].row(&[Some(1.0)]).unwrap();
+        unit.logs[1].row(&[Some(2.0), None]).unwrap();
+        unit.tb.add_scalar("t", 1.0, 0).unwrap();
+        st.n = 1;
+        unit.checkpoint(&mut st, false, &[("w", Tensor::F32(&w))])
+            .unwrap();
+        assert!(!unit.stop_now(false));
+        unit.logs[0].row(&[Some(9.0)]).unwrap();
+        assert!(unit.stop_now(false));
+        drop(unit);
+
+        let Start::Resume(mut ck) = Unit::start::<St>(dir, &LAYOUT).unwrap() else {
+            panic!("a checkpoint to resume");
+        };
+        assert_eq!((ck.state.n, ck.f32s["w"].as_slice()), (1, &w[..]));
+        let mut unit = Unit::resume(dir, &LAYOUT, &ctl, &mut ck.state).unwrap();
+        let mut st = ck.state;
+        unit.logs[0].row(&[Some(3.0)]).unwrap();
+        unit.checkpoint(&mut st, true, &[]).unwrap();
+        assert!(!unit.stop_now(true));
+        assert!(!unit.stop_now(true));
+        let a = rundir::read_csv(&dir.join("a.csv")).unwrap();
+        assert_eq!(a.rows, vec![vec![Some(1.0)], vec![Some(3.0)]]);
+        assert_eq!(rundir::read_csv(&dir.join("b.csv")).unwrap().rows.len(), 1);
+        assert_eq!(
+            super::super::tensorboard::read_scalars(Path::new(&st.tb_path))
+                .unwrap()
+                .len(),
+            1
+        );
+        assert!(matches!(
+            Unit::start::<St>(dir, &LAYOUT).unwrap(),
+            Start::Finished
+        ));
+    }
+}
