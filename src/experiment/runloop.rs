@@ -16,7 +16,7 @@
 //!
 //! # Example
 //! A step-based loop (collect a rollout, then one update) with two logs:
-//! ```no_run
+//! ```
 //! use std::path::Path;
 //! use cascade_rl::error::Result;
 //! use cascade_rl::experiment::rundir::{RunControl, Tensor};
@@ -78,16 +78,25 @@
 //!     unit.progress(st.step);
 //!     let mut steps_this_call = 0;
 //!     while st.update < total_updates {
+//!         // Collect a rollout (act, step, store); one row per finished episode.
+//!         let rollout_start = st.step;
 //!         for _ in 0..2048 {
-//!             // act, step; at the end of an episode:
-//!             // unit.logs[EPISODES].row(&[Some(st.episode as f64), ...])?;
 //!             st.step += 1;
+//!             let (done, ret) = (st.step % 200 == 0, -1.0);
+//!             if done {
+//!                 let row = [st.episode as f64, st.step as f64, ret];
+//!                 unit.logs[EPISODES].row(&row.map(Some))?;
+//!                 st.episode += 1;
+//!             }
 //!         }
 //!         steps_this_call += 2048;
-//!         // update the agent, then:
+//!         // One update of the agent, then its diagnostics.
 //!         st.update += 1;
 //!         unit.logs[UPDATES].row(&[Some(st.update as f64), Some(st.step as f64), Some(0.0)])?;
 //!         unit.tb.add_scalar("train/loss", 0.0, st.step as i64)?;
+//!         if runloop::crossed(10_000, rollout_start, st.step) {
+//!             // evaluate; log its rows
+//!         }
 //!         let finished = st.update == total_updates;
 //!         if finished || runloop::crossed(10, st.update - 1, st.update) {
 //!             unit.checkpoint(&mut st, finished, &[("weights", Tensor::F32(&weights))])?;
@@ -99,6 +108,15 @@
 //!     }
 //!     Ok(steps_this_call)
 //! }
+//!
+//! // Stopped after 15 updates (the checkpoint at 10 kept), then resumed to the end.
+//! # let dir = tempfile::tempdir().unwrap();
+//! # let dir = dir.path();
+//! let ctl = RunControl { stop_after: Some(15), progress: None };
+//! assert_eq!(run_one(dir, &ctl, 20)?, 15 * 2048);
+//! assert_eq!(run_one(dir, &ctl, 20)?, 10 * 2048);
+//! assert_eq!(run_one(dir, &ctl, 20)?, 0);
+//! # Ok::<(), cascade_rl::error::Error>(())
 //! ```
 
 use std::path::{Path, PathBuf};
