@@ -69,14 +69,9 @@ fn every_objective_runs_and_a_stopped_run_resumes_bit_identically() {
     );
     // The cascade logs its neighbours' KLs; the evaluations cover all three policies.
     let updates = std::fs::read_to_string(root.join("pc/seed_3/updates.csv")).unwrap();
-    assert!(
-        updates
-            .lines()
-            .next()
-            .unwrap()
-            .ends_with("kl_1_2,kl_2_3")
-    );
     assert_eq!(updates.lines().count(), 1 + 10);
+    let kls = std::fs::read_to_string(root.join("pc/seed_3/cascade_kl.csv")).unwrap();
+    assert_eq!(kls.lines().count(), 1 + 10 * 2, "{kls}");
     let evals = std::fs::read_to_string(root.join("pc/seed_3/evals.csv")).unwrap();
     assert_eq!(evals.lines().count(), 1 + 5 * 3, "{evals}");
     let tasks: Vec<&str> = updates

@@ -27,8 +27,8 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use super::config::Check;
-use super::rundir::{self, CsvLog, RunControl, Tensor};
-use super::tensorboard::EventWriter;
+use super::rundir::{RunControl, Tensor};
+use super::runloop::{self, Layout, Marks, Resumable, Start, Unit};
 use crate::agent::ppo::{Objective, Ppo, PpoParams, RunningMeanStd, Truncation};
 use crate::env::{Env, Pendulum, Space, TimeLimit};
 use crate::error::{Error, Result};
@@ -330,32 +330,50 @@ pub mod files {
     pub const UPDATES: &str = "updates.csv";
     /// One row per policy and evaluation.
     pub const EVALS: &str = "evals.csv";
+    /// One row per update and pair of neighbouring policies.
+    pub const CASCADE_KL: &str = "cascade_kl.csv";
     /// The checkpoint.
     pub const CHECKPOINT: &str = "checkpoint.safetensors";
     /// TensorBoard event files.
     pub const TB_DIR: &str = "tb";
 }
 
-/// Columns of `episodes.csv`.
-pub const EPISODE_COLUMNS: [&str; 5] = ["episode", "step", "task", "return", "length"];
-/// Columns of `evals.csv`.
-pub const EVAL_COLUMNS: [&str; 3] = ["step", "policy", "return"];
-/// The first columns of `updates.csv` (then `kl_1_2` … `kl_(N−1)_N`). Steps per second, a
-/// wall-clock figure, goes to TensorBoard only, so that the CSV files are deterministic.
-pub const UPDATE_COLUMNS: [&str; 12] = [
-    "update",
-    "step",
-    "task",
-    "policy_loss",
-    "value_loss",
-    "kl_loss",
-    "entropy",
-    "approx_kl",
-    "clip_fraction",
-    "explained_variance",
-    "beta",
-    "grad_norm",
-];
+/// The unit's files: episodes, updates (CleanRL's diagnostics; steps per second, a
+/// wall-clock figure, goes to TensorBoard only, so that the CSV files are deterministic),
+/// evaluations, and `E_s[D(π_k^old ‖ π_(k+1)^old)]` per update and neighbour pair `k`.
+const LAYOUT: Layout<4> = Layout {
+    logs: [
+        (
+            files::EPISODES,
+            &["episode", "step", "task", "return", "length"],
+        ),
+        (
+            files::UPDATES,
+            &[
+                "update",
+                "step",
+                "task",
+                "policy_loss",
+                "value_loss",
+                "kl_loss",
+                "entropy",
+                "approx_kl",
+                "clip_fraction",
+                "explained_variance",
+                "beta",
+                "grad_norm",
+            ],
+        ),
+        (files::EVALS, &["step", "policy", "return"]),
+        (files::CASCADE_KL, &["update", "step", "k", "kl"]),
+    ],
+    tb_dir: files::TB_DIR,
+    checkpoint: files::CHECKPOINT,
+};
+const EPISODES: usize = 0;
+const UPDATES: usize = 1;
+const EVALS: usize = 2;
+const CASCADE_KL: usize = 3;
 
 /// Scalar state of a run, saved in the checkpoint beside the tensors.
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -372,13 +390,29 @@ struct RunState {
     env_elapsed: Vec<u64>,
     env_started: Vec<bool>,
     adam_t: Vec<u64>,
-    next_eval: u64,
     episodes_len: u64,
     updates_len: u64,
     evals_len: u64,
+    cascade_kl_len: u64,
     tb_path: String,
     tb_len: u64,
     finished: bool,
+}
+
+impl Resumable<4> for RunState {
+    fn marks(&mut self) -> Marks<'_, 4> {
+        Marks {
+            csv_lens: [
+                &mut self.episodes_len,
+                &mut self.updates_len,
+                &mut self.evals_len,
+                &mut self.cascade_kl_len,
+            ],
+            tb_path: &mut self.tb_path,
+            tb_len: &mut self.tb_len,
+            finished: &mut self.finished,
+        }
+    }
 }
 
 /// The task (index into `tasks`) of the rollout starting at `step`.
@@ -387,7 +421,7 @@ fn task_at(step: u64, switch_every: u64, n_tasks: usize) -> usize {
 }
 
 /// Run (or resume) one agent with one seed in `dir`; returns the environment steps taken
-/// by this invocation.
+/// by this invocation. `stop_after` counts episodes.
 pub fn run_one(
     cfg: &PolicyConsolidationConfig,
     scale: f64,
@@ -433,22 +467,14 @@ pub fn run_one(
     );
     let n_nets = agent.nets().len();
     let mut eval_rng = rng::stream(seed, "eval");
-    let ck_path = dir.join(files::CHECKPOINT);
-    let mut update_columns: Vec<String> = UPDATE_COLUMNS.iter().map(|s| s.to_string()).collect();
-    update_columns.extend((1..n_nets).map(|k| format!("kl_{k}_{}", k + 1)));
-    let update_header: Vec<&str> = update_columns.iter().map(String::as_str).collect();
 
-    let mut raw_obs: Vec<f64>;
-    let mut ep_return: f64;
-    let (mut st, mut episodes, mut updates, mut evals, mut tb) =
-        match rundir::load_checkpoint::<RunState>(&ck_path)? {
-            Some(ck) => {
-                let st = ck.state;
-                if st.finished {
-                    return Ok(0);
-                }
+    let (mut raw_obs, mut ep_return, mut st, mut unit) =
+        match Unit::start::<RunState>(dir, &LAYOUT)? {
+            Start::Finished => return Ok(0),
+            Start::Resume(mut ck) => {
+                let path = LAYOUT.checkpoint_path(dir);
                 let bad = |m: String| Error::Invalid {
-                    path: ck_path.clone(),
+                    path: path.clone(),
                     message: m,
                 };
                 let f64s = |name: &str| {
@@ -456,40 +482,35 @@ pub fn run_one(
                         .get(name)
                         .ok_or_else(|| bad(format!("checkpoint lacks {name}")))
                 };
-                restore_agent(&mut agent, &ck.f32s, &st.adam_t).map_err(bad)?;
+                restore_agent(&mut agent, &ck.f32s, &ck.state.adam_t).map_err(bad)?;
                 let obs_rms = RunningMeanStd::from_flat(f64s("obs_rms")?, obs_dim)
                     .ok_or_else(|| bad("obs_rms has the wrong size".into()))?;
                 let ret_rms = RunningMeanStd::from_flat(f64s("ret_rms")?, 1)
                     .ok_or_else(|| bad("ret_rms has the wrong size".into()))?;
-                let scalars = f64s("scalars")?;
-                if scalars.len() != 3 {
+                let [ret, beta, ep_return] = f64s("scalars")?[..] else {
                     return Err(bad("scalars must hold 3 values".into()));
+                };
+                agent.set_normaliser_state(obs_rms, ret_rms, ret, beta);
+                agent.set_rng(ck.state.agent_rng.clone());
+                eval_rng = ck.state.eval_rng.clone();
+                if ck.state.env_rngs.len() != envs.len() || ck.state.env_elapsed.len() != envs.len()
+                {
+                    return Err(bad("checkpoint has another number of tasks".into()));
                 }
-                agent.set_normaliser_state(obs_rms, ret_rms, scalars[0], scalars[1]);
-                ep_return = scalars[2];
-                agent.set_rng(st.agent_rng.clone());
-                eval_rng = st.eval_rng.clone();
                 for (k, e) in envs.iter_mut().enumerate() {
                     let phys = f64s(&format!("env{k}.physics"))?;
-                    e.restore(st.env_rngs[k].clone(), st.env_elapsed[k], phys)?;
+                    e.restore(ck.state.env_rngs[k].clone(), ck.state.env_elapsed[k], phys)?;
                 }
-                raw_obs = f64s("obs")?.clone();
-                let e = CsvLog::resume(&dir.join(files::EPISODES), st.episodes_len)?;
-                let u = CsvLog::resume(&dir.join(files::UPDATES), st.updates_len)?;
-                let v = CsvLog::resume(&dir.join(files::EVALS), st.evals_len)?;
-                let tb = EventWriter::resume(Path::new(&st.tb_path), st.tb_len)?;
-                (st, e, u, v, tb)
+                let raw_obs = f64s("obs")?.clone();
+                let unit = Unit::resume(dir, &LAYOUT, ctl, &mut ck.state)?;
+                (raw_obs, ep_return, ck.state, unit)
             }
-            None => {
-                let e = CsvLog::create(&dir.join(files::EPISODES), &EPISODE_COLUMNS)?;
-                let u = CsvLog::create(&dir.join(files::UPDATES), &update_header)?;
-                let v = CsvLog::create(&dir.join(files::EVALS), &EVAL_COLUMNS)?;
-                let tb = EventWriter::create(&dir.join(files::TB_DIR))?;
+            Start::Fresh => {
+                let unit = Unit::create(dir, &LAYOUT, ctl)?;
                 // The first task's env, seeded on its first reset (Gymnasium).
-                raw_obs = envs[0].reset(Some(rng::derive_seed(seed, "env0")));
-                ep_return = 0.0;
-                let mut started = vec![false; envs.len()];
-                started[0] = true;
+                let raw_obs = envs[0].reset(Some(rng::derive_seed(seed, "env0")));
+                let mut env_started = vec![false; envs.len()];
+                env_started[0] = true;
                 let st = RunState {
                     step: 0,
                     update: 0,
@@ -500,33 +521,25 @@ pub fn run_one(
                     eval_rng: eval_rng.clone(),
                     env_rngs: Vec::new(),
                     env_elapsed: Vec::new(),
-                    env_started: started,
+                    env_started,
                     adam_t: Vec::new(),
-                    next_eval: cfg.eval.as_ref().map_or(0, |e| e.every),
                     episodes_len: 0,
                     updates_len: 0,
                     evals_len: 0,
-                    tb_path: tb.path().display().to_string(),
+                    cascade_kl_len: 0,
+                    tb_path: unit.tb_path(),
                     tb_len: 0,
                     finished: false,
                 };
-                (st, e, u, v, tb)
+                (raw_obs, 0.0, st, unit)
             }
         };
-    if let Some(p) = &ctl.progress {
-        p.inc(st.step.min(total));
-    }
+    unit.progress(st.step.min(total));
     let mut obs_n = Vec::with_capacity(obs_dim);
-    // A resumed observation was counted before the checkpoint.
-    agent.normalise_obs(
-        &raw_obs,
-        st.step == 0 && st.episode == 0 && st.update == 0,
-        &mut obs_n,
-    );
-    let mut final_n = Vec::with_capacity(obs_dim);
-    let mut scratch = Vec::with_capacity(obs_dim);
-    let mut next_checkpoint = (st.step / cfg.checkpoint_every + 1) * cfg.checkpoint_every;
-    let (mut steps_this_call, mut episodes_this_call) = (0u64, 0u64);
+    // A resumed observation was counted before its checkpoint.
+    agent.normalise_obs(&raw_obs, st.step == 0, &mut obs_n);
+    let (mut final_n, mut scratch) = (Vec::with_capacity(obs_dim), Vec::with_capacity(obs_dim));
+    let mut steps_this_call = 0u64;
 
     while st.step < total {
         // A task switch at a rollout boundary: cut the episode, reset the new task's env.
@@ -536,15 +549,16 @@ pub fn run_one(
             if cfg.reset_normaliser_at_switch {
                 agent.reset_normalisers();
             }
-            let seed_now =
-                (!st.env_started[task]).then(|| rng::derive_seed(seed, &format!("env{task}")));
-            st.env_started[task] = true;
-            raw_obs = envs[task].reset(seed_now);
+            let first = !std::mem::replace(&mut st.env_started[task], true);
+            raw_obs =
+                envs[task].reset(first.then(|| rng::derive_seed(seed, &format!("env{task}"))));
             ep_return = 0.0;
             st.ep_len = 0;
             agent.normalise_obs(&raw_obs, true, &mut obs_n);
         }
-        let rollout_started = std::time::Instant::now();
+
+        // Collect a rollout with π1; one row per finished episode.
+        let rollout_start = (st.step, std::time::Instant::now());
         let env = &mut envs[task];
         while !agent.rollout_full() {
             let action = agent.act(&obs_n).to_vec();
@@ -563,19 +577,19 @@ pub fn run_one(
             let r = agent.normalise_reward(step.reward, done);
             agent.observe(r, done, bootstrap);
             if done {
-                episodes.row(&[
-                    Some(st.episode as f64),
-                    Some(st.step as f64),
-                    Some(task as f64),
-                    Some(ep_return),
-                    Some(st.ep_len as f64),
-                ])?;
+                let row = [
+                    st.episode as f64,
+                    st.step as f64,
+                    task as f64,
+                    ep_return,
+                    st.ep_len as f64,
+                ];
+                unit.logs[EPISODES].row(&row.map(Some))?;
                 st.episode += 1;
-                episodes_this_call += 1;
                 ep_return = 0.0;
                 st.ep_len = 0;
                 raw_obs = env.reset(None);
-                if ctl.stop_after.is_some_and(|n| episodes_this_call >= n) {
+                if unit.stop_now(false) {
                     return Ok(steps_this_call);
                 }
             } else {
@@ -583,13 +597,13 @@ pub fn run_one(
             }
             agent.normalise_obs(&raw_obs, true, &mut obs_n);
         }
+
+        // One update of every network, then its diagnostics.
         let stats = agent.update(&obs_n);
         st.update += 1;
-        if let Some(p) = &ctl.progress {
-            p.inc(params.horizon as u64);
-        }
-        let sps = params.horizon as f64 / rollout_started.elapsed().as_secs_f64().max(1e-9);
-        let mut row: Vec<Option<f64>> = vec![
+        let sps =
+            (st.step - rollout_start.0) as f64 / rollout_start.1.elapsed().as_secs_f64().max(1e-9);
+        unit.logs[UPDATES].row(&[
             Some(st.update as f64),
             Some(st.step as f64),
             Some(task as f64),
@@ -602,9 +616,7 @@ pub fn run_one(
             Some(stats.explained_variance).filter(|v| v.is_finite()),
             Some(stats.beta),
             Some(stats.grad_norm),
-        ];
-        row.extend(stats.neighbour_kl.iter().map(|&v| Some(v)));
-        updates.row(&row)?;
+        ])?;
         let s = st.step as i64;
         for (tag, v) in [
             ("losses/policy_loss", stats.policy_loss),
@@ -618,36 +630,39 @@ pub fn run_one(
             ("charts/grad_norm", stats.grad_norm),
             ("charts/steps_per_second", sps),
         ] {
-            tb.add_scalar(tag, v as f32, s)?;
+            unit.tb.add_scalar(tag, v as f32, s)?;
         }
-        for (k, v) in stats.neighbour_kl.iter().enumerate() {
-            tb.add_scalar(&format!("cascade/kl_{}_{}", k + 1, k + 2), *v as f32, s)?;
+        for (k, kl) in stats.neighbour_kl.iter().enumerate() {
+            let row = [st.update as f64, st.step as f64, (k + 1) as f64, *kl];
+            unit.logs[CASCADE_KL].row(&row.map(Some))?;
+            unit.tb
+                .add_scalar(&format!("cascade/kl_{}_{}", k + 1, k + 2), *kl as f32, s)?;
         }
+        unit.progress(st.step - rollout_start.0);
+
+        // Evaluations (Fig 4.4a) and the checkpoint, on their cadences.
         if let (Some(e), Some(env)) = (&cfg.eval, eval_env.as_mut())
-            && st.step >= st.next_eval
+            && runloop::crossed(e.every, rollout_start.0, st.step)
         {
-            let policies = if e.all_policies { n_nets } else { 1 };
-            for k in 0..policies {
-                let mut sum = 0.0;
-                for _ in 0..e.episodes {
-                    sum += evaluate(&mut agent, k, env.as_mut(), &mut eval_rng, &mut scratch);
-                }
+            for k in 0..if e.all_policies { n_nets } else { 1 } {
+                let sum: f64 = (0..e.episodes)
+                    .map(|_| evaluate(&mut agent, k, env.as_mut(), &mut eval_rng, &mut scratch))
+                    .sum();
                 let ret = sum / e.episodes as f64;
-                evals.row(&[Some(st.step as f64), Some((k + 1) as f64), Some(ret)])?;
-                tb.add_scalar(&format!("eval/policy_{}", k + 1), ret as f32, s)?;
+                unit.logs[EVALS].row(&[Some(st.step as f64), Some((k + 1) as f64), Some(ret)])?;
+                unit.tb
+                    .add_scalar(&format!("eval/policy_{}", k + 1), ret as f32, s)?;
             }
-            st.next_eval = (st.step / e.every + 1) * e.every;
         }
         let finished = st.step >= total;
-        if finished || st.step >= next_checkpoint {
-            next_checkpoint = (st.step / cfg.checkpoint_every + 1) * cfg.checkpoint_every;
-            st.finished = finished;
-            st.episodes_len = episodes.flush()?;
-            st.updates_len = updates.flush()?;
-            st.evals_len = evals.flush()?;
-            st.tb_len = tb.flush()?;
+        if finished || runloop::crossed(cfg.checkpoint_every, rollout_start.0, st.step) {
             st.eval_rng = eval_rng.clone();
-            save(&ck_path, &mut st, &agent, &envs, &raw_obs, ep_return)?;
+            let tensors = state_tensors(&mut st, &agent, &envs, &raw_obs, ep_return);
+            let views: Vec<(&str, Tensor<'_>)> = tensors
+                .iter()
+                .map(|(n, t)| (n.as_str(), t.view()))
+                .collect();
+            unit.checkpoint(&mut st, finished, &views)?;
         }
     }
     Ok(steps_this_call)
@@ -674,53 +689,64 @@ fn evaluate(
     }
 }
 
-fn save(
-    path: &Path,
+/// A tensor the checkpoint owns (the agent's are copied: a checkpoint is rare).
+enum Owned {
+    F32(Vec<f32>),
+    F64(Vec<f64>),
+}
+
+impl Owned {
+    fn view(&self) -> Tensor<'_> {
+        match self {
+            Owned::F32(v) => Tensor::F32(v),
+            Owned::F64(v) => Tensor::F64(v),
+        }
+    }
+}
+
+/// Everything a resumed run needs that the state's JSON does not hold exactly: every
+/// network, log-std and Adam moment, the normalisers and scalars (f64, exact), the current
+/// observation and each env's physics; fills the state's Adam step counts and env streams.
+fn state_tensors(
     st: &mut RunState,
     agent: &Ppo,
     envs: &[Box<dyn PpoEnv>],
     raw_obs: &[f64],
     ep_return: f64,
-) -> Result<()> {
-    let mut named: Vec<(String, &[f32])> = Vec::new();
+) -> Vec<(String, Owned)> {
+    let mut out: Vec<(String, Owned)> = Vec::new();
+    let mut f32s = |name: String, v: &[f32]| out.push((name, Owned::F32(v.to_vec())));
     st.adam_t.clear();
     for (k, net) in agent.nets().iter().enumerate() {
-        named.push((format!("net{k}.mlp"), net.mlp.params()));
-        named.push((format!("net{k}.log_std"), &net.log_std));
-        named.push((format!("net{k}.adam.m"), &net.adam.m));
-        named.push((format!("net{k}.adam.v"), &net.adam.v));
-        named.push((format!("net{k}.adam_log_std.m"), &net.adam_log_std.m));
-        named.push((format!("net{k}.adam_log_std.v"), &net.adam_log_std.v));
-        st.adam_t.push(net.adam.t);
-        st.adam_t.push(net.adam_log_std.t);
+        f32s(format!("net{k}.mlp"), net.mlp.params());
+        f32s(format!("net{k}.log_std"), &net.log_std);
+        f32s(format!("net{k}.adam.m"), &net.adam.m);
+        f32s(format!("net{k}.adam.v"), &net.adam.v);
+        f32s(format!("net{k}.adam_log_std.m"), &net.adam_log_std.m);
+        f32s(format!("net{k}.adam_log_std.v"), &net.adam_log_std.v);
+        st.adam_t.extend([net.adam.t, net.adam_log_std.t]);
         if let (Some(v), Some(a)) = (&net.value, &net.adam_value) {
-            named.push((format!("net{k}.value"), v.params()));
-            named.push((format!("net{k}.adam_value.m"), &a.m));
-            named.push((format!("net{k}.adam_value.v"), &a.v));
+            f32s(format!("net{k}.value"), v.params());
+            f32s(format!("net{k}.adam_value.m"), &a.m);
+            f32s(format!("net{k}.adam_value.v"), &a.v);
             st.adam_t.push(a.t);
         }
     }
     let (obs_rms, ret_rms, ret, beta) = agent.normaliser_state();
-    let obs_flat = obs_rms.to_flat();
-    let ret_flat = ret_rms.to_flat();
-    let scalars = [ret, beta, ep_return];
-    let snaps: Vec<(Rng, u64, Vec<f64>)> = envs.iter().map(|e| e.snapshot()).collect();
-    st.env_rngs = snaps.iter().map(|s| s.0.clone()).collect();
-    st.env_elapsed = snaps.iter().map(|s| s.1).collect();
-    st.agent_rng = agent.rng().clone();
-    let phys_names: Vec<String> = (0..envs.len()).map(|k| format!("env{k}.physics")).collect();
-    let mut tensors: Vec<(&str, Tensor<'_>)> = named
-        .iter()
-        .map(|(n, x)| (n.as_str(), Tensor::F32(x)))
-        .collect();
-    tensors.push(("obs_rms", Tensor::F64(&obs_flat)));
-    tensors.push(("ret_rms", Tensor::F64(&ret_flat)));
-    tensors.push(("scalars", Tensor::F64(&scalars)));
-    tensors.push(("obs", Tensor::F64(raw_obs)));
-    for (n, s) in phys_names.iter().zip(&snaps) {
-        tensors.push((n.as_str(), Tensor::F64(&s.2)));
+    out.push(("obs_rms".into(), Owned::F64(obs_rms.to_flat())));
+    out.push(("ret_rms".into(), Owned::F64(ret_rms.to_flat())));
+    out.push(("scalars".into(), Owned::F64(vec![ret, beta, ep_return])));
+    out.push(("obs".into(), Owned::F64(raw_obs.to_vec())));
+    st.env_rngs.clear();
+    st.env_elapsed.clear();
+    for (k, e) in envs.iter().enumerate() {
+        let (rng, elapsed, physics) = e.snapshot();
+        st.env_rngs.push(rng);
+        st.env_elapsed.push(elapsed);
+        out.push((format!("env{k}.physics"), Owned::F64(physics)));
     }
-    rundir::save_checkpoint(path, &tensors, st)
+    st.agent_rng = agent.rng().clone();
+    out
 }
 
 fn restore_agent(
