@@ -741,11 +741,14 @@ impl Ppo {
         let n = self.nets.len();
         let shared = self.params.value_net == ValueNet::Shared;
 
-        // π_k^old on every state of the rollout, fixed for this iteration (§4.3.2).
+        // π_k^old on every state of the rollout, fixed for this iteration (§4.3.2); the
+        // clipped objective has no KL term and needs none.
         let obs = std::mem::take(&mut self.roll.obs);
+        let uses_kl = self.params.objective != Objective::Clip;
         let old_means: Vec<Vec<f32>> = self
             .nets
             .iter_mut()
+            .filter(|_| uses_kl)
             .map(|net| {
                 let out = net.mlp.forward(&obs, t_len, 0, &mut net.ws);
                 let w = net.mlp.n_out();
