@@ -5,7 +5,9 @@
 //!
 //! The summary gives per agent and seed the mean training return over the whole run (the
 //! "average performance" the thesis' "performs better on average" speaks of), over its last
-//! tenth, and per task, with the agents ranked by the whole-run mean.
+//! tenth, and per task, with the agents ranked by the whole-run mean. Units not started yet
+//! (e.g. a shard still queued) are listed as such and drawn without their curves, so a run
+//! in progress can be plotted.
 
 use std::path::Path;
 
@@ -53,6 +55,7 @@ pub fn report(
 ) -> Result<()> {
     let total = cfg.total_steps(scale) as f64;
     let mut agents = Vec::new();
+    let mut not_started = Vec::new();
     for a in &cfg.agents {
         let (mut curves, mut mean_return, mut final_return) = (vec![], vec![], vec![]);
         let mut per_task = vec![Vec::new(); cfg.tasks.len()];
@@ -60,6 +63,16 @@ pub fn report(
         let (mut bins, mut eval_bins) = (1, 1);
         for &seed in seeds {
             let dir = run_dir(root, &a.name, seed);
+            // A unit not started yet (another shard's, still queued) has no episodes: its
+            // curves are missing, and the summary names it.
+            if !dir.join(files::EPISODES).exists() {
+                not_started.push(format!("{}/seed_{seed}", a.name));
+                curves.push(Vec::new());
+                mean_return.push(None);
+                final_return.push(None);
+                per_task.iter_mut().for_each(|v| v.push(None));
+                continue;
+            }
             let ep = rundir::read_csv(&dir.join(files::EPISODES))?;
             // (step, task, return)
             let rows: Vec<(f64, f64, f64)> = ep
@@ -157,6 +170,7 @@ pub fn report(
             "tasks": cfg.tasks,
             "switch_every": cfg.switch_every,
             "seeds": seeds,
+            "units_not_started": not_started,
             "definitions": "mean_return: mean training-episode return over the whole run; final_return: over episodes ending in the last 10 % of the steps; per seed, then mean ± s.d. over seeds",
             "table": table,
             "ranking_mean_return": ranking.iter().map(|r| &r.0).collect::<Vec<_>>(),
@@ -186,18 +200,19 @@ pub fn report(
         &root.join("reward"),
         &Figure {
             title: format!(
-                "{setting}: training reward on the current task (mean ± s.d., {})",
+                "Training reward on the current task (mean ± s.d., {})",
                 plot::seeds(seeds.len())
             ),
             note: note.clone(),
             rows: 1,
             cols: 1,
             panels: vec![Panel {
-                title: "training episode return".into(),
+                title: setting.clone(),
                 x_label: "environment steps".into(),
                 y_label: "reward".into(),
                 series: agents
                     .iter()
+                    .filter(|a| !a.train_return.mean.is_empty())
                     .map(|a| series(&a.name, &a.steps, &a.train_return))
                     .collect(),
                 log_x: false,
