@@ -177,6 +177,38 @@ fn stopped_and_killed_deep_runs_resume_to_identical_metrics() {
     assert_eq!(whole, metrics_files(&root));
 }
 
+/// ε decaying slowly (0.999 per episode) keeps awkward f64 values in every checkpoint's JSON
+/// state; stops at several points between checkpoints (every 7 episodes) and resumes must
+/// still equal an uninterrupted run bit for bit (the state round-trips f64 exactly).
+#[test]
+fn deep_runs_stopped_between_checkpoints_resume_bit_identically() {
+    let tmp = tempfile::tempdir().unwrap();
+    let text = TINY.replace("epsilon_decay = 0.9", "epsilon_decay = 0.999");
+    let cfg = write(tmp.path(), "tiny.toml", &text);
+    let cfg = cfg.to_str().unwrap();
+    let whole = tmp.path().join("whole");
+    ok(&["run", cfg, "--out", whole.to_str().unwrap(), "-q"]);
+    let whole = metrics_files(&whole.join("tiny_deep"));
+    let parts = tmp.path().join("parts");
+    // Stops at episodes 10, 17 (from the checkpoint at 7), 26 (from 14), 38 (from 21),
+    // 41 (from 35): 3, 3, 5, 3 and 6 episodes after the last checkpoint.
+    ok(&[
+        "run",
+        cfg,
+        "--out",
+        parts.to_str().unwrap(),
+        "-q",
+        "--stop-after",
+        "10",
+    ]);
+    let root = parts.join("tiny_deep");
+    for n in ["10", "12", "17", "6"] {
+        ok(&["resume", root.to_str().unwrap(), "-q", "--stop-after", n]);
+    }
+    ok(&["resume", root.to_str().unwrap(), "-q"]);
+    assert_eq!(whole, metrics_files(&root));
+}
+
 #[test]
 fn diverging_run_stops_with_a_message_and_keeps_its_last_good_checkpoint() {
     let tmp = tempfile::tempdir().unwrap();

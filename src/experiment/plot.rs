@@ -45,6 +45,7 @@ use plotters::prelude::*;
 use plotters::style::FontStyle;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 
+use super::rundir;
 use crate::error::{Error, Result};
 
 /// Width of every figure, in pixels.
@@ -277,13 +278,21 @@ fn write_both(stem: &Path, size: (u32, u32), draw: &impl Drawer) -> Result<()> {
 
     // The bitmap backend writes the file itself and reports I/O failures only as its own
     // error type; creating the file first turns the usual ones into a proper `Error::Io`.
+    // It is drawn under a temporary name (ending in `.png`, which picks the encoder) and
+    // renamed, so a kill never leaves a partial figure in place of a good one.
     let png = with_ext(stem, "png");
-    std::fs::File::create(&png).map_err(|e| Error::io(&png, e))?;
-    {
-        let root = BitMapBackend::new(&png, size).into_drawing_area();
+    let png_tmp = with_ext(&rundir::temp_sibling(&png), "png");
+    let drawn = (|| {
+        std::fs::File::create(&png_tmp).map_err(|e| Error::io(&png, e))?;
+        let root = BitMapBackend::new(&png_tmp, size).into_drawing_area();
         draw.draw(&root).map_err(|e| plot_error(&png, e))?;
-        root.present().map_err(|e| plot_error(&png, e))?;
+        root.present().map_err(|e| plot_error(&png, e))
+    })();
+    if let Err(e) = drawn {
+        let _ = std::fs::remove_file(&png_tmp);
+        return Err(e);
     }
+    rundir::rename_over(&png_tmp, &png)?;
 
     let svg = with_ext(stem, "svg");
     let mut text = String::new();
@@ -292,7 +301,7 @@ fn write_both(stem: &Path, size: (u32, u32), draw: &impl Drawer) -> Result<()> {
         draw.draw(&root).map_err(|e| plot_error(&svg, e))?;
         root.present().map_err(|e| plot_error(&svg, e))?;
     }
-    std::fs::write(&svg, text).map_err(|e| Error::io(&svg, e))
+    rundir::write_atomic(&svg, text.as_bytes())
 }
 
 /// Fills `root` white, draws the title (and note) at the top and returns the area below.

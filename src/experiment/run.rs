@@ -103,12 +103,17 @@ pub fn start(
     check_available(cfg)?;
     let root = out.join(&cfg.name);
     let text = cfg.to_toml()?;
-    let existing = root.join(CONFIG_FILE);
-    if existing.exists() {
-        let same = std::fs::read_to_string(&existing).is_ok_and(|t| t == text);
-        if overwrite {
-            std::fs::remove_dir_all(&root).map_err(|e| Error::io(&root, e))?;
-        } else if !(same && opts.shard.is_some()) {
+    let config = root.join(CONFIG_FILE);
+    if overwrite && config.exists() {
+        std::fs::remove_dir_all(&root).map_err(|e| Error::io(&root, e))?;
+    }
+    // Created whole or not at all, so a shard started at the same moment as another never
+    // reads a half-written config (nor fails on the other's temporary file); whoever comes
+    // second compares.
+    if !rundir::create_new_atomic(&config, text.as_bytes())? {
+        let existing = std::fs::read_to_string(&config).map_err(|e| Error::io(&config, e))?;
+        let same = existing == text;
+        if !(same && opts.shard.is_some()) {
             let what = if same {
                 "a run"
             } else {
@@ -123,9 +128,6 @@ pub fn start(
                 ),
             });
         }
-    }
-    if !root.join(CONFIG_FILE).exists() {
-        rundir::write_atomic(&root.join(CONFIG_FILE), text.as_bytes())?;
     }
     execute(cfg, &root, opts)?;
     Ok(root)

@@ -1,8 +1,8 @@
 //! The run directory and its files: atomic writes, append-only metric logs that can be cut
 //! back to a checkpoint, and checkpoints (safetensors with the run state as JSON metadata).
 //!
-//! Crash safety: every file other than an append-only log is written to `<name>.tmp` and
-//! renamed over the old one, so a reader sees the old or the new file, never half of one. A
+//! Crash safety: every file other than an append-only log is written to a temporary name
+//! ([`temp_sibling`]) and renamed over the old one, so a reader sees the old or the new file, never half of one. A
 //! checkpoint records how long each log was when it was taken; on resume the logs are
 //! truncated back to those lengths, so rows written after the last checkpoint (which the
 //! resumed run writes again) are not duplicated.
@@ -33,19 +33,67 @@ pub struct RunControl {
     pub progress: Option<indicatif::ProgressBar>,
 }
 
-/// Write `bytes` to `path` atomically (temporary file, then rename).
-pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    if let Some(dir) = path.parent() {
+/// A temporary name next to `path`, unique to this process and call:
+/// `<name>.<pid>-<n>.tmp`, so concurrent writers of one file (shards of one run directory)
+/// never share a temporary file.
+pub fn temp_sibling(path: &Path) -> PathBuf {
+    use std::sync::atomic::{AtomicU64, Ordering};
+    static NEXT: AtomicU64 = AtomicU64::new(0);
+    let n = NEXT.fetch_add(1, Ordering::Relaxed);
+    let mut tmp = path.as_os_str().to_owned();
+    tmp.push(format!(".{}-{n}.tmp", std::process::id()));
+    PathBuf::from(tmp)
+}
+
+/// Write `bytes` to a fresh temporary file next to `path` and sync it; the temporary file is
+/// removed again if that fails.
+fn write_temp(path: &Path, bytes: &[u8]) -> Result<PathBuf> {
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
         fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     }
-    let mut tmp = path.as_os_str().to_owned();
-    tmp.push(".tmp");
-    let tmp = PathBuf::from(tmp);
-    let mut f = File::create(&tmp).map_err(|e| Error::io(&tmp, e))?;
-    f.write_all(bytes).map_err(|e| Error::io(&tmp, e))?;
-    f.sync_all().map_err(|e| Error::io(&tmp, e))?;
-    drop(f);
-    fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
+    let tmp = temp_sibling(path);
+    let written = (|| {
+        let mut f = File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()
+    })();
+    match written {
+        Ok(()) => Ok(tmp),
+        Err(e) => {
+            let _ = fs::remove_file(&tmp);
+            Err(Error::io(&tmp, e))
+        }
+    }
+}
+
+/// Move the finished temporary file `tmp` over `path` (atomic on one file system); the
+/// temporary file is removed if that fails.
+pub fn rename_over(tmp: &Path, path: &Path) -> Result<()> {
+    fs::rename(tmp, path).map_err(|e| {
+        let _ = fs::remove_file(tmp);
+        Error::io(path, e)
+    })
+}
+
+/// Write `bytes` to `path` atomically (temporary file, then rename): a reader sees the old
+/// file or the new one, never part of one, and no temporary file is left behind.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    let tmp = write_temp(path, bytes)?;
+    rename_over(&tmp, path)
+}
+
+/// Create `path` holding `bytes` only if it does not exist yet, atomically: the complete file
+/// appears under its name at once (a hard link to a finished temporary file), so a concurrent
+/// reader never sees part of it. `Ok(false)` if `path` already exists (left unchanged).
+pub fn create_new_atomic(path: &Path, bytes: &[u8]) -> Result<bool> {
+    let tmp = write_temp(path, bytes)?;
+    let linked = fs::hard_link(&tmp, path);
+    let _ = fs::remove_file(&tmp);
+    match linked {
+        Ok(()) => Ok(true),
+        Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => Ok(false),
+        Err(e) => Err(Error::io(path, e)),
+    }
 }
 
 /// Serialise `value` as pretty JSON and write it atomically.
@@ -81,12 +129,14 @@ impl CsvLog {
     }
 
     /// Reopen the log for appending after truncating it to `len` bytes (a checkpoint's
-    /// record of its length).
+    /// record of its length). A log shorter than `len` has lost rows the checkpoint relies
+    /// on: that is an error naming the file and both lengths, and the file is left as it is.
     pub fn resume(path: &Path, len: u64) -> Result<Self> {
         let f = OpenOptions::new()
             .write(true)
             .open(path)
             .map_err(|e| Error::io(path, e))?;
+        check_len(path, len, "log")?;
         f.set_len(len).map_err(|e| Error::io(path, e))?;
         let mut f = f;
         use std::io::Seek;
@@ -127,6 +177,23 @@ impl CsvLog {
             .map(|m| m.len())
             .map_err(|e| Error::io(&self.path, e))
     }
+}
+
+/// Check that the append-only file at `path` (a `what`: "log", "event file") is at least the
+/// `len` bytes a checkpoint recorded: shorter means data the checkpoint relies on was lost,
+/// an error naming the file and both lengths (resume never pads).
+pub fn check_len(path: &Path, len: u64, what: &str) -> Result<()> {
+    let actual = fs::metadata(path).map_err(|e| Error::io(path, e))?.len();
+    if actual < len {
+        return Err(Error::Invalid {
+            path: path.to_owned(),
+            message: format!(
+                "{what} is {actual} bytes, shorter than the {len} bytes recorded at the \
+                 checkpoint (data was lost; not resuming)"
+            ),
+        });
+    }
+    Ok(())
 }
 
 /// A numeric table read back from a [`CsvLog`]: column names and rows (empty fields `None`).
@@ -323,5 +390,63 @@ mod tests {
             t.rows,
             vec![vec![Some(1.0), None], vec![Some(3.0), Some(1e-300)]]
         );
+    }
+
+    #[test]
+    fn a_log_shorter_than_its_checkpoint_is_an_error_not_padding() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("m.csv");
+        let mut log = CsvLog::create(&p, &["a"]).unwrap();
+        log.row(&[Some(1.0)]).unwrap();
+        let len = log.flush().unwrap();
+        drop(log);
+        let before = fs::read(&p).unwrap();
+        let err = CsvLog::resume(&p, len + 7).unwrap_err().to_string();
+        assert!(err.contains("m.csv"), "{err}");
+        assert!(
+            err.contains(&format!("{len} bytes")) && err.contains(&format!("{} bytes", len + 7)),
+            "{err}"
+        );
+        assert!(!err.contains('\n'), "{err}");
+        assert_eq!(fs::read(&p).unwrap(), before, "the log is left as it was");
+    }
+
+    #[test]
+    fn checkpoint_state_f64s_round_trip_bit_for_bit() {
+        let mut values = vec![
+            0.1 + 0.2,
+            1e-300,
+            5e-324,
+            f64::MIN_POSITIVE,
+            f64::MAX,
+            -0.0,
+            1.0 / 3.0,
+            2.2250738585072011e-308,
+            9007199254740993.0,
+        ];
+        // ε of an ε-greedy schedule, decayed step by step as deep-Q does.
+        let mut eps = 1.0f64;
+        for _ in 0..20_000 {
+            eps = (eps * 0.9995).max(0.01);
+            values.push(eps);
+            values.push(1.0 - eps * 0.99);
+        }
+        // Finite values from arbitrary bit patterns.
+        let mut x = 0x9E37_79B9_7F4A_7C15u64;
+        while values.len() < 60_000 {
+            x = x.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            let v = f64::from_bits(x);
+            if v.is_finite() {
+                values.push(v);
+            }
+        }
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("ck.safetensors");
+        save_checkpoint(&p, &[], &values).unwrap();
+        let back: Vec<f64> = load_checkpoint(&p).unwrap().unwrap().state;
+        assert_eq!(back.len(), values.len());
+        for (a, b) in values.iter().zip(&back) {
+            assert_eq!(a.to_bits(), b.to_bits(), "{a:e} read back as {b:e}");
+        }
     }
 }

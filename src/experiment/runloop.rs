@@ -126,7 +126,7 @@ use serde::de::DeserializeOwned;
 
 use super::rundir::{self, CsvLog, Loaded, RunControl, Tensor};
 use super::tensorboard::EventWriter;
-use crate::error::Result;
+use crate::error::{Error, Result};
 
 /// The files of one unit's run directory: `N` CSV logs, a TensorBoard directory and a
 /// checkpoint, named relative to the directory.
@@ -158,7 +158,11 @@ pub enum Start<S> {
 pub struct Marks<'a, const N: usize> {
     /// Each log's length in bytes at the checkpoint, in the order of [`Layout::logs`].
     pub csv_lens: [&'a mut u64; N],
-    /// The TensorBoard event file (set once, when the run starts).
+    /// The TensorBoard event file (set once, when the run starts), relative to the unit's
+    /// directory (`tb/events.out.tfevents.…`), so the run directory can be moved or resumed
+    /// from any working directory. A path recorded by an older version (absolute, or
+    /// relative to the working directory it ran in) is read as the file of that name in the
+    /// unit's [`Layout::tb_dir`], and rewritten in the relative form.
     pub tb_path: &'a mut String,
     /// The event file's length in bytes at the checkpoint.
     pub tb_len: &'a mut u64,
@@ -187,6 +191,7 @@ pub struct Unit<const N: usize> {
     pub logs: [CsvLog; N],
     /// The TensorBoard event file.
     pub tb: EventWriter,
+    tb_rel: String,
     checkpoint: PathBuf,
     ctl: RunControl,
     stops_counted: u64,
@@ -221,7 +226,9 @@ impl<const N: usize> Unit<N> {
     }
 
     /// Resume a unit in `dir` from its checkpoint's `state`: cut the logs and the event file
-    /// back to their lengths at the checkpoint and reopen them for appending.
+    /// back to their lengths at the checkpoint and reopen them for appending. Any of them
+    /// shorter than its recorded length is an error naming it and both lengths, and then no
+    /// file is changed.
     pub fn resume<S: Resumable<N>>(
         dir: &Path,
         layout: &Layout<N>,
@@ -229,11 +236,18 @@ impl<const N: usize> Unit<N> {
         state: &mut S,
     ) -> Result<Self> {
         let marks = state.marks();
+        let rel = tb_relative(layout, Path::new(marks.tb_path.as_str()))?;
+        // Every file checked before any is cut back, so a refusal leaves them all as they are.
+        for ((name, _), len) in layout.logs.iter().zip(&marks.csv_lens) {
+            rundir::check_len(&dir.join(name), **len, "log")?;
+        }
+        rundir::check_len(&dir.join(&rel), *marks.tb_len, "event file")?;
         let mut lens = marks.csv_lens.iter().map(|len| **len);
         let logs = try_array(&layout.logs, |(name, _)| {
             CsvLog::resume(&dir.join(name), lens.next().expect("N lengths"))
         })?;
-        let tb = EventWriter::resume(Path::new(marks.tb_path.as_str()), *marks.tb_len)?;
+        let tb = EventWriter::resume(&dir.join(&rel), *marks.tb_len)?;
+        *marks.tb_path = rel;
         Ok(Self::new(logs, tb, dir, layout, ctl))
     }
 
@@ -244,18 +258,22 @@ impl<const N: usize> Unit<N> {
         layout: &Layout<N>,
         ctl: &RunControl,
     ) -> Self {
+        let tb_name = tb.path().file_name().unwrap_or_default();
+        let tb_rel = Path::new(layout.tb_dir).join(tb_name);
         Self {
             logs,
             tb,
+            tb_rel: tb_rel.to_string_lossy().into_owned(),
             checkpoint: layout.checkpoint_path(dir),
             ctl: ctl.clone(),
             stops_counted: 0,
         }
     }
 
-    /// The event file's path as a fresh state records it ([`Marks::tb_path`]).
+    /// The event file's path as a fresh state records it ([`Marks::tb_path`]): relative to
+    /// the unit's directory.
     pub fn tb_path(&self) -> String {
-        self.tb.path().display().to_string()
+        self.tb_rel.clone()
     }
 
     /// The checkpoint's path.
@@ -303,6 +321,24 @@ impl<const N: usize> Unit<N> {
 /// or by many (environment steps at an episode's end). `every` must not be 0.
 pub fn crossed(every: u64, from: u64, to: u64) -> bool {
     to / every > from / every
+}
+
+/// The event file recorded in a checkpoint (`recorded`), as a path relative to the unit's
+/// directory: `<tb_dir>/<file name>`, whatever directory an older version recorded it under.
+fn tb_relative<const N: usize>(layout: &Layout<N>, recorded: &Path) -> Result<String> {
+    let name = recorded
+        .file_name()
+        .filter(|n| !n.is_empty())
+        .ok_or_else(|| {
+            Error::Run(format!(
+                "checkpoint: tb_path '{}' names no event file",
+                recorded.display()
+            ))
+        })?;
+    Ok(Path::new(layout.tb_dir)
+        .join(name)
+        .to_string_lossy()
+        .into_owned())
 }
 
 /// `f` over `specs`, stopping at the first error, as an array.
@@ -362,6 +398,39 @@ mod tests {
     };
 
     #[test]
+    fn a_moved_unit_resumes_and_an_old_absolute_tb_path_is_read_under_tb_dir() {
+        let tmp = tempfile::tempdir().unwrap();
+        let (old, new) = (tmp.path().join("old"), tmp.path().join("new"));
+        let ctl = RunControl::default();
+        let mut unit = Unit::create(&old, &LAYOUT, &ctl).unwrap();
+        let rel = unit.tb_path();
+        assert!(Path::new(&rel).is_relative() && rel.starts_with("tb"), "{rel}");
+        // As an older version recorded it: the writer's own (here absolute) path.
+        let mut st = St {
+            n: 0,
+            a_len: 0,
+            b_len: 0,
+            tb_path: unit.tb.path().display().to_string(),
+            tb_len: 0,
+            finished: false,
+        };
+        unit.tb.add_scalar("t", 1.0, 0).unwrap();
+        unit.checkpoint(&mut st, false, &[]).unwrap();
+        unit.tb.add_scalar("t", 2.0, 1).unwrap();
+        drop(unit);
+        std::fs::rename(&old, &new).unwrap();
+        let Start::Resume(mut ck) = Unit::start::<St>(&new, &LAYOUT).unwrap() else {
+            panic!("a checkpoint to resume");
+        };
+        assert!(Path::new(&ck.state.tb_path).is_absolute());
+        let unit = Unit::resume(&new, &LAYOUT, &ctl, &mut ck.state).unwrap();
+        assert_eq!(ck.state.tb_path, rel);
+        assert_eq!(unit.tb.path(), new.join(&rel));
+        let scalars = super::super::tensorboard::read_scalars(&new.join(&rel)).unwrap();
+        assert_eq!(scalars.len(), 1);
+    }
+
+    #[test]
     fn a_resumed_unit_cuts_its_logs_back_to_the_checkpoint() {
         let dir = tempfile::tempdir().unwrap();
         let dir = dir.path();
@@ -408,7 +477,7 @@ mod tests {
         assert_eq!(a.rows, vec![vec![Some(1.0)], vec![Some(3.0)]]);
         assert_eq!(rundir::read_csv(&dir.join("b.csv")).unwrap().rows.len(), 1);
         assert_eq!(
-            super::super::tensorboard::read_scalars(Path::new(&st.tb_path))
+            super::super::tensorboard::read_scalars(&dir.join(&st.tb_path))
                 .unwrap()
                 .len(),
             1
