@@ -152,8 +152,8 @@ struct Exec {
     /// No progress bar.
     #[arg(long, short)]
     quiet: bool,
-    /// Worker threads (default: one per core).
-    #[arg(long)]
+    /// Worker threads, 1 to 1024 (default: one per core).
+    #[arg(long, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..=1024))]
     threads: Option<usize>,
     /// Stop every run after this many episodes, as if killed (for resume tests).
     #[arg(long, hide = true)]

@@ -89,7 +89,13 @@ fn a_moved_run_directory_resumes_from_any_working_directory() {
     fs::create_dir(&other).unwrap();
     ok_in(
         &other,
-        &["resume", moved.to_str().unwrap(), "-q", "--stop-after", "37"],
+        &[
+            "resume",
+            moved.to_str().unwrap(),
+            "-q",
+            "--stop-after",
+            "37",
+        ],
     );
     // ...moved again and finished by a relative path from its parent.
     let again = tmp.path().join("again");
@@ -147,7 +153,13 @@ fn plot_leaves_no_temporary_file_and_no_empty_figure() {
     let tmp = tempfile::tempdir().unwrap();
     let cfg = write(tmp.path(), "tiny.toml", TINY);
     let out = tmp.path().join("out");
-    ok(&["run", cfg.to_str().unwrap(), "--out", out.to_str().unwrap(), "-q"]);
+    ok(&[
+        "run",
+        cfg.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "-q",
+    ]);
     let root = out.join("tiny");
     ok(&["plot", root.to_str().unwrap()]);
     let files = all_files(&root);
@@ -157,7 +169,11 @@ fn plot_leaves_no_temporary_file_and_no_empty_figure() {
         .collect();
     assert!(figures.len() >= 4, "{figures:?}");
     for f in figures {
-        assert!(fs::metadata(f).unwrap().len() > 0, "{} is empty", f.display());
+        assert!(
+            fs::metadata(f).unwrap().len() > 0,
+            "{} is empty",
+            f.display()
+        );
     }
     for f in &files {
         let name = f.file_name().unwrap().to_string_lossy();
@@ -200,7 +216,7 @@ fn two_shards_started_at_once_both_run_and_equal_one_run() {
         let root = Path::new(out).join("tiny");
         let names: Vec<_> = all_files(&root)
             .into_iter()
-            .filter(|p| p.to_string_lossy().contains(".tmp"))
+            .filter(|p| p.file_name().unwrap().to_string_lossy().contains(".tmp"))
             .collect();
         assert!(names.is_empty(), "{names:?}");
         if round == 0 {
@@ -208,4 +224,49 @@ fn two_shards_started_at_once_both_run_and_equal_one_run() {
             assert_eq!(metrics_files(&root), whole);
         }
     }
+}
+
+#[test]
+fn threads_out_of_range_and_an_empty_shard_are_clear_errors() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = write(tmp.path(), "tiny.toml", TINY);
+    let cfg = cfg.to_str().unwrap();
+    let out = tmp.path().join("out");
+    let out = out.to_str().unwrap();
+    for bad in ["0", "1025", "100000"] {
+        let res = cascade_in(
+            tmp.path(),
+            &["run", cfg, "--out", out, "-q", "--threads", bad],
+        );
+        assert!(!res.status.success(), "--threads {bad}");
+        let err = String::from_utf8_lossy(&res.stderr);
+        assert!(
+            err.contains("--threads") && err.contains("1..=1024"),
+            "{err}"
+        );
+    }
+    // 3 agents × 2 seeds = 6 units: shard 6/7 owns none.
+    let res = cascade_in(
+        tmp.path(),
+        &["run", cfg, "--out", out, "-q", "--shard", "6/7"],
+    );
+    assert!(!res.status.success());
+    let err = String::from_utf8_lossy(&res.stderr);
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
+    assert!(err.contains("--shard") && err.contains("empty"), "{err}");
+    assert!(!Path::new(out).exists(), "nothing written");
+    ok_in(
+        tmp.path(),
+        &[
+            "run",
+            cfg,
+            "--out",
+            out,
+            "-q",
+            "--shard",
+            "5/7",
+            "--threads",
+            "1024",
+        ],
+    );
 }

@@ -101,6 +101,7 @@ pub fn start(
     opts: &RunOptions,
 ) -> Result<PathBuf> {
     check_available(cfg)?;
+    check_shard(cfg, opts)?;
     let root = out.join(&cfg.name);
     let text = cfg.to_toml()?;
     let config = root.join(CONFIG_FILE);
@@ -142,6 +143,39 @@ fn check_available(cfg: &ExperimentConfig) -> Result<()> {
     }
 }
 
+/// The number of units (agents × seeds) of `cfg`'s grid; `None` for an experiment without
+/// one (computed in the figure step).
+fn grid_units(cfg: &ExperimentConfig) -> Option<usize> {
+    let agents = match cfg.kind() {
+        Kind::Gridworld(g) => g.agents.len(),
+        Kind::DeepQ(d) => d.agents.len(),
+        Kind::ContinualSac(c) => c.agents.len(),
+        Kind::PolicyConsolidation(p) => p.agents.len(),
+        Kind::EffectiveLr(_) | Kind::ReplayAges(_) => return None,
+    };
+    Some(agents * cfg.seeds.len())
+}
+
+/// A shard that owns no unit of the grid (`--shard 3/5` of a 2-unit grid) is an error, before
+/// anything is written.
+fn check_shard(cfg: &ExperimentConfig, opts: &RunOptions) -> Result<()> {
+    let (Some(shard), Some(units)) = (opts.shard, grid_units(cfg)) else {
+        return Ok(());
+    };
+    if !(0..units).any(|k| shard.owns(k)) {
+        return Err(Error::config(
+            "<command line>",
+            "--shard",
+            format!(
+                "shard {shard} is empty: '{}' has {units} unit(s) (agents × seeds), so use \
+                 at most {units} shard(s)",
+                cfg.name
+            ),
+        ));
+    }
+    Ok(())
+}
+
 /// Read the resolved config of a run directory.
 pub fn load_run_config(root: &Path) -> Result<ExperimentConfig> {
     let path = root.join(CONFIG_FILE);
@@ -158,6 +192,7 @@ pub fn load_run_config(root: &Path) -> Result<ExperimentConfig> {
 pub fn resume(root: &Path, opts: &RunOptions) -> Result<()> {
     let cfg = load_run_config(root)?;
     check_available(&cfg)?;
+    check_shard(&cfg, opts)?;
     execute(&cfg, root, opts)
 }
 

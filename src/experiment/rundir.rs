@@ -434,7 +434,9 @@ mod tests {
         // Finite values from arbitrary bit patterns.
         let mut x = 0x9E37_79B9_7F4A_7C15u64;
         while values.len() < 60_000 {
-            x = x.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            x = x
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
             let v = f64::from_bits(x);
             if v.is_finite() {
                 values.push(v);

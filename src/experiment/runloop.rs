@@ -404,7 +404,10 @@ mod tests {
         let ctl = RunControl::default();
         let mut unit = Unit::create(&old, &LAYOUT, &ctl).unwrap();
         let rel = unit.tb_path();
-        assert!(Path::new(&rel).is_relative() && rel.starts_with("tb"), "{rel}");
+        assert!(
+            Path::new(&rel).is_relative() && rel.starts_with("tb"),
+            "{rel}"
+        );
         // As an older version recorded it: the writer's own (here absolute) path.
         let mut st = St {
             n: 0,
