@@ -177,13 +177,14 @@ fn stopped_and_killed_deep_runs_resume_to_identical_metrics() {
     assert_eq!(whole, metrics_files(&root));
 }
 
-/// ε decaying slowly (0.999 per episode) keeps awkward f64 values in every checkpoint's JSON
-/// state; stops at several points between checkpoints (every 7 episodes) and resumes must
-/// still equal an uninterrupted run bit for bit (the state round-trips f64 exactly).
+/// ε decaying by 0.9004 per episode puts f64 values in the checkpoints' JSON state that a
+/// parser without exact float round-trip reads back 1 ulp off (ε after 14 and 21 episodes of
+/// an epoch, both resumed from here); stops at several points between checkpoints (every 7
+/// episodes) and resumes must still equal an uninterrupted run bit for bit.
 #[test]
 fn deep_runs_stopped_between_checkpoints_resume_bit_identically() {
     let tmp = tempfile::tempdir().unwrap();
-    let text = TINY.replace("epsilon_decay = 0.9", "epsilon_decay = 0.999");
+    let text = TINY.replace("epsilon_decay = 0.9", "epsilon_decay = 0.9004");
     let cfg = write(tmp.path(), "tiny.toml", &text);
     let cfg = cfg.to_str().unwrap();
     let whole = tmp.path().join("whole");
