@@ -421,8 +421,8 @@ mod tests {
             f64::MAX,
             -0.0,
             1.0 / 3.0,
-            2.2250738585072011e-308,
-            9007199254740993.0,
+            f64::from_bits(0x000F_FFFF_FFFF_FFFF), // the largest subnormal
+            f64::from_bits(0x4340_0000_0000_0001), // 2^53 + 2
         ];
         // ε of an ε-greedy schedule, decayed step by step as deep-Q does.
         let mut eps = 1.0f64;

@@ -398,6 +398,49 @@ mod tests {
     };
 
     #[test]
+    fn a_short_event_file_is_refused_before_any_log_is_cut() {
+        let dir = tempfile::tempdir().unwrap();
+        let dir = dir.path();
+        let ctl = RunControl::default();
+        let mut unit = Unit::create(dir, &LAYOUT, &ctl).unwrap();
+        let mut st = St {
+            n: 0,
+            a_len: 0,
+            b_len: 0,
+            tb_path: unit.tb_path(),
+            tb_len: 0,
+            finished: false,
+        };
+        unit.tb.add_scalar("t", 1.0, 0).unwrap();
+        unit.checkpoint(&mut st, false, &[]).unwrap();
+        unit.logs[0].row(&[Some(9.0)]).unwrap();
+        drop(unit);
+        let tb = dir.join(&st.tb_path);
+        let short = st.tb_len - 3;
+        std::fs::OpenOptions::new()
+            .write(true)
+            .open(&tb)
+            .unwrap()
+            .set_len(short)
+            .unwrap();
+        let a_before = std::fs::read(dir.join("a.csv")).unwrap();
+        let Start::Resume(mut ck) = Unit::start::<St>(dir, &LAYOUT).unwrap() else {
+            panic!("a checkpoint to resume");
+        };
+        let err = Unit::resume(dir, &LAYOUT, &ctl, &mut ck.state)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains(&tb.display().to_string()), "{err}");
+        assert!(
+            err.contains(&format!("is {short} bytes"))
+                && err.contains(&format!("the {} bytes", st.tb_len)),
+            "{err}"
+        );
+        assert_eq!(std::fs::read(dir.join("a.csv")).unwrap(), a_before);
+        assert_eq!(std::fs::metadata(&tb).unwrap().len(), short);
+    }
+
+    #[test]
     fn a_moved_unit_resumes_and_an_old_absolute_tb_path_is_read_under_tb_dir() {
         let tmp = tempfile::tempdir().unwrap();
         let (old, new) = (tmp.path().join("old"), tmp.path().join("new"));
