@@ -13,7 +13,9 @@
 //! one seed) whose index in the agent-major grid is `i` modulo `n`, into the same layout;
 //! shards may run at the same time on different machines sharing the directory, or one
 //! after another. A shard joins a directory already holding a run of the identical config
-//! (any other `run` into an existing run directory refuses). A shard does not draw the
+//! (any other `run` into an existing run directory refuses); `config.toml` appears whole or
+//! not at all ([`rundir::create_new_atomic`]), so shards started at the same moment agree on
+//! who created it and never read half of it. A shard that owns no unit is an error. A shard does not draw the
 //! figures: once every shard has finished, `cascade plot <dir>` does (or
 //! `cascade resume <dir>`, which skips the finished units, runs any a shard left unfinished,
 //! then plots).
