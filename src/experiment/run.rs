@@ -13,7 +13,9 @@
 //! one seed) whose index in the agent-major grid is `i` modulo `n`, into the same layout;
 //! shards may run at the same time on different machines sharing the directory, or one
 //! after another. A shard joins a directory already holding a run of the identical config
-//! (any other `run` into an existing run directory refuses). A shard does not draw the
+//! (any other `run` into an existing run directory refuses); `config.toml` appears whole or
+//! not at all ([`rundir::create_new_atomic`]), so shards started at the same moment agree on
+//! who created it and never read half of it. A shard that owns no unit is an error. A shard does not draw the
 //! figures: once every shard has finished, `cascade plot <dir>` does (or
 //! `cascade resume <dir>`, which skips the finished units, runs any a shard left unfinished,
 //! then plots).
@@ -101,14 +103,20 @@ pub fn start(
     opts: &RunOptions,
 ) -> Result<PathBuf> {
     check_available(cfg)?;
+    check_shard(cfg, opts)?;
     let root = out.join(&cfg.name);
     let text = cfg.to_toml()?;
-    let existing = root.join(CONFIG_FILE);
-    if existing.exists() {
-        let same = std::fs::read_to_string(&existing).is_ok_and(|t| t == text);
-        if overwrite {
-            std::fs::remove_dir_all(&root).map_err(|e| Error::io(&root, e))?;
-        } else if !(same && opts.shard.is_some()) {
+    let config = root.join(CONFIG_FILE);
+    if overwrite && config.exists() {
+        std::fs::remove_dir_all(&root).map_err(|e| Error::io(&root, e))?;
+    }
+    // Created whole or not at all, so a shard started at the same moment as another never
+    // reads a half-written config (nor fails on the other's temporary file); whoever comes
+    // second compares.
+    if !rundir::create_new_atomic(&config, text.as_bytes())? {
+        let existing = std::fs::read_to_string(&config).map_err(|e| Error::io(&config, e))?;
+        let same = existing == text;
+        if !(same && opts.shard.is_some()) {
             let what = if same {
                 "a run"
             } else {
@@ -124,9 +132,6 @@ pub fn start(
             });
         }
     }
-    if !root.join(CONFIG_FILE).exists() {
-        rundir::write_atomic(&root.join(CONFIG_FILE), text.as_bytes())?;
-    }
     execute(cfg, &root, opts)?;
     Ok(root)
 }
@@ -138,6 +143,39 @@ fn check_available(cfg: &ExperimentConfig) -> Result<()> {
         Kind::PolicyConsolidation(p) => p.check_available(),
         _ => Ok(()),
     }
+}
+
+/// The number of units (agents × seeds) of `cfg`'s grid; `None` for an experiment without
+/// one (computed in the figure step).
+fn grid_units(cfg: &ExperimentConfig) -> Option<usize> {
+    let agents = match cfg.kind() {
+        Kind::Gridworld(g) => g.agents.len(),
+        Kind::DeepQ(d) => d.agents.len(),
+        Kind::ContinualSac(c) => c.agents.len(),
+        Kind::PolicyConsolidation(p) => p.agents.len(),
+        Kind::EffectiveLr(_) | Kind::ReplayAges(_) => return None,
+    };
+    Some(agents * cfg.seeds.len())
+}
+
+/// A shard that owns no unit of the grid (`--shard 3/5` of a 2-unit grid) is an error, before
+/// anything is written.
+fn check_shard(cfg: &ExperimentConfig, opts: &RunOptions) -> Result<()> {
+    let (Some(shard), Some(units)) = (opts.shard, grid_units(cfg)) else {
+        return Ok(());
+    };
+    if !(0..units).any(|k| shard.owns(k)) {
+        return Err(Error::config(
+            "<command line>",
+            "--shard",
+            format!(
+                "shard {shard} is empty: '{}' has {units} unit(s) (agents × seeds), so use \
+                 at most {units} shard(s)",
+                cfg.name
+            ),
+        ));
+    }
+    Ok(())
 }
 
 /// Read the resolved config of a run directory.
@@ -156,6 +194,7 @@ pub fn load_run_config(root: &Path) -> Result<ExperimentConfig> {
 pub fn resume(root: &Path, opts: &RunOptions) -> Result<()> {
     let cfg = load_run_config(root)?;
     check_available(&cfg)?;
+    check_shard(&cfg, opts)?;
     execute(&cfg, root, opts)
 }
 
