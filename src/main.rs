@@ -256,6 +256,13 @@ fn start(cfgs: Vec<ExperimentConfig>, o: &Overrides, exec: &Exec) -> Result<(), 
 }
 
 fn main() -> ExitCode {
+    // Output piped into a program that stops reading (`cascade list | head -1`) ends the
+    // process quietly, as for other command-line tools, instead of panicking in `println!`.
+    #[cfg(unix)]
+    // SAFETY: restoring the default disposition of SIGPIPE before any thread is started.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
     let cli = Cli::parse();
     let result = match &cli.command {
         Command::Run {
