@@ -6,28 +6,8 @@ mod common;
 use std::fs;
 use std::process::Command;
 
-use common::{assert_has, cascade, metrics_files, ok, write};
+use common::{TINY_GRIDWORLD as TINY, assert_has, cascade, metrics_files, ok, write};
 use std::time::{Duration, Instant};
-
-/// A small grid-world experiment: 5×5 grid, 4 epochs of 40 episodes, 2 seeds.
-const TINY: &str = r#"
-name = "tiny"
-seeds = [3, 4]
-[gridworld]
-checkpoint_every = 25
-[gridworld.env]
-size = 5
-max_steps = 2000
-[gridworld.schedule]
-epochs = 4
-episodes_per_epoch = 40
-[gridworld.snapshot]
-epoch = 2
-fraction = 0.5
-[gridworld.metrics]
-good_policy_length = 8.0
-window = 5
-"#;
 
 #[test]
 fn tiny_run_writes_every_output_and_is_deterministic() {

@@ -8,27 +8,7 @@ use std::fs;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use common::{metrics_files, ok, write};
-
-/// A small grid-world experiment: 5×5 grid, 4 epochs of 40 episodes, 2 seeds.
-const TINY: &str = r#"
-name = "tiny"
-seeds = [3, 4]
-[gridworld]
-checkpoint_every = 25
-[gridworld.env]
-size = 5
-max_steps = 2000
-[gridworld.schedule]
-epochs = 4
-episodes_per_epoch = 40
-[gridworld.snapshot]
-epoch = 2
-fraction = 0.5
-[gridworld.metrics]
-good_policy_length = 8.0
-window = 5
-"#;
+use common::{TINY_GRIDWORLD as TINY, metrics_files, ok, write};
 
 fn cascade_in(cwd: &Path, args: &[&str]) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_cascade"))
