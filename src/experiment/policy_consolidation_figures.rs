@@ -87,7 +87,7 @@ pub fn report(
                 })
                 .collect();
             let sr: Vec<(f64, f64)> = rows.iter().map(|r| (r.0, r.2)).collect();
-            bins = bins.max(bins_for(sr.len()).min(100));
+            bins = bins.max(bins_for(sr.len()));
             curves.push(binned(&sr, total));
             mean_return.push(mean(&sr.iter().map(|r| r.1).collect::<Vec<_>>()));
             final_return.push(last_tenth(&sr, total));
