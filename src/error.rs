@@ -39,6 +39,19 @@ pub enum Error {
     /// or MuJoCo not set up (the message names the fix).
     #[error("{0}")]
     Env(String),
+    /// The run stopped on SIGINT or SIGTERM after checkpointing every running unit
+    /// ([`crate::experiment::interrupt`]).
+    #[error(
+        "stopped by {}: every running unit wrote a checkpoint; `cascade resume {}` continues",
+        crate::experiment::interrupt::name(*signal),
+        root.display()
+    )]
+    Interrupted {
+        /// The signal's number.
+        signal: i32,
+        /// The run directory.
+        root: PathBuf,
+    },
 }
 
 /// `Result` with [`Error`].

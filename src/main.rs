@@ -6,7 +6,7 @@ use std::process::ExitCode;
 
 use cascade_rl::Error;
 use cascade_rl::experiment::run::{self, RunOptions};
-use cascade_rl::experiment::{ExperimentConfig, catalog};
+use cascade_rl::experiment::{ExperimentConfig, catalog, interrupt};
 use clap::{Args, Parser, Subcommand};
 
 /// Continual reinforcement learning with memory at multiple timescales (Kaplanis, 2020).
@@ -264,6 +264,12 @@ fn main() -> ExitCode {
         libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }
     let cli = Cli::parse();
+    if matches!(
+        cli.command,
+        Command::Run { .. } | Command::Reproduce { .. } | Command::Resume { .. }
+    ) {
+        interrupt::install();
+    }
     let result = match &cli.command {
         Command::Run {
             config,
@@ -293,6 +299,8 @@ fn main() -> ExitCode {
             eprintln!("error: {e}");
             ExitCode::from(match e {
                 Error::Config { .. } => 2,
+                // The shell's "killed by signal" status, which schedulers recognise.
+                Error::Interrupted { signal, .. } => (128 + signal).clamp(0, 255) as u8,
                 _ => 1,
             })
         }

@@ -4,39 +4,9 @@
 
 mod common;
 
-use common::{assert_has, cascade, metrics_files, ok};
+use common::{TINY_SAC as TINY, assert_has, cascade, metrics_files, ok};
 use std::fs;
 use std::path::Path;
-
-const TINY: &str = r#"
-name = "sac_tiny"
-seeds = [5]
-[continual_sac]
-env = "Pendulum-v1"
-total_steps = 1400
-log_every = 50
-checkpoint_every = 300
-append_gravity = true
-sac = { hidden = [16, 16], batch_size = 16, learning_starts = 50 }
-gravity = { kind = "sine", from = 8.0, to = 12.0, steps = 1400, interval = 100 }
-eval = { every_episodes = 2, gravities = [8.0, 12.0] }
-[[continual_sac.agents]]
-name = "fifo"
-replay = { kind = "fifo", capacity = 500 }
-[[continual_sac.agents]]
-name = "reservoir"
-replay = { kind = "reservoir", capacity = 500 }
-[[continual_sac.agents]]
-name = "half"
-replay = { kind = "half_reservoir_fifo", capacity = 500 }
-[[continual_sac.agents]]
-name = "mtr"
-replay = { kind = "mtr", capacity = 500, nb = 5 }
-[[continual_sac.agents]]
-name = "mtr_irm"
-replay = { kind = "mtr", capacity = 500, nb = 5 }
-irm = true
-"#;
 
 fn metrics(root: &Path) -> Vec<(String, Vec<u8>)> {
     let mut out = Vec::new();

@@ -9,7 +9,7 @@ use std::fs;
 use std::path::Path;
 use std::process::Command;
 
-use common::{assert_has, cascade, metrics_files, ok, write};
+use common::{TINY_DEEP_Q as TINY, assert_has, cascade, metrics_files, ok, write};
 use std::time::{Duration, Instant};
 
 fn json(path: &Path) -> serde_json::Value {
@@ -17,37 +17,6 @@ fn json(path: &Path) -> serde_json::Value {
 }
 
 /// Two tasks, a control and a Benna-Fusi agent with small networks: 4 epochs × 30 episodes.
-const TINY: &str = r#"
-name = "tiny_deep"
-seeds = [5, 6]
-[deep_q]
-tasks = ["cart_pole", "catcher"]
-epochs = 4
-episodes_per_epoch = 30
-max_steps = 60
-test_every = 5
-checkpoint_every = 7
-[deep_q.agent]
-hidden = [16, 8]
-replay_size = 200
-batch_size = 16
-epsilon_decay = 0.9
-[deep_q.metrics]
-window = 2
-threshold = { cart_pole = 20.0, cart_pole_long = 20.0, catcher = -1.0 }
-[[deep_q.agents]]
-name = "control"
-consolidation = "none"
-[[deep_q.agents]]
-name = "bf"
-consolidation = "benna_fusi"
-[deep_q.agents.chain]
-n_variables = 6
-g12 = 0.001625
-[deep_q.report]
-kind = "relearn"
-figures = ["fig_tiny"]
-"#;
 
 #[test]
 fn tiny_deep_run_writes_every_output_and_is_deterministic() {

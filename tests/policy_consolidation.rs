@@ -4,47 +4,13 @@
 
 mod common;
 
-use common::{assert_has, cascade, metrics_files, ok, write};
+use common::{TINY_PC as TINY, assert_has, cascade, metrics_files, ok, write};
 use std::path::Path;
 use std::process::Command;
 use std::time::Duration;
 
 /// Two alternating copies of Pendulum (the default build has no MuJoCo): the switching
 /// mechanics without the bodies. Checkpoints every 256 steps fall inside 200-step episodes.
-const TINY: &str = r#"
-name = "pc_tiny"
-seeds = [3]
-[policy_consolidation]
-tasks = ["Pendulum-v1", "Pendulum-v1"]
-switch_every = 512
-total_steps = 2560
-checkpoint_every = 256
-reset_normaliser_at_switch = true
-[policy_consolidation.ppo]
-horizon = 256
-minibatches = 4
-epochs = 2
-hidden = [16, 16]
-[policy_consolidation.eval]
-env = "Pendulum-v1"
-every = 512
-[[policy_consolidation.agents]]
-name = "pc"
-objective = "cascade"
-beta = 0.5
-n_policies = 3
-[[policy_consolidation.agents]]
-name = "clip"
-objective = "clip"
-[[policy_consolidation.agents]]
-name = "kl"
-objective = "fixed_kl"
-beta = 10.0
-kl_direction = "old_new"
-[[policy_consolidation.agents]]
-name = "adaptive"
-objective = "adaptive_kl"
-"#;
 
 fn path(p: &Path) -> &str {
     p.to_str().unwrap()

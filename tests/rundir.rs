@@ -250,3 +250,255 @@ fn threads_out_of_range_and_an_empty_shard_are_clear_errors() {
         ],
     );
 }
+
+/// `text` with `from` replaced by `to` (which must occur): a bigger variant of a tiny config.
+fn with(text: &str, from: &str, to: &str) -> String {
+    assert!(text.contains(from), "{from} not in the config");
+    text.replacen(from, to, 1)
+}
+
+/// Run `cfg_text` to the end once; then again, sending `signal` to the process at several
+/// moments and resuming after each stop, until it finishes: the metrics must be those of the
+/// uninterrupted run, at least two stops must have been graceful (exit 128 + signal, after a
+/// checkpoint at the next safe point, which need not be a cadence checkpoint), and no lock or
+/// temporary file may be left behind.
+fn signalled_runs_resume_bit_identically(cfg_text: &str, name: &str, signal: i32) {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = write(tmp.path(), "cfg.toml", cfg_text);
+    let cfg = cfg.to_str().unwrap();
+    let (whole, parts) = (tmp.path().join("whole"), tmp.path().join("parts"));
+    ok(&["run", cfg, "--out", whole.to_str().unwrap(), "-q"]);
+    let root = parts.join(name);
+    let root_s = root.to_str().unwrap().to_owned();
+    let mut args = vec!["run", cfg, "--out", parts.to_str().unwrap()];
+    let (mut graceful, mut delays) = (0, [120u64, 300, 200, 450].iter().cycle());
+    for attempt in 0.. {
+        assert!(attempt < 60, "never finished");
+        let child = Command::new(env!("CARGO_BIN_EXE_cascade"))
+            .args(&args)
+            .args(["-q", "--threads", "1"])
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        std::thread::sleep(std::time::Duration::from_millis(*delays.next().unwrap()));
+        // SAFETY: kill(2) on our own child's pid (a zombie at worst, not yet reaped).
+        unsafe { libc::kill(child.id() as i32, signal) };
+        let res = child.wait_with_output().unwrap();
+        let err = String::from_utf8_lossy(&res.stderr);
+        match res.status.code() {
+            Some(0) => break,
+            Some(c) if c == 128 + signal => {
+                graceful += 1;
+                assert_eq!(err.trim().lines().count(), 1, "{err}");
+                assert!(
+                    err.contains("stopped by SIG") && err.contains("cascade resume"),
+                    "{err}"
+                );
+            }
+            // The signal came before the handler was installed: killed, as by SIGKILL.
+            None => {}
+            Some(c) => panic!("exit {c}: {err}"),
+        }
+        args = vec!["resume", &root_s];
+    }
+    assert!(
+        graceful >= 2,
+        "only {graceful} graceful stops: make the run longer"
+    );
+    assert_eq!(metrics_files(&root), metrics_files(&whole.join(name)));
+    for f in all_files(&root) {
+        let n = f.file_name().unwrap().to_string_lossy();
+        assert!(!n.ends_with(".tmp") && n != ".lock", "{} left", f.display());
+    }
+}
+
+#[test]
+fn sigterm_and_sigint_then_resume_are_bit_identical_for_every_agent_kind() {
+    use common::{TINY_DEEP_Q, TINY_PC, TINY_SAC};
+    let grid = with(TINY, "episodes_per_epoch = 40", "episodes_per_epoch = 600");
+    let grid = with(&grid, "size = 5", "size = 9");
+    signalled_runs_resume_bit_identically(&grid, "tiny", libc::SIGTERM);
+    let deep = with(
+        TINY_DEEP_Q,
+        "episodes_per_epoch = 30",
+        "episodes_per_epoch = 300",
+    );
+    signalled_runs_resume_bit_identically(&deep, "tiny_deep", libc::SIGINT);
+    let sac = with(TINY_SAC, "total_steps = 1400", "total_steps = 6000");
+    signalled_runs_resume_bit_identically(&sac, "sac_tiny", libc::SIGTERM);
+    let pc = with(TINY_PC, "total_steps = 2560", "total_steps = 40960");
+    signalled_runs_resume_bit_identically(&pc, "pc_tiny", libc::SIGTERM);
+}
+
+/// A run of the tiny grid world stopped part-way (so every unit has a checkpoint to resume),
+/// and a snapshot of every file in it.
+fn stopped_tiny(tmp: &Path) -> (PathBuf, Vec<(PathBuf, Vec<u8>)>) {
+    let cfg = write(tmp, "tiny.toml", TINY);
+    let out = tmp.join("out");
+    ok(&[
+        "run",
+        cfg.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "-q",
+        "--stop-after",
+        "30",
+    ]);
+    let root = out.join("tiny");
+    let files = snapshot(&root);
+    (root, files)
+}
+
+fn snapshot(root: &Path) -> Vec<(PathBuf, Vec<u8>)> {
+    all_files(root)
+        .into_iter()
+        .map(|p| (p.clone(), fs::read(p).unwrap()))
+        .collect()
+}
+
+/// `resume` of `root` fails with one line containing each of `needles`, and leaves the
+/// files of the refused `unit` (relative to `root`) as they were in `files` (the other units
+/// run on).
+fn refused(root: &Path, unit: &str, files: &[(PathBuf, Vec<u8>)], needles: &[&str]) {
+    let res = common::cascade(&["resume", root.to_str().unwrap(), "-q", "--threads", "1"]);
+    let err = String::from_utf8_lossy(&res.stderr);
+    assert!(!res.status.success(), "resumed: {err}");
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
+    for n in needles {
+        assert!(err.contains(n), "{n:?} not in: {err}");
+    }
+    assert!(!err.contains("panicked"), "{err}");
+    let unit = root.join(unit);
+    let mine = |f: &[(PathBuf, Vec<u8>)]| -> Vec<(PathBuf, Vec<u8>)> {
+        f.iter()
+            .filter(|(p, _)| p.starts_with(&unit))
+            .cloned()
+            .collect()
+    };
+    let (before, after) = (mine(files), mine(&snapshot(root)));
+    let names = |f: &[(PathBuf, Vec<u8>)]| f.iter().map(|(p, _)| p.clone()).collect::<Vec<_>>();
+    assert_eq!(names(&after), names(&before));
+    for ((p, a), (_, b)) in after.iter().zip(&before) {
+        assert!(a == b, "{} changed", p.display());
+    }
+}
+
+#[test]
+fn a_checkpoint_from_another_unit_is_refused() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (root, _) = stopped_tiny(tmp.path());
+    fs::copy(
+        root.join("benna_fusi/seed_3/checkpoint.safetensors"),
+        root.join("control/seed_3/checkpoint.safetensors"),
+    )
+    .unwrap();
+    let files = snapshot(&root);
+    refused(
+        &root,
+        "control/seed_3",
+        &files,
+        &[
+            "control/seed_3/checkpoint.safetensors",
+            "belongs to unit 'benna_fusi/seed_3', not 'control/seed_3'",
+        ],
+    );
+}
+
+#[test]
+fn an_edited_config_is_refused_naming_the_field() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (root, _) = stopped_tiny(tmp.path());
+    let config = root.join("config.toml");
+    let text = fs::read_to_string(&config).unwrap();
+    fs::write(&config, with(&text, "max_steps = 2000", "max_steps = 1999")).unwrap();
+    let files = snapshot(&root);
+    refused(
+        &root,
+        "control/seed_3",
+        &files,
+        &[
+            "gridworld.env.max_steps",
+            "was 2000",
+            "now says 1999",
+            "not resuming",
+        ],
+    );
+    // Adding a seed is not an edit of an existing unit's settings: they resume.
+    let (a, b) = (text.find("seeds = [").unwrap(), text.find(']').unwrap() + 1);
+    fs::write(
+        &config,
+        format!("{}seeds = [3, 4, 5]{}", &text[..a], &text[b..]),
+    )
+    .unwrap();
+    ok(&["resume", root.to_str().unwrap(), "-q"]);
+}
+
+#[test]
+fn an_altered_log_is_refused() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (root, _) = stopped_tiny(tmp.path());
+    let log = root.join("control/seed_3/episodes.csv");
+    let mut bytes = fs::read(&log).unwrap();
+    let i = bytes.iter().position(|&b| b == b'\n').unwrap() + 1; // first row's first byte
+    bytes[i] = if bytes[i] == b'7' { b'8' } else { b'7' };
+    fs::write(&log, bytes).unwrap();
+    let files = snapshot(&root);
+    refused(
+        &root,
+        "control/seed_3",
+        &files,
+        &["episodes.csv", "altered", "not resuming"],
+    );
+}
+
+#[test]
+fn a_unit_in_use_is_refused_naming_the_holder_and_a_stale_lock_is_taken_over() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (root, _) = stopped_tiny(tmp.path());
+    let lock = root.join("control/seed_3/.lock");
+    let held = cascade_rl::experiment::rundir::Lock::acquire(&lock, "test").unwrap();
+    let files = snapshot(&root);
+    refused(
+        &root,
+        "control/seed_3",
+        &files,
+        &[
+            "unit control/seed_3 is in use",
+            &format!("pid {}", std::process::id()),
+        ],
+    );
+    drop(held);
+    assert!(!lock.exists());
+    // What a killed holder leaves: the file, with no process holding it.
+    fs::write(&lock, "pid 999999 on host gone").unwrap();
+    ok(&["resume", root.to_str().unwrap(), "-q"]);
+    assert!(!lock.exists());
+}
+
+#[test]
+fn run_into_a_directory_without_config_is_refused() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (root, _) = stopped_tiny(tmp.path());
+    fs::remove_file(root.join("config.toml")).unwrap();
+    let files = snapshot(&root);
+    let cfg = tmp.path().join("tiny.toml");
+    for extra in [&[][..], &["--overwrite"][..]] {
+        let res = common::cascade(
+            &[
+                &[
+                    "run",
+                    cfg.to_str().unwrap(),
+                    "--out",
+                    root.parent().unwrap().to_str().unwrap(),
+                    "-q",
+                ][..],
+                extra,
+            ]
+            .concat(),
+        );
+        let err = String::from_utf8_lossy(&res.stderr);
+        assert!(!res.status.success(), "{err}");
+        assert!(err.contains("holds no config.toml"), "{err}");
+        assert!(snapshot(&root) == files, "a file changed");
+    }
+}

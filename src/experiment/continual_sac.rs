@@ -528,7 +528,7 @@ pub fn run_one(
     let env_seed = rng::derive_seed(seed, "env");
     let ck_path = LAYOUT.checkpoint_path(dir);
 
-    let (mut st, mut unit) = match Unit::start::<RunState>(dir, &LAYOUT)? {
+    let (mut st, mut unit) = match Unit::start::<RunState>(dir, &LAYOUT, ctl)? {
         Start::Finished => return Ok(0),
         Start::Resume(mut ck) => {
             let st = &ck.state;
@@ -726,7 +726,9 @@ pub fn run_one(
         }
         let finished = st.step >= total;
         // At the first episode boundary after each `checkpoint_every` steps.
-        if finished || runloop::crossed(cfg.checkpoint_every, episode_start, st.step) {
+        let interrupted = unit.interrupted();
+        if finished || interrupted || runloop::crossed(cfg.checkpoint_every, episode_start, st.step)
+        {
             let named = save(
                 &mut st,
                 &mut agent,
@@ -741,7 +743,7 @@ pub fn run_one(
                 .collect();
             unit.checkpoint(&mut st, finished, &tensors)?;
         }
-        if unit.stop_now(finished) {
+        if interrupted || unit.stop_now(finished) {
             return Ok(steps_this_call);
         }
     }

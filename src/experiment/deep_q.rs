@@ -923,7 +923,7 @@ pub fn run_one(
     let who = format!("agent {} seed {seed}", spec.name);
 
     let ck_path = LAYOUT.checkpoint_path(dir);
-    let (mut state, mut unit) = match Unit::start::<RunState>(dir, &LAYOUT)? {
+    let (mut state, mut unit) = match Unit::start::<RunState>(dir, &LAYOUT, ctl)? {
         Start::Finished => return Ok(0),
         Start::Resume(mut ck) => {
             let st = &ck.state;
@@ -1100,7 +1100,8 @@ pub fn run_one(
             }
         }
         let finished = state.episode == sched.total_episodes;
-        if finished || epoch_done || runloop::crossed(ck_every, ep, state.episode) {
+        let interrupted = unit.interrupted();
+        if finished || interrupted || epoch_done || runloop::crossed(ck_every, ep, state.episode) {
             agent
                 .check_finite()
                 .map_err(|d| diverged(d, state.episode - 1))?;
@@ -1115,7 +1116,7 @@ pub fn run_one(
             unit.checkpoint(&mut state, finished, &tensors)?;
         }
         unit.progress(1);
-        if unit.stop_now(finished) {
+        if interrupted || unit.stop_now(finished) {
             return Ok(steps_this_call);
         }
     }

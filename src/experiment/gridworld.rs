@@ -474,7 +474,7 @@ pub fn run_one(
     .map_err(|err| Error::Run(format!("agent {}: {err}", agent_spec.name)))?;
     let env_seed = rng::derive_seed(seed, "env");
 
-    let (mut state, mut unit) = match Unit::start::<RunState>(dir, &LAYOUT)? {
+    let (mut state, mut unit) = match Unit::start::<RunState>(dir, &LAYOUT, ctl)? {
         Start::Finished => return Ok(0),
         Start::Resume(mut ck) => {
             let ck_path = LAYOUT.checkpoint_path(dir);
@@ -591,7 +591,8 @@ pub fn run_one(
             state.tracker = EpochTracker::default();
         }
         let finished = state.episode == total_episodes;
-        if finished || runloop::crossed(ck_every, ep, state.episode) {
+        let interrupted = unit.interrupted();
+        if finished || interrupted || runloop::crossed(ck_every, ep, state.episode) {
             state.agent_rng = agent.rng().clone();
             state.env_rng = env.inner().rng().clone();
             let mut tensors = vec![("q", Tensor::F64(agent.q()))];
@@ -601,7 +602,7 @@ pub fn run_one(
             unit.checkpoint(&mut state, finished, &tensors)?;
         }
         unit.progress(1);
-        if unit.stop_now(finished) {
+        if interrupted || unit.stop_now(finished) {
             return Ok(steps_this_call);
         }
     }

@@ -6,6 +6,7 @@
 //! | [`catalog`] | the thesis figures `cascade reproduce` knows |
 //! | [`run`] | start / resume / re-plot a run directory |
 //! | [`rundir`] | atomic files, resumable logs, checkpoints |
+//! | [`interrupt`] | SIGINT / SIGTERM: checkpoint at the next safe point, then stop |
 //! | [`runloop`] | the skeleton each experiment's `run_one` shares: open or resume a unit's logs, checkpoint cadence, progress, stop |
 //! | [`gridworld`], [`gridworld_figures`] | §3.3.1: Fig 3.2, Fig 3.3 |
 //! | [`effective_lr`] | §3.8: Fig 3.12 |
@@ -26,6 +27,7 @@ pub mod deep_q_figures;
 pub mod effective_lr;
 pub mod gridworld;
 pub mod gridworld_figures;
+pub mod interrupt;
 pub mod plot;
 pub mod policy_consolidation;
 pub mod policy_consolidation_figures;

@@ -469,7 +469,7 @@ pub fn run_one(
     let mut eval_rng = rng::stream(seed, "eval");
 
     let (mut raw_obs, mut ep_return, mut st, mut unit) =
-        match Unit::start::<RunState>(dir, &LAYOUT)? {
+        match Unit::start::<RunState>(dir, &LAYOUT, ctl)? {
             Start::Finished => return Ok(0),
             Start::Resume(mut ck) => {
                 let path = LAYOUT.checkpoint_path(dir);
@@ -655,7 +655,12 @@ pub fn run_one(
             }
         }
         let finished = st.step >= total;
-        if finished || runloop::crossed(cfg.checkpoint_every, rollout_start.0, st.step) {
+        // SIGINT / SIGTERM: checkpoint after this update, then return.
+        let interrupted = unit.interrupted();
+        if finished
+            || interrupted
+            || runloop::crossed(cfg.checkpoint_every, rollout_start.0, st.step)
+        {
             st.eval_rng = eval_rng.clone();
             let tensors = state_tensors(&mut st, &agent, &envs, &raw_obs, ep_return);
             let views: Vec<(&str, Tensor<'_>)> = tensors
@@ -663,6 +668,9 @@ pub fn run_one(
                 .map(|(n, t)| (n.as_str(), t.view()))
                 .collect();
             unit.checkpoint(&mut st, finished, &views)?;
+        }
+        if interrupted {
+            break;
         }
     }
     Ok(steps_this_call)

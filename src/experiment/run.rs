@@ -29,9 +29,9 @@ use rayon::prelude::*;
 use super::config::{ExperimentConfig, Kind};
 use super::gridworld;
 use super::gridworld_figures;
-use super::rundir::{RunControl, run_dir};
+use super::rundir::{Identity, RunControl, run_dir};
 use super::{
-    continual_sac, continual_sac_figures, deep_q, deep_q_figures, effective_lr,
+    continual_sac, continual_sac_figures, deep_q, deep_q_figures, effective_lr, interrupt,
     policy_consolidation, policy_consolidation_figures, replay_ages, rundir,
 };
 use crate::error::{Error, Result};
@@ -109,6 +109,17 @@ pub fn start(
     let config = root.join(CONFIG_FILE);
     if overwrite && config.exists() {
         std::fs::remove_dir_all(&root).map_err(|e| Error::io(&root, e))?;
+    } else if !config.exists() && holds_anything(&root) {
+        // Units (checkpoints) without the config they ran under: resuming them under this
+        // one could mix settings, so nothing is started; and a directory that is not a run
+        // directory is never deleted, not even with --overwrite.
+        return Err(Error::Invalid {
+            path: root,
+            message: format!(
+                "exists but holds no {CONFIG_FILE} (not a run directory, or one whose config \
+                 was removed): move it away or choose another --out"
+            ),
+        });
     }
     // Created whole or not at all, so a shard started at the same moment as another never
     // reads a half-written config (nor fails on the other's temporary file); whoever comes
@@ -134,6 +145,15 @@ pub fn start(
     }
     execute(cfg, &root, opts)?;
     Ok(root)
+}
+
+/// Whether `dir` exists and holds anything but temporary files (a shard starting at the
+/// same moment may be writing its `config.toml` through one).
+fn holds_anything(dir: &Path) -> bool {
+    std::fs::read_dir(dir).is_ok_and(|d| {
+        d.flatten()
+            .any(|e| !e.file_name().to_string_lossy().ends_with(".tmp"))
+    })
 }
 
 /// Fail early, before a run directory is made, if this build cannot run `cfg`.
@@ -204,7 +224,10 @@ pub fn replot(root: &Path) -> Result<()> {
     report(&cfg, root)
 }
 
+/// Draw the figures under the run directory's lock, so two invocations never write the same
+/// figure at once.
 fn report(cfg: &ExperimentConfig, root: &Path) -> Result<()> {
+    let _lock = rundir::Lock::acquire(&root.join(LOCK_FILE), "the run directory's figures")?;
     match cfg.kind() {
         Kind::Gridworld(g) => gridworld_figures::report(g, cfg.scale, &cfg.seeds, root).map(|_| ()),
         Kind::EffectiveLr(e) => effective_lr::run(e, root),
@@ -245,19 +268,24 @@ fn execute(cfg: &ExperimentConfig, root: &Path, opts: &RunOptions) -> Result<()>
     )
 }
 
-/// Run `job(agent, seed_index, progress)` for every agent × seed (of `opts.shard` only, if
+/// Run `job(agent, seed_index, dir, ctl)` for every agent × seed (of `opts.shard` only, if
 /// set), in parallel over `opts.threads` workers (default: one per core), advancing one
 /// progress bar of `total` units over the whole grid (scaled to the shard's share); returns
-/// the summed environment steps.
+/// the summed environment steps. Each unit runs in its directory `<root>/<agent>/seed_<s>`
+/// under an exclusive [`rundir::Lock`] held for the unit's life, with a [`RunControl`] that
+/// carries its [`Identity`] (so a foreign or outdated checkpoint is refused). After SIGINT /
+/// SIGTERM no further unit starts, and the grid ends with [`Error::Interrupted`] once the
+/// running ones have checkpointed.
 fn run_grid(
     cfg: &ExperimentConfig,
-    n_agents: usize,
+    root: &Path,
+    agents: &[&str],
     total: u64,
     unit: &str,
     opts: &RunOptions,
-    job: impl Fn(usize, usize, &ProgressBar) -> Result<u64> + Sync,
+    job: impl Fn(usize, usize, &Path, &RunControl) -> Result<u64> + Sync,
 ) -> Result<u64> {
-    let all: Vec<(usize, usize)> = (0..n_agents)
+    let all: Vec<(usize, usize)> = (0..agents.len())
         .flat_map(|a| (0..cfg.seeds.len()).map(move |s| (a, s)))
         .collect();
     let n_all = all.len().max(1) as u64;
@@ -273,9 +301,33 @@ fn run_grid(
         None => cfg.name.clone(),
     };
     let progress = progress_bar(opts.quiet, total, &name, unit);
+    let settings: Vec<serde_json::Value> = (0..agents.len())
+        .map(|a| unit_settings(cfg, a))
+        .collect::<Result<_>>()?;
+    let one = |a: usize, s: usize| -> Result<u64> {
+        if interrupt::requested().is_some() {
+            return Ok(0);
+        }
+        let seed = cfg.seeds[s];
+        let dir = run_dir(root, agents[a], seed);
+        std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
+        let rel = format!("{}/seed_{seed}", agents[a]);
+        let _lock = rundir::Lock::acquire(&dir.join(LOCK_FILE), &format!("unit {rel}"))?;
+        let ctl = RunControl {
+            stop_after: opts.stop_after,
+            progress: Some(progress.clone()),
+            identity: Some(Identity {
+                unit: rel,
+                settings: settings[a].clone(),
+                version: env!("CARGO_PKG_VERSION").into(),
+                shard: opts.shard.map(|s| s.to_string()),
+            }),
+        };
+        job(a, s, &dir, &ctl)
+    };
     let work = || {
         jobs.par_iter()
-            .map(|&(a, s)| job(a, s, &progress))
+            .map(|&(a, s)| one(a, s))
             .collect::<Vec<Result<u64>>>()
     };
     let results = match opts.threads {
@@ -287,7 +339,36 @@ fn run_grid(
         None => work(),
     };
     progress.finish_and_clear();
-    results.into_iter().sum()
+    let steps = results.into_iter().sum::<Result<u64>>()?;
+    match interrupt::requested() {
+        Some(signal) => Err(Error::Interrupted {
+            signal,
+            root: root.to_owned(),
+        }),
+        None => Ok(steps),
+    }
+}
+
+/// The lock file of a unit's directory, and of a run directory while its figures are drawn.
+pub const LOCK_FILE: &str = ".lock";
+
+/// The settings unit `agent` of `cfg`'s grid depends on, for its [`Identity`]: the resolved
+/// config without the run's name, its seeds and the other agents' entries.
+fn unit_settings(cfg: &ExperimentConfig, agent: usize) -> Result<serde_json::Value> {
+    let mut v =
+        serde_json::to_value(cfg).map_err(|e| Error::Run(format!("cannot write config: {e}")))?;
+    if let Some(top) = v.as_object_mut() {
+        top.remove("name");
+        top.remove("seeds");
+        for section in top.values_mut() {
+            if let Some(agents) = section.get_mut("agents").and_then(|a| a.as_array_mut()) {
+                let mine = agents.get(agent).cloned();
+                agents.clear();
+                agents.extend(mine);
+            }
+        }
+    }
+    Ok(v)
 }
 
 fn run_gridworld(
@@ -298,20 +379,16 @@ fn run_gridworld(
 ) -> Result<u64> {
     let per_run = g.schedule.epochs * g.episodes_per_epoch(cfg.scale);
     let total = per_run * (g.agents.len() * cfg.seeds.len()) as u64;
+    let names: Vec<&str> = g.agents.iter().map(|a| a.name.as_str()).collect();
     run_grid(
         cfg,
-        g.agents.len(),
+        root,
+        &names,
         total,
         "episodes",
         opts,
-        |a, s, progress| {
-            let (agent, seed) = (&g.agents[a], cfg.seeds[s]);
-            let ctl = RunControl {
-                stop_after: opts.stop_after,
-                progress: Some(progress.clone()),
-            };
-            let dir = run_dir(root, &agent.name, seed);
-            gridworld::run_one(g, cfg.scale, agent, seed, s == 0, &dir, &ctl)
+        |a, s, dir, ctl| {
+            gridworld::run_one(g, cfg.scale, &g.agents[a], cfg.seeds[s], s == 0, dir, ctl)
         },
     )
 }
@@ -327,21 +404,15 @@ fn run_deep_q(
         .iter()
         .map(|a| d.schedule(a, cfg.scale).total_episodes * cfg.seeds.len() as u64)
         .sum();
+    let names: Vec<&str> = d.agents.iter().map(|a| a.name.as_str()).collect();
     run_grid(
         cfg,
-        d.agents.len(),
+        root,
+        &names,
         total,
         "episodes",
         opts,
-        |a, s, progress| {
-            let (spec, seed) = (&d.agents[a], cfg.seeds[s]);
-            let ctl = RunControl {
-                stop_after: opts.stop_after,
-                progress: Some(progress.clone()),
-            };
-            let dir = run_dir(root, &spec.name, seed);
-            deep_q::run_one(d, cfg.scale, spec, seed, &dir, &ctl)
-        },
+        |a, s, dir, ctl| deep_q::run_one(d, cfg.scale, &d.agents[a], cfg.seeds[s], dir, ctl),
     )
 }
 
@@ -352,22 +423,10 @@ fn run_continual_sac(
     opts: &RunOptions,
 ) -> Result<u64> {
     let total = c.total_steps(cfg.scale) * (c.agents.len() * cfg.seeds.len()) as u64;
-    run_grid(
-        cfg,
-        c.agents.len(),
-        total,
-        "steps",
-        opts,
-        |a, s, progress| {
-            let (spec, seed) = (&c.agents[a], cfg.seeds[s]);
-            let ctl = RunControl {
-                stop_after: opts.stop_after,
-                progress: Some(progress.clone()),
-            };
-            let dir = run_dir(root, &spec.name, seed);
-            continual_sac::run_one(c, cfg.scale, spec, seed, &dir, &ctl)
-        },
-    )
+    let names: Vec<&str> = c.agents.iter().map(|a| a.name.as_str()).collect();
+    run_grid(cfg, root, &names, total, "steps", opts, |a, s, dir, ctl| {
+        continual_sac::run_one(c, cfg.scale, &c.agents[a], cfg.seeds[s], dir, ctl)
+    })
 }
 
 fn run_policy_consolidation(
@@ -377,22 +436,10 @@ fn run_policy_consolidation(
     opts: &RunOptions,
 ) -> Result<u64> {
     let total = p.total_steps(cfg.scale) * (p.agents.len() * cfg.seeds.len()) as u64;
-    run_grid(
-        cfg,
-        p.agents.len(),
-        total,
-        "steps",
-        opts,
-        |a, s, progress| {
-            let (spec, seed) = (&p.agents[a], cfg.seeds[s]);
-            let ctl = RunControl {
-                stop_after: opts.stop_after,
-                progress: Some(progress.clone()),
-            };
-            let dir = run_dir(root, &spec.name, seed);
-            policy_consolidation::run_one(p, cfg.scale, spec, seed, &dir, &ctl)
-        },
-    )
+    let names: Vec<&str> = p.agents.iter().map(|a| a.name.as_str()).collect();
+    run_grid(cfg, root, &names, total, "steps", opts, |a, s, dir, ctl| {
+        policy_consolidation::run_one(p, cfg.scale, &p.agents[a], cfg.seeds[s], dir, ctl)
+    })
 }
 
 fn progress_bar(quiet: bool, total: u64, name: &str, unit: &str) -> ProgressBar {

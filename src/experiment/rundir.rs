@@ -31,6 +31,212 @@ pub struct RunControl {
     pub stop_after: Option<u64>,
     /// Progress bar, advanced by the experiment's unit (episodes or environment steps).
     pub progress: Option<indicatif::ProgressBar>,
+    /// What this unit's checkpoints belong to; a checkpoint of another identity is refused.
+    /// `None` (library use, tests) checks nothing.
+    pub identity: Option<Identity>,
+}
+
+/// What a checkpoint belongs to, written into it and checked on resume: the unit, the
+/// settings it runs under and the crate version that wrote it.
+#[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
+pub struct Identity {
+    /// The unit's directory relative to the run directory, `<agent>/seed_<seed>`: a checkpoint
+    /// copied in from another unit's directory names a different one.
+    pub unit: String,
+    /// Every setting the unit's numbers depend on: the resolved config without the run's name,
+    /// its seed list and the other agents' entries (so adding seeds or agents to a grid leaves
+    /// the existing units resumable, while editing anything this unit reads does not).
+    pub settings: serde_json::Value,
+    /// `cascade-rl`'s version; a run is bit-identical only within one.
+    pub version: String,
+    /// The shard that wrote the checkpoint (`i/n`), for the record only: a unit a shard
+    /// left unfinished may be resumed by any invocation.
+    pub shard: Option<String>,
+}
+
+impl Identity {
+    /// Why a checkpoint stamped `then` does not belong to `self`, in one line; `None` if it
+    /// does.
+    pub fn mismatch(&self, then: &Identity) -> Option<String> {
+        if then.unit != self.unit {
+            return Some(format!(
+                "belongs to unit '{}', not '{}' (copied from another unit's directory?)",
+                then.unit, self.unit
+            ));
+        }
+        if then.version != self.version {
+            return Some(format!(
+                "was written by cascade-rl {}, this is {} (a run is bit-identical only within \
+                 one version: resume it with {})",
+                then.version, self.version, then.version
+            ));
+        }
+        first_difference(&then.settings, &self.settings, "").map(|(at, was, now)| {
+            format!(
+                "was taken under other settings: `{at}` was {was}, the config now says {now} \
+                 (config.toml edited? put it back, or start a new run)"
+            )
+        })
+    }
+}
+
+/// The first dotted path at which two JSON values differ, with both sides as text
+/// (`absent` where one has no such key).
+fn first_difference(
+    a: &serde_json::Value,
+    b: &serde_json::Value,
+    at: &str,
+) -> Option<(String, String, String)> {
+    use serde_json::Value;
+    let join = |k: &str| {
+        if at.is_empty() {
+            k.to_string()
+        } else {
+            format!("{at}.{k}")
+        }
+    };
+    match (a, b) {
+        (Value::Object(x), Value::Object(y)) => {
+            let mut keys: Vec<&String> = x.keys().chain(y.keys()).collect();
+            keys.sort();
+            keys.dedup();
+            keys.into_iter().find_map(|k| match (x.get(k), y.get(k)) {
+                (Some(u), Some(v)) => first_difference(u, v, &join(k)),
+                (u, v) => {
+                    let show = |w: Option<&Value>| w.map_or("absent".into(), |w| w.to_string());
+                    Some((join(k), show(u), show(v)))
+                }
+            })
+        }
+        (Value::Array(x), Value::Array(y)) if x.len() == y.len() => x
+            .iter()
+            .zip(y)
+            .enumerate()
+            .find_map(|(i, (u, v))| first_difference(u, v, &format!("{at}[{i}]"))),
+        _ if a == b => None,
+        _ => Some((at.to_string(), a.to_string(), b.to_string())),
+    }
+}
+
+/// A checkpoint's identity and the prefixes of the unit's append-only files it covers.
+#[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
+pub struct Stamp {
+    /// What the checkpoint belongs to.
+    pub identity: Identity,
+    /// Each append-only file (path relative to the unit's directory) with its length and
+    /// CRC-32C at the checkpoint.
+    pub files: Vec<Covered>,
+}
+
+/// One append-only file's prefix as a checkpoint recorded it.
+#[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
+pub struct Covered {
+    /// Relative to the unit's directory.
+    pub file: String,
+    /// Bytes.
+    pub len: u64,
+    /// CRC-32C of those bytes.
+    pub crc32c: u32,
+}
+
+/// CRC-32C of the first `len` bytes of `path` (read in blocks; the file may be longer).
+pub fn crc32c_prefix(path: &Path, len: u64) -> Result<u32> {
+    use std::io::Read;
+    let mut f = File::open(path).map_err(|e| Error::io(path, e))?;
+    let mut buf = vec![0u8; 1 << 20];
+    let (mut crc, mut left) = (0u32, len);
+    while left > 0 {
+        let want = buf.len().min(usize::try_from(left).unwrap_or(usize::MAX));
+        let n = f.read(&mut buf[..want]).map_err(|e| Error::io(path, e))?;
+        if n == 0 {
+            return Err(Error::Invalid {
+                path: path.to_owned(),
+                message: format!("shorter than the {len} bytes recorded at the checkpoint"),
+            });
+        }
+        crc = crc32c::crc32c_append(crc, &buf[..n]);
+        left -= n as u64;
+    }
+    Ok(crc)
+}
+
+/// An exclusive advisory lock (`flock`) on a lock file, held until dropped (or the process
+/// ends, however it ends: the kernel releases it, so a dead process never leaves a lock
+/// that blocks — its stale file is simply taken over). The file holds the holder's pid and
+/// host for the message a second process gets, and is removed on drop.
+#[derive(Debug)]
+pub struct Lock {
+    path: PathBuf,
+    _file: File,
+}
+
+impl Lock {
+    /// Take the lock at `path` (a file in an existing directory) for `what` (e.g. "unit
+    /// pc/seed_0"), or fail at once, naming the holder.
+    pub fn acquire(path: &Path, what: &str) -> Result<Self> {
+        use std::os::unix::fs::MetadataExt;
+        use std::os::unix::io::AsRawFd;
+        loop {
+            let mut file = OpenOptions::new()
+                .read(true)
+                .write(true)
+                .create(true)
+                .truncate(false)
+                .open(path)
+                .map_err(|e| Error::io(path, e))?;
+            // SAFETY: flock(2) on a descriptor this function owns.
+            if unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } != 0 {
+                let e = std::io::Error::last_os_error();
+                if e.kind() != std::io::ErrorKind::WouldBlock {
+                    return Err(Error::io(path, e));
+                }
+                let holder = fs::read_to_string(path).unwrap_or_default();
+                return Err(Error::Invalid {
+                    path: path.to_owned(),
+                    message: format!(
+                        "{what} is in use by another cascade process ({}); wait for it to end \
+                         or stop it",
+                        match holder.trim() {
+                            "" => "holder unknown",
+                            h => h,
+                        }
+                    ),
+                });
+            }
+            // A holder that released the lock removed the file first: if ours is no longer
+            // the file at `path`, take the lock again on the one that is.
+            let ours = file.metadata().map_err(|e| Error::io(path, e))?.ino();
+            if fs::metadata(path).map(|m| m.ino()).ok() != Some(ours) {
+                continue;
+            }
+            file.set_len(0).map_err(|e| Error::io(path, e))?;
+            write!(file, "pid {} on {}", std::process::id(), hostname())
+                .map_err(|e| Error::io(path, e))?;
+            return Ok(Self {
+                path: path.to_owned(),
+                _file: file,
+            });
+        }
+    }
+}
+
+impl Drop for Lock {
+    fn drop(&mut self) {
+        // Removed while still held; the lock goes when the file is closed, just after.
+        let _ = fs::remove_file(&self.path);
+    }
+}
+
+/// This machine's host name (for lock messages); `unknown host` if it cannot be read.
+fn hostname() -> String {
+    let mut buf = [0u8; 256];
+    // SAFETY: gethostname(2) writes at most `buf.len()` bytes into `buf`.
+    let ok = unsafe { libc::gethostname(buf.as_mut_ptr().cast(), buf.len()) } == 0;
+    let end = buf.iter().position(|&b| b == 0).unwrap_or(buf.len());
+    match std::str::from_utf8(&buf[..end]) {
+        Ok(h) if ok && !h.is_empty() => format!("host {h}"),
+        _ => "unknown host".into(),
+    }
 }
 
 /// A temporary name next to `path`, unique to this process and call:
@@ -168,6 +374,11 @@ impl CsvLog {
             .map_err(|e| Error::io(&self.path, e))
     }
 
+    /// The log's path.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
     /// Flush and return the file's length in bytes.
     pub fn flush(&mut self) -> Result<u64> {
         self.out.flush().map_err(|e| Error::io(&self.path, e))?;
@@ -250,15 +461,21 @@ pub enum Tensor<'a> {
 
 /// The metadata key holding the run state.
 const STATE_KEY: &str = "cascade_state";
+/// The metadata key holding the [`Stamp`].
+const STAMP_KEY: &str = "cascade_stamp";
 
-/// Write a checkpoint atomically: named tensors plus `state` as JSON in the metadata.
+/// Write a checkpoint atomically: named tensors plus `state` (and the `stamp`, if any) as
+/// JSON in the metadata.
 pub fn save_checkpoint(
     path: &Path,
     tensors: &[(&str, Tensor<'_>)],
     state: &impl Serialize,
+    stamp: Option<&Stamp>,
 ) -> Result<()> {
-    let state =
-        serde_json::to_string(state).map_err(|e| Error::Run(format!("checkpoint state: {e}")))?;
+    fn json(v: &impl Serialize) -> Result<String> {
+        serde_json::to_string(v).map_err(|e| Error::Run(format!("checkpoint state: {e}")))
+    }
+    let state = json(state)?;
     let bytes: Vec<(String, Vec<u8>, Dtype, usize)> = tensors
         .iter()
         .map(|(name, t)| match t {
@@ -284,7 +501,10 @@ pub fn save_checkpoint(
                 .map_err(|e| Error::Run(format!("checkpoint tensor {name}: {e}")))
         })
         .collect::<Result<Vec<_>>>()?;
-    let meta = HashMap::from([(STATE_KEY.to_string(), state)]);
+    let mut meta = HashMap::from([(STATE_KEY.to_string(), state)]);
+    if let Some(stamp) = stamp {
+        meta.insert(STAMP_KEY.to_string(), json(stamp)?);
+    }
     let out = safetensors::serialize(views, Some(meta))
         .map_err(|e| Error::Run(format!("checkpoint: {e}")))?;
     write_atomic(path, &out)
@@ -299,6 +519,9 @@ pub struct Loaded<S> {
     pub f32s: HashMap<String, Vec<f32>>,
     /// The run state.
     pub state: S,
+    /// What the checkpoint belongs to; `None` in a checkpoint of a version before stamps
+    /// (accepted unchecked).
+    pub stamp: Option<Stamp>,
 }
 
 /// Read a checkpoint written by [`save_checkpoint`]; `Ok(None)` if there is none at `path`.
@@ -321,6 +544,12 @@ pub fn load_checkpoint<S: DeserializeOwned>(path: &Path) -> Result<Option<Loaded
         .ok_or_else(|| bad("checkpoint has no run state".into()))?;
     let state =
         serde_json::from_str(state_json).map_err(|e| bad(format!("checkpoint run state: {e}")))?;
+    let stamp = match meta.metadata().as_ref().and_then(|m| m.get(STAMP_KEY)) {
+        None => None,
+        Some(text) => {
+            Some(serde_json::from_str(text).map_err(|e| bad(format!("checkpoint stamp: {e}")))?)
+        }
+    };
     let st = SafeTensors::deserialize(&bytes).map_err(|e| bad(format!("not a checkpoint: {e}")))?;
     let (mut f64s, mut f32s) = (HashMap::new(), HashMap::new());
     for (name, view) in st.tensors() {
@@ -344,7 +573,12 @@ pub fn load_checkpoint<S: DeserializeOwned>(path: &Path) -> Result<Option<Loaded
             d => return Err(bad(format!("tensor {name} has unsupported dtype {d:?}"))),
         }
     }
-    Ok(Some(Loaded { f64s, f32s, state }))
+    Ok(Some(Loaded {
+        f64s,
+        f32s,
+        state,
+        stamp,
+    }))
 }
 
 #[cfg(test)]
@@ -362,6 +596,7 @@ mod tests {
             &p,
             &[("a", Tensor::F64(&a)), ("b", Tensor::F32(&b))],
             &42u32,
+            None,
         )
         .unwrap();
         let l: Loaded<u32> = load_checkpoint(&p).unwrap().unwrap();
@@ -444,11 +679,101 @@ mod tests {
         }
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("ck.safetensors");
-        save_checkpoint(&p, &[], &values).unwrap();
+        save_checkpoint(&p, &[], &values, None).unwrap();
         let back: Vec<f64> = load_checkpoint(&p).unwrap().unwrap().state;
         assert_eq!(back.len(), values.len());
         for (a, b) in values.iter().zip(&back) {
             assert_eq!(a.to_bits(), b.to_bits(), "{a:e} read back as {b:e}");
         }
+    }
+
+    fn identity(settings: serde_json::Value) -> Identity {
+        Identity {
+            unit: "pc/seed_0".into(),
+            settings,
+            version: "1.2.3".into(),
+            shard: None,
+        }
+    }
+
+    #[test]
+    fn identity_mismatch_names_the_unit_the_version_or_the_first_differing_setting() {
+        let now = identity(serde_json::json!({"a": {"lr": 3e-4, "n": [1, 2]}, "scale": 1.0}));
+        assert_eq!(now.mismatch(&now), None);
+        let shard = Identity {
+            shard: Some("1/3".into()),
+            ..now.clone()
+        };
+        assert_eq!(
+            now.mismatch(&shard),
+            None,
+            "the shard is for the record only"
+        );
+        let other = Identity {
+            unit: "clip/seed_0".into(),
+            ..now.clone()
+        };
+        assert!(
+            now.mismatch(&other)
+                .unwrap()
+                .contains("'clip/seed_0', not 'pc/seed_0'")
+        );
+        let old = Identity {
+            version: "1.2.2".into(),
+            ..now.clone()
+        };
+        assert!(
+            now.mismatch(&old)
+                .unwrap()
+                .contains("cascade-rl 1.2.2, this is 1.2.3")
+        );
+        let edited = identity(serde_json::json!({"a": {"lr": 1e-4, "n": [1, 2]}, "scale": 1.0}));
+        let why = now.mismatch(&edited).unwrap();
+        assert!(
+            why.contains("`a.lr` was 0.0001, the config now says 0.0003"),
+            "{why}"
+        );
+        let added =
+            identity(serde_json::json!({"a": {"lr": 3e-4, "n": [1, 3]}, "scale": 1.0, "x": 1}));
+        let why = now.mismatch(&added).unwrap();
+        assert!(
+            why.contains("`a.n[1]` was 3, the config now says 2"),
+            "{why}"
+        );
+        let fewer = identity(serde_json::json!({"a": {"lr": 3e-4, "n": [1, 2]}}));
+        let why = now.mismatch(&fewer).unwrap();
+        assert!(
+            why.contains("`scale` was absent, the config now says 1.0"),
+            "{why}"
+        );
+    }
+
+    #[test]
+    fn a_lock_is_exclusive_until_dropped_and_a_stale_file_is_taken_over() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join(".lock");
+        fs::write(&p, "pid 1 on host gone").unwrap();
+        let held = Lock::acquire(&p, "unit x").unwrap();
+        let me = format!("pid {} on ", std::process::id());
+        assert!(fs::read_to_string(&p).unwrap().starts_with(&me));
+        // flock conflicts between two open files, even within one process.
+        let err = Lock::acquire(&p, "unit x").unwrap_err().to_string();
+        assert!(
+            err.contains("unit x is in use") && err.contains(&me),
+            "{err}"
+        );
+        drop(held);
+        assert!(!p.exists());
+        drop(Lock::acquire(&p, "unit x").unwrap());
+    }
+
+    #[test]
+    fn crc32c_prefix_covers_exactly_the_prefix() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("f");
+        fs::write(&p, b"hello, world").unwrap();
+        assert_eq!(crc32c_prefix(&p, 5).unwrap(), crc32c::crc32c(b"hello"));
+        assert_eq!(crc32c_prefix(&p, 0).unwrap(), 0);
+        assert!(crc32c_prefix(&p, 13).is_err());
     }
 }

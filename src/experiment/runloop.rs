@@ -59,7 +59,7 @@
 //!
 //! fn run_one(dir: &Path, ctl: &RunControl, total_updates: u64) -> Result<u64> {
 //!     let mut weights = vec![0.0f32; 8]; // the agent
-//!     let (mut st, mut unit) = match Unit::start::<State>(dir, &LAYOUT)? {
+//!     let (mut st, mut unit) = match Unit::start::<State>(dir, &LAYOUT, ctl)? {
 //!         Start::Finished => return Ok(0),
 //!         Start::Resume(mut ck) => {
 //!             weights.copy_from_slice(&ck.f32s["weights"]);
@@ -98,11 +98,13 @@
 //!             // evaluate; log its rows
 //!         }
 //!         let finished = st.update == total_updates;
-//!         if finished || runloop::crossed(10, st.update - 1, st.update) {
+//!         // SIGINT / SIGTERM: checkpoint here, where the cadence could, then return.
+//!         let interrupted = unit.interrupted();
+//!         if finished || interrupted || runloop::crossed(10, st.update - 1, st.update) {
 //!             unit.checkpoint(&mut st, finished, &[("weights", Tensor::F32(&weights))])?;
 //!         }
 //!         unit.progress(2048);
-//!         if unit.stop_now(finished) {
+//!         if interrupted || unit.stop_now(finished) {
 //!             break;
 //!         }
 //!     }
@@ -112,7 +114,7 @@
 //! // Stopped after 15 updates (the checkpoint at 10 kept), then resumed to the end.
 //! # let dir = tempfile::tempdir().unwrap();
 //! # let dir = dir.path();
-//! let ctl = RunControl { stop_after: Some(15), progress: None };
+//! let ctl = RunControl { stop_after: Some(15), ..Default::default() };
 //! assert_eq!(run_one(dir, &ctl, 20)?, 15 * 2048);
 //! assert_eq!(run_one(dir, &ctl, 20)?, 10 * 2048);
 //! assert_eq!(run_one(dir, &ctl, 20)?, 0);
@@ -124,7 +126,8 @@ use std::path::{Path, PathBuf};
 use serde::Serialize;
 use serde::de::DeserializeOwned;
 
-use super::rundir::{self, CsvLog, Loaded, RunControl, Tensor};
+use super::interrupt;
+use super::rundir::{self, Covered, CsvLog, Loaded, RunControl, Stamp, Tensor};
 use super::tensorboard::EventWriter;
 use crate::error::{Error, Result};
 
@@ -192,27 +195,59 @@ pub struct Unit<const N: usize> {
     /// The TensorBoard event file.
     pub tb: EventWriter,
     tb_rel: String,
+    dir: PathBuf,
     checkpoint: PathBuf,
     ctl: RunControl,
     stops_counted: u64,
 }
 
 impl<const N: usize> Unit<N> {
-    /// Read the checkpoint in `dir`, if any, and say how the unit starts. Nothing is opened
-    /// yet, so a checkpoint the agent refuses leaves the logs untouched.
-    pub fn start<S: Resumable<N>>(dir: &Path, layout: &Layout<N>) -> Result<Start<S>> {
-        Ok(
-            match rundir::load_checkpoint::<S>(&layout.checkpoint_path(dir))? {
-                None => Start::Fresh,
-                Some(mut ck) => {
-                    if *ck.state.marks().finished {
-                        Start::Finished
-                    } else {
-                        Start::Resume(ck)
-                    }
+    /// Read the checkpoint in `dir`, if any, and say how the unit starts. A checkpoint
+    /// stamped with another identity than `ctl.identity` (another unit, other settings,
+    /// another version: [`rundir::Identity::mismatch`]) is refused, and so is one whose logs are
+    /// shorter than it recorded or whose recorded prefixes have changed (checksums): one line
+    /// naming what differs. Nothing is opened yet, so a refusal (here or by the agent) leaves
+    /// every file untouched. A checkpoint without a stamp (written before stamps existed) is
+    /// accepted unchecked.
+    pub fn start<S: Resumable<N>>(
+        dir: &Path,
+        layout: &Layout<N>,
+        ctl: &RunControl,
+    ) -> Result<Start<S>> {
+        let path = layout.checkpoint_path(dir);
+        let Some(mut ck) = rundir::load_checkpoint::<S>(&path)? else {
+            return Ok(Start::Fresh);
+        };
+        if let Some(stamp) = &ck.stamp {
+            let refuse = |message: String| Error::Invalid {
+                path: path.clone(),
+                message: format!("{message}; not resuming"),
+            };
+            if let Some(why) = ctl
+                .identity
+                .as_ref()
+                .and_then(|want| want.mismatch(&stamp.identity))
+            {
+                return Err(refuse(why));
+            }
+            for c in &stamp.files {
+                let file = dir.join(&c.file);
+                rundir::check_len(&file, c.len, "log")?;
+                let crc = rundir::crc32c_prefix(&file, c.len)?;
+                if crc != c.crc32c {
+                    return Err(refuse(format!(
+                        "{}: its first {} bytes are not those the checkpoint covers (CRC-32C \
+                         {crc:08x}, recorded {:08x}): the log was altered",
+                        c.file, c.len, c.crc32c
+                    )));
                 }
-            },
-        )
+            }
+        }
+        Ok(if *ck.state.marks().finished {
+            Start::Finished
+        } else {
+            Start::Resume(ck)
+        })
     }
 
     /// Start a fresh unit in `dir`: create (or overwrite) the logs with their headers and a
@@ -264,6 +299,7 @@ impl<const N: usize> Unit<N> {
             logs,
             tb,
             tb_rel: tb_rel.to_string_lossy().into_owned(),
+            dir: dir.to_owned(),
             checkpoint: layout.checkpoint_path(dir),
             ctl: ctl.clone(),
             stops_counted: 0,
@@ -282,9 +318,10 @@ impl<const N: usize> Unit<N> {
     }
 
     /// Take a checkpoint: flush the logs and the event file, record their lengths and
-    /// `finished` in `state`, and write `tensors` with `state` atomically. The caller has
-    /// already put everything else (random streams, counters, the agent's scalars) in
-    /// `state`.
+    /// `finished` in `state`, and write `tensors` with `state` atomically, stamped (with an
+    /// identity in the [`RunControl`]) with what it belongs to and each file's length and
+    /// checksum. The caller has already put everything else (random streams, counters, the
+    /// agent's scalars) in `state`.
     pub fn checkpoint<S: Resumable<N>>(
         &mut self,
         state: &mut S,
@@ -293,11 +330,41 @@ impl<const N: usize> Unit<N> {
     ) -> Result<()> {
         let marks = state.marks();
         *marks.finished = finished;
+        let mut files = Vec::with_capacity(N + 1);
         for (log, len) in self.logs.iter_mut().zip(marks.csv_lens) {
             *len = log.flush()?;
+            files.push((log.path().to_owned(), *len));
         }
         *marks.tb_len = self.tb.flush()?;
-        rundir::save_checkpoint(&self.checkpoint, tensors, state)
+        files.push((self.tb.path().to_owned(), *marks.tb_len));
+        let stamp = match &self.ctl.identity {
+            None => None,
+            Some(identity) => Some(Stamp {
+                identity: identity.clone(),
+                files: files
+                    .into_iter()
+                    .map(|(path, len)| {
+                        Ok(Covered {
+                            file: path
+                                .strip_prefix(&self.dir)
+                                .unwrap_or(&path)
+                                .to_string_lossy()
+                                .into_owned(),
+                            len,
+                            crc32c: rundir::crc32c_prefix(&path, len)?,
+                        })
+                    })
+                    .collect::<Result<_>>()?,
+            }),
+        };
+        rundir::save_checkpoint(&self.checkpoint, tensors, state, stamp.as_ref())
+    }
+
+    /// Whether SIGINT or SIGTERM asked the run to stop ([`interrupt`]): the loop then takes
+    /// a checkpoint where it stands (a safe point: where its cadence could have taken one)
+    /// and returns. Read it once per iteration, so the checkpoint and the return agree.
+    pub fn interrupted(&self) -> bool {
+        interrupt::requested().is_some()
     }
 
     /// Advance the progress bar (if any) by `n` of its units.
@@ -424,7 +491,7 @@ mod tests {
             .set_len(short)
             .unwrap();
         let a_before = std::fs::read(dir.join("a.csv")).unwrap();
-        let Start::Resume(mut ck) = Unit::start::<St>(dir, &LAYOUT).unwrap() else {
+        let Start::Resume(mut ck) = Unit::start::<St>(dir, &LAYOUT, &ctl).unwrap() else {
             panic!("a checkpoint to resume");
         };
         let err = Unit::resume(dir, &LAYOUT, &ctl, &mut ck.state)
@@ -465,7 +532,7 @@ mod tests {
         unit.tb.add_scalar("t", 2.0, 1).unwrap();
         drop(unit);
         std::fs::rename(&old, &new).unwrap();
-        let Start::Resume(mut ck) = Unit::start::<St>(&new, &LAYOUT).unwrap() else {
+        let Start::Resume(mut ck) = Unit::start::<St>(&new, &LAYOUT, &ctl).unwrap() else {
             panic!("a checkpoint to resume");
         };
         assert!(Path::new(&ck.state.tb_path).is_absolute());
@@ -482,10 +549,10 @@ mod tests {
         let dir = dir.path();
         let ctl = RunControl {
             stop_after: Some(2),
-            progress: None,
+            ..Default::default()
         };
         assert!(matches!(
-            Unit::start::<St>(dir, &LAYOUT).unwrap(),
+            Unit::start::<St>(dir, &LAYOUT, &ctl).unwrap(),
             Start::Fresh
         ));
         let mut unit = Unit::create(dir, &LAYOUT, &ctl).unwrap();
@@ -509,7 +576,7 @@ mod tests {
         assert!(unit.stop_now(false));
         drop(unit);
 
-        let Start::Resume(mut ck) = Unit::start::<St>(dir, &LAYOUT).unwrap() else {
+        let Start::Resume(mut ck) = Unit::start::<St>(dir, &LAYOUT, &ctl).unwrap() else {
             panic!("a checkpoint to resume");
         };
         assert_eq!((ck.state.n, ck.f32s["w"].as_slice()), (1, &w[..]));
@@ -529,7 +596,7 @@ mod tests {
             1
         );
         assert!(matches!(
-            Unit::start::<St>(dir, &LAYOUT).unwrap(),
+            Unit::start::<St>(dir, &LAYOUT, &ctl).unwrap(),
             Start::Finished
         ));
     }

@@ -26,6 +26,106 @@ good_policy_length = 8.0
 window = 5
 "#;
 
+/// A small deep-Q experiment: Cart-Pole then Catcher, 4 epochs of 30 episodes, control and Benna-Fusi, 2 seeds.
+pub const TINY_DEEP_Q: &str = r#"
+name = "tiny_deep"
+seeds = [5, 6]
+[deep_q]
+tasks = ["cart_pole", "catcher"]
+epochs = 4
+episodes_per_epoch = 30
+max_steps = 60
+test_every = 5
+checkpoint_every = 7
+[deep_q.agent]
+hidden = [16, 8]
+replay_size = 200
+batch_size = 16
+epsilon_decay = 0.9
+[deep_q.metrics]
+window = 2
+threshold = { cart_pole = 20.0, cart_pole_long = 20.0, catcher = -1.0 }
+[[deep_q.agents]]
+name = "control"
+consolidation = "none"
+[[deep_q.agents]]
+name = "bf"
+consolidation = "benna_fusi"
+[deep_q.agents.chain]
+n_variables = 6
+g12 = 0.001625
+[deep_q.report]
+kind = "relearn"
+figures = ["fig_tiny"]
+"#;
+
+/// A small continual-SAC experiment on Pendulum under a sine gravity schedule, 1,400 steps, all five replay kinds, 1 seed.
+pub const TINY_SAC: &str = r#"
+name = "sac_tiny"
+seeds = [5]
+[continual_sac]
+env = "Pendulum-v1"
+total_steps = 1400
+log_every = 50
+checkpoint_every = 300
+append_gravity = true
+sac = { hidden = [16, 16], batch_size = 16, learning_starts = 50 }
+gravity = { kind = "sine", from = 8.0, to = 12.0, steps = 1400, interval = 100 }
+eval = { every_episodes = 2, gravities = [8.0, 12.0] }
+[[continual_sac.agents]]
+name = "fifo"
+replay = { kind = "fifo", capacity = 500 }
+[[continual_sac.agents]]
+name = "reservoir"
+replay = { kind = "reservoir", capacity = 500 }
+[[continual_sac.agents]]
+name = "half"
+replay = { kind = "half_reservoir_fifo", capacity = 500 }
+[[continual_sac.agents]]
+name = "mtr"
+replay = { kind = "mtr", capacity = 500, nb = 5 }
+[[continual_sac.agents]]
+name = "mtr_irm"
+replay = { kind = "mtr", capacity = 500, nb = 5 }
+irm = true
+"#;
+
+/// A small policy-consolidation experiment on Pendulum (two identical tasks), 2,560 steps, every PPO objective, 1 seed.
+pub const TINY_PC: &str = r#"
+name = "pc_tiny"
+seeds = [3]
+[policy_consolidation]
+tasks = ["Pendulum-v1", "Pendulum-v1"]
+switch_every = 512
+total_steps = 2560
+checkpoint_every = 256
+reset_normaliser_at_switch = true
+[policy_consolidation.ppo]
+horizon = 256
+minibatches = 4
+epochs = 2
+hidden = [16, 16]
+[policy_consolidation.eval]
+env = "Pendulum-v1"
+every = 512
+[[policy_consolidation.agents]]
+name = "pc"
+objective = "cascade"
+beta = 0.5
+n_policies = 3
+[[policy_consolidation.agents]]
+name = "clip"
+objective = "clip"
+[[policy_consolidation.agents]]
+name = "kl"
+objective = "fixed_kl"
+beta = 10.0
+kl_direction = "old_new"
+[[policy_consolidation.agents]]
+name = "adaptive"
+objective = "adaptive_kl"
+"#;
+
 /// Run `cascade` with `args`.
 pub fn cascade(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_cascade"))
