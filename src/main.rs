@@ -67,20 +67,20 @@ enum EnvCommand {
         /// The env id (`cascade env list` shows them all).
         id: String,
         /// Seed of the first reset and of the random actions.
-        #[arg(long, default_value_t = 0)]
+        #[arg(long, default_value_t = 0, allow_hyphen_values = true, value_parser = count)]
         seed: u64,
         /// Episodes to run.
-        #[arg(long, default_value_t = 1)]
+        #[arg(long, default_value_t = 1, allow_hyphen_values = true, value_parser = count)]
         episodes: u64,
         /// Stop after this many steps in all.
-        #[arg(long)]
+        #[arg(long, allow_hyphen_values = true, value_parser = count)]
         max_steps: Option<u64>,
         /// Actions to take, one JSON value per line (an integer or a list of numbers; `-` reads
         /// stdin); the roll-out ends when they run out. Default: uniformly random actions.
         #[arg(long)]
         actions: Option<PathBuf>,
         /// Set the gravity first, in the env's own convention (MuJoCo: z, -9.81).
-        #[arg(long, allow_hyphen_values = true)]
+        #[arg(long, allow_hyphen_values = true, value_parser = finite)]
         gravity: Option<f64>,
     },
 }
@@ -131,13 +131,46 @@ fn env_command(cmd: &EnvCommand) -> Result<(), Error> {
     }
 }
 
+/// A whole number ≥ 0 (seeds, counts): the message says so for "-1" or "2.5".
+fn count(text: &str) -> Result<u64, String> {
+    text.trim()
+        .parse()
+        .map_err(|_| format!("expected a whole number ≥ 0, got '{text}'"))
+}
+
+/// `--threads`: 1 to 1024.
+fn threads(text: &str) -> Result<usize, String> {
+    match text.trim().parse::<usize>() {
+        Ok(n) if (1..=1024).contains(&n) => Ok(n),
+        _ => Err(format!("expected a whole number in 1..=1024, got '{text}'")),
+    }
+}
+
+/// A finite number (physics values: no NaN or infinity).
+fn finite(text: &str) -> Result<f64, String> {
+    match text.trim().parse::<f64>() {
+        Ok(v) if v.is_finite() => Ok(v),
+        _ => Err(format!("expected a finite number, got '{text}'")),
+    }
+}
+
+/// `--scale`: a number in (0, 100].
+fn scale(text: &str) -> Result<f64, String> {
+    match text.trim().parse::<f64>() {
+        Ok(v) if v.is_finite() && v > 0.0 && v <= 100.0 => Ok(v),
+        _ => Err(format!(
+            "expected a number in (0, 100] (a fraction of the thesis' length), got '{text}'"
+        )),
+    }
+}
+
 #[derive(Debug, Args)]
 struct Overrides {
     /// Seeds to run, comma-separated (replaces the config's).
-    #[arg(long, value_delimiter = ',')]
+    #[arg(long, value_delimiter = ',', allow_hyphen_values = true, value_parser = count)]
     seeds: Option<Vec<u64>>,
     /// Fraction of the thesis' length (e.g. 0.01 for a smoke run); figures say so.
-    #[arg(long)]
+    #[arg(long, allow_hyphen_values = true, value_parser = scale)]
     scale: Option<f64>,
     /// Parent directory of the run directory.
     #[arg(long, default_value = "runs")]
@@ -153,7 +186,7 @@ struct Exec {
     #[arg(long, short)]
     quiet: bool,
     /// Worker threads, 1 to 1024 (default: one per core).
-    #[arg(long, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..=1024))]
+    #[arg(long, allow_hyphen_values = true, value_parser = threads)]
     threads: Option<usize>,
     /// Stop every run after this many episodes, as if killed (for resume tests).
     #[arg(long, hide = true)]
@@ -255,6 +288,39 @@ fn start(cfgs: Vec<ExperimentConfig>, o: &Overrides, exec: &Exec) -> Result<(), 
     Ok(())
 }
 
+/// A command-line mistake as one line on stderr (clap's message, with its tips folded in),
+/// exit status 2; `--help` and `--version` print as clap prints them.
+fn command_line_error(e: clap::Error) -> ExitCode {
+    use clap::error::ErrorKind;
+    if matches!(
+        e.kind(),
+        ErrorKind::DisplayHelp
+            | ErrorKind::DisplayVersion
+            | ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand
+    ) {
+        e.exit();
+    }
+    let text = e.render().to_string();
+    // The message is the first paragraph (a missing argument is named on the next line).
+    let first: Vec<&str> = text
+        .lines()
+        .map(str::trim)
+        .take_while(|l| !l.is_empty())
+        .collect();
+    let first = first.join(" ");
+    let tips: Vec<&str> = text
+        .lines()
+        .map(str::trim)
+        .filter(|l| l.starts_with("tip:"))
+        .collect();
+    if tips.is_empty() {
+        eprintln!("{first} (see --help)");
+    } else {
+        eprintln!("{first} ({}; see --help)", tips.join("; "));
+    }
+    ExitCode::from(2)
+}
+
 fn main() -> ExitCode {
     // Output piped into a program that stops reading (`cascade list | head -1`) ends the
     // process quietly, as for other command-line tools, instead of panicking in `println!`.
@@ -263,7 +329,10 @@ fn main() -> ExitCode {
     unsafe {
         libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }
-    let cli = Cli::parse();
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) => return command_line_error(e),
+    };
     if matches!(
         cli.command,
         Command::Run { .. } | Command::Reproduce { .. } | Command::Resume { .. }

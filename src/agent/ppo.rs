@@ -222,10 +222,10 @@ impl PpoParams {
     /// Check the values; `Err((field, message))` names the field and the expected form.
     pub fn check(&self) -> Result<(), (String, String)> {
         let bad = |f: &str, m: String| Err((f.to_string(), m));
-        if self.horizon == 0
-            || self.minibatches == 0
-            || !self.horizon.is_multiple_of(self.minibatches)
-        {
+        if self.horizon == 0 {
+            return bad("horizon", "must be at least 1, got 0".into());
+        }
+        if self.minibatches == 0 || !self.horizon.is_multiple_of(self.minibatches) {
             return bad(
                 "minibatches",
                 format!(

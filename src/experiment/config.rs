@@ -147,7 +147,14 @@ impl ExperimentConfig {
             "seeds",
             "must not repeat a seed",
         )?;
-        check.positive("scale", self.scale)?;
+        check.ensure(
+            self.scale.is_finite() && self.scale > 0.0 && self.scale <= 100.0,
+            "scale",
+            &format!(
+                "must be a number in (0, 100] (a fraction of the thesis' length), got {}",
+                self.scale
+            ),
+        )?;
         check.ensure(
             self.sections().len() == 1,
             "<root>",
@@ -282,4 +289,66 @@ impl Check<'_> {
             &format!("must be at least {min}, got {value}"),
         )
     }
+
+    /// A count must be at most `max` (`why` says what the bound comes from).
+    pub fn at_most(&self, field: &str, value: u64, max: u64, why: &str) -> Result<()> {
+        self.ensure(
+            value <= max,
+            field,
+            &format!("must be at most {max} ({why}), got {value}"),
+        )
+    }
+
+    /// The product of `factors` (a total of episodes or steps), refused for `field` if it
+    /// does not fit in 64 bits.
+    pub fn product(&self, field: &str, factors: &[u64]) -> Result<u64> {
+        factors
+            .iter()
+            .try_fold(1u64, |acc, &f| acc.checked_mul(f))
+            .ok_or_else(|| {
+                Error::config(
+                    self.file,
+                    field,
+                    format!(
+                        "the total it makes ({}) does not fit in 64 bits",
+                        factors
+                            .iter()
+                            .map(u64::to_string)
+                            .collect::<Vec<_>>()
+                            .join(" × ")
+                    ),
+                )
+            })
+    }
+
+    /// An estimate of the memory one unit needs for `what` (driven by `field`), refused before
+    /// anything is allocated or written if it exceeds the memory this machine has available
+    /// (`MemAvailable` of /proc/meminfo; no check where that cannot be read).
+    pub fn fits(&self, field: &str, bytes: f64, what: &str) -> Result<()> {
+        let Some(avail) = available_memory() else {
+            return Ok(());
+        };
+        self.ensure(
+            bytes <= avail as f64,
+            field,
+            &format!(
+                "needs about {} for {what}, more than the {} this machine has available",
+                gigabytes(bytes),
+                gigabytes(avail as f64)
+            ),
+        )
+    }
+}
+
+/// `bytes` as GB with one decimal (`0.4 GB`; `400000.0 GB`).
+fn gigabytes(bytes: f64) -> String {
+    format!("{:.1} GB", bytes / 1e9)
+}
+
+/// The memory available to a new process, in bytes (Linux `MemAvailable`).
+pub fn available_memory() -> Option<u64> {
+    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let line = text.lines().find(|l| l.starts_with("MemAvailable:"))?;
+    let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    kb.checked_mul(1024)
 }

@@ -283,6 +283,11 @@ impl ContinualSacConfig {
             self.eval.every_episodes,
             1,
         )?;
+        c.ensure(
+            self.eval.gravities.iter().all(|g| g.is_finite()),
+            "continual_sac.eval.gravities",
+            "must be finite numbers",
+        )?;
         c.at_least("continual_sac.log_every", self.log_every, 1)?;
         c.at_least("continual_sac.checkpoint_every", self.checkpoint_every, 1)
     }

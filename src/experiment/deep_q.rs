@@ -505,6 +505,13 @@ impl DeepQConfig {
             "must list at least one positive layer width",
         )?;
         c.at_least("deep_q.agent.replay_size", a.replay_size as u64, 1)?;
+        // A transition: two observations (≤ 8 floats each here), action, reward, done.
+        const TRANSITION_BYTES: f64 = 4.0 * (2.0 * 8.0 + 3.0);
+        c.fits(
+            "deep_q.agent.replay_size",
+            a.replay_size as f64 * TRANSITION_BYTES,
+            "the replay buffer",
+        )?;
         c.at_least("deep_q.agent.batch_size", a.batch_size as u64, 1)?;
         c.in_range("deep_q.agent.epsilon_start", a.epsilon_start, 0.0, 1.0)?;
         c.in_range("deep_q.agent.epsilon_decay", a.epsilon_decay, 0.0, 1.0)?;
@@ -517,6 +524,11 @@ impl DeepQConfig {
             }
             if let Some(r) = s.replay_size {
                 c.at_least(&f("replay_size"), r as u64, 1)?;
+                c.fits(
+                    &f("replay_size"),
+                    r as f64 * TRANSITION_BYTES,
+                    "the replay buffer",
+                )?;
             }
             if let Some(e) = s.epsilon_min {
                 c.in_range(&f("epsilon_min"), e, 0.0, 1.0)?;
@@ -527,6 +539,17 @@ impl DeepQConfig {
             if let Some(n) = s.epochs {
                 c.at_least(&f("epochs"), n, 1)?;
             }
+            let field = match s.episodes_per_epoch {
+                Some(_) => f("episodes_per_epoch"),
+                None => "deep_q.episodes_per_epoch".into(),
+            };
+            c.product(
+                &field,
+                &[
+                    s.episodes_per_epoch.unwrap_or(self.episodes_per_epoch),
+                    s.epochs.unwrap_or(self.epochs),
+                ],
+            )?;
             let params = self.agent_params(s);
             if s.consolidation == DeepConsolidation::BennaFusi {
                 c.at_least(&f("chain.n_variables"), s.chain.n_variables as u64, 2)?;
@@ -649,12 +672,12 @@ impl DeepQConfig {
                 Schedule {
                     episodes_per_epoch: scaled,
                     epochs,
-                    total_episodes: scaled * epochs,
+                    total_episodes: scaled.saturating_mul(epochs),
                     epsilon_decay: decay.powf(epe as f64 / scaled as f64),
                 }
             }
             ScaleMode::Truncate => {
-                let total = (((epe * epochs) as f64 * scale).round() as u64).max(1);
+                let total = ((epe.saturating_mul(epochs) as f64 * scale).round() as u64).max(1);
                 Schedule {
                     episodes_per_epoch: epe,
                     epochs: total.div_ceil(epe),

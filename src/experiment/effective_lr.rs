@@ -51,6 +51,12 @@ impl EffectiveLrConfig {
     /// Check every value.
     pub fn validate(&self, c: &Check<'_>) -> Result<()> {
         c.at_least("effective_lr.horizon", self.horizon, 1)?;
+        // Four f64 curves and the update times, each `horizon` long.
+        c.fits(
+            "effective_lr.horizon",
+            self.horizon as f64 * 40.0,
+            "the curves of Fig 3.12",
+        )?;
         c.positive("effective_lr.eta", self.eta)?;
         c.at_least("effective_lr.n_variables", self.n_variables as u64, 1)?;
         c.positive("effective_lr.g12", self.g12)?;

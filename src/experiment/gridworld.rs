@@ -264,6 +264,12 @@ impl GridworldConfig {
             }
             if a.consolidation != ConsolidationKind::None {
                 c.at_least(&f("n_variables"), a.n_variables as u64, 2)?;
+                c.at_most(
+                    &f("n_variables"),
+                    a.n_variables as u64,
+                    64,
+                    "Fig 3.3 draws one value map per variable",
+                )?;
                 c.positive(&f("g12"), a.g12)?;
                 if a.consolidation == ConsolidationKind::Modified {
                     c.positive(&f("trace_scale"), a.trace_scale)?;
@@ -291,6 +297,19 @@ impl GridworldConfig {
         if let Some(k) = self.checkpoint_every {
             c.at_least("gridworld.checkpoint_every", k, 1)?;
         }
+        c.product(
+            "gridworld.schedule.episodes_per_epoch",
+            &[s.epochs, s.episodes_per_epoch],
+        )?;
+        // Per unit: the visible Q-table, its trace and the chain's hidden tables, each
+        // size² states × 4 actions of f64.
+        let tables = self.agents.iter().map(|a| a.n_variables).max().unwrap_or(1) + 2;
+        let cells = (e.size as f64).powi(2) * 4.0;
+        c.fits(
+            "gridworld.env.size",
+            cells * 8.0 * tables as f64,
+            &format!("{tables} tables of size² × 4 actions"),
+        )?;
         Ok(())
     }
 

@@ -180,6 +180,10 @@ impl PolicyConsolidationConfig {
         )?;
         c.at_least(&format!("{s}.switch_every"), self.switch_every, 1)?;
         c.at_least(&format!("{s}.checkpoint_every"), self.checkpoint_every, 1)?;
+        // The shared settings first, so a bad one is named where it was written.
+        self.ppo
+            .check()
+            .map_err(|(f, m)| Error::config(c.file, format!("{s}.ppo.{f}"), m))?;
         c.agent_names(s, self.agents.iter().map(|a| a.name.as_str()))?;
         for (i, a) in self.agents.iter().enumerate() {
             a.params(&self.ppo)
@@ -189,9 +193,6 @@ impl PolicyConsolidationConfig {
                 c.at_least(&format!("{s}.agents[{i}].switch_every"), n, 1)?;
             }
         }
-        self.ppo
-            .check()
-            .map_err(|(f, m)| Error::config(c.file, format!("{s}.ppo.{f}"), m))?;
         if let Some(e) = &self.eval {
             check_env_id(c, &format!("{s}.eval.env"), &e.env)?;
             c.at_least(&format!("{s}.eval.every"), e.every, 1)?;

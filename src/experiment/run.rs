@@ -295,7 +295,7 @@ fn run_grid(
         .filter(|(k, _)| opts.shard.is_none_or(|s| s.owns(*k)))
         .map(|(_, j)| j)
         .collect();
-    let total = total * jobs.len() as u64 / n_all;
+    let total = (total as u128 * jobs.len() as u128 / n_all as u128) as u64;
     let name = match opts.shard {
         Some(s) => format!("{} [shard {s}]", cfg.name),
         None => cfg.name.clone(),
@@ -377,8 +377,11 @@ fn run_gridworld(
     root: &Path,
     opts: &RunOptions,
 ) -> Result<u64> {
-    let per_run = g.schedule.epochs * g.episodes_per_epoch(cfg.scale);
-    let total = per_run * (g.agents.len() * cfg.seeds.len()) as u64;
+    let per_run = g
+        .schedule
+        .epochs
+        .saturating_mul(g.episodes_per_epoch(cfg.scale));
+    let total = per_run.saturating_mul((g.agents.len() * cfg.seeds.len()) as u64);
     let names: Vec<&str> = g.agents.iter().map(|a| a.name.as_str()).collect();
     run_grid(
         cfg,
@@ -402,8 +405,12 @@ fn run_deep_q(
     let total: u64 = d
         .agents
         .iter()
-        .map(|a| d.schedule(a, cfg.scale).total_episodes * cfg.seeds.len() as u64)
-        .sum();
+        .map(|a| {
+            d.schedule(a, cfg.scale)
+                .total_episodes
+                .saturating_mul(cfg.seeds.len() as u64)
+        })
+        .fold(0, u64::saturating_add);
     let names: Vec<&str> = d.agents.iter().map(|a| a.name.as_str()).collect();
     run_grid(
         cfg,
@@ -422,7 +429,9 @@ fn run_continual_sac(
     root: &Path,
     opts: &RunOptions,
 ) -> Result<u64> {
-    let total = c.total_steps(cfg.scale) * (c.agents.len() * cfg.seeds.len()) as u64;
+    let total = c
+        .total_steps(cfg.scale)
+        .saturating_mul((c.agents.len() * cfg.seeds.len()) as u64);
     let names: Vec<&str> = c.agents.iter().map(|a| a.name.as_str()).collect();
     run_grid(cfg, root, &names, total, "steps", opts, |a, s, dir, ctl| {
         continual_sac::run_one(c, cfg.scale, &c.agents[a], cfg.seeds[s], dir, ctl)
@@ -435,7 +444,9 @@ fn run_policy_consolidation(
     root: &Path,
     opts: &RunOptions,
 ) -> Result<u64> {
-    let total = p.total_steps(cfg.scale) * (p.agents.len() * cfg.seeds.len()) as u64;
+    let total = p
+        .total_steps(cfg.scale)
+        .saturating_mul((p.agents.len() * cfg.seeds.len()) as u64);
     let names: Vec<&str> = p.agents.iter().map(|a| a.name.as_str()).collect();
     run_grid(cfg, root, &names, total, "steps", opts, |a, s, dir, ctl| {
         policy_consolidation::run_one(p, cfg.scale, &p.agents[a], cfg.seeds[s], dir, ctl)
