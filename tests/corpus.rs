@@ -139,8 +139,18 @@ fn every_bad_input_of_the_corpus_is_one_clear_line_and_changes_nothing() {
         "20",
     ]);
     let (run, stopped) = (runs.join("tiny"), stopped.join("stopped"));
+    // {cut}: a copy of {run} whose first log lost its last byte (a row cut mid-line).
+    let cut = tmp.path().join("cut");
+    for (p, bytes) in snapshot(&run) {
+        let to = cut.join(p.strip_prefix(&run).unwrap());
+        fs::create_dir_all(to.parent().unwrap()).unwrap();
+        fs::write(&to, bytes).unwrap();
+    }
+    let log = cut.join("control/seed_3/epochs.csv");
+    let bytes = fs::read(&log).unwrap();
+    fs::write(&log, &bytes[..bytes.len() - 1]).unwrap();
     let file = write(tmp.path(), "plain.txt", "not a run directory\n");
-    let before = (snapshot(&run), snapshot(&stopped));
+    let before = (snapshot(&run), snapshot(&stopped), snapshot(&cut));
 
     let mut failures = Vec::new();
     for (i, case) in corpus.case.iter().enumerate() {
@@ -152,6 +162,7 @@ fn every_bad_input_of_the_corpus_is_one_clear_line_and_changes_nothing() {
             a.replace("{out}", out.to_str().unwrap())
                 .replace("{run}", run.to_str().unwrap())
                 .replace("{stopped}", stopped.to_str().unwrap())
+                .replace("{cut}", cut.to_str().unwrap())
                 .replace("{file}", file.to_str().unwrap())
                 .replace("{cfg}", cfg.as_deref().map_or("", |p| p.to_str().unwrap()))
         };
@@ -188,7 +199,7 @@ fn every_bad_input_of_the_corpus_is_one_clear_line_and_changes_nothing() {
         failures.join("\n")
     );
     assert!(
-        (snapshot(&run), snapshot(&stopped)) == before,
+        (snapshot(&run), snapshot(&stopped), snapshot(&cut)) == before,
         "a run directory changed"
     );
 }

@@ -419,8 +419,21 @@ pub struct Table {
 /// Read a CSV written by [`CsvLog`].
 pub fn read_csv(path: &Path) -> Result<Table> {
     let text = fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    let bad = |message: String| Error::Invalid {
+        path: path.to_owned(),
+        message,
+    };
+    // A log gets whole lines (each row is one write into a line-sized buffer), so a file
+    // that does not end in a newline was cut: its last row cannot be trusted.
+    if !text.is_empty() && !text.ends_with('\n') {
+        return Err(bad(format!(
+            "line {}: the last row is cut off mid-line (the file was truncated or is being \
+             written); `cascade resume` cuts a log back to its last checkpoint",
+            text.lines().count()
+        )));
+    }
     let mut lines = text.lines();
-    let header = lines
+    let header: Vec<String> = lines
         .next()
         .ok_or_else(|| Error::Invalid {
             path: path.to_owned(),
@@ -441,10 +454,15 @@ pub fn read_csv(path: &Path) -> Result<Table> {
                 }
             })
             .collect::<std::result::Result<Vec<_>, _>>()
-            .map_err(|e| Error::Invalid {
-                path: path.to_owned(),
-                message: format!("line {}: {e}", i + 2),
-            })?;
+            .map_err(|e| bad(format!("line {}: {e}", i + 2)))?;
+        if row.len() != header.len() {
+            return Err(bad(format!(
+                "line {}: {} fields, the header has {}",
+                i + 2,
+                row.len(),
+                header.len()
+            )));
+        }
         rows.push(row);
     }
     Ok(Table { header, rows })
@@ -775,5 +793,22 @@ mod tests {
         assert_eq!(crc32c_prefix(&p, 5).unwrap(), crc32c::crc32c(b"hello"));
         assert_eq!(crc32c_prefix(&p, 0).unwrap(), 0);
         assert!(crc32c_prefix(&p, 13).is_err());
+    }
+
+    #[test]
+    fn a_row_cut_mid_line_or_short_of_fields_is_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("m.csv");
+        fs::write(&p, "a,b\n1,2\n3,4\n").unwrap();
+        assert_eq!(read_csv(&p).unwrap().rows.len(), 2);
+        fs::write(&p, "a,b\n1,2\n3,4").unwrap();
+        let err = read_csv(&p).unwrap_err().to_string();
+        assert!(
+            err.contains("line 3") && err.contains("cut off mid-line"),
+            "{err}"
+        );
+        fs::write(&p, "a,b\n1,2\n3\n").unwrap();
+        let err = read_csv(&p).unwrap_err().to_string();
+        assert!(err.contains("line 3: 1 fields, the header has 2"), "{err}");
     }
 }
