@@ -6,7 +6,7 @@ use std::process::ExitCode;
 
 use cascade_rl::Error;
 use cascade_rl::experiment::run::{self, RunOptions};
-use cascade_rl::experiment::{ExperimentConfig, catalog, interrupt};
+use cascade_rl::experiment::{ExperimentConfig, catalog, interrupt, status};
 use clap::{Args, Parser, Subcommand};
 
 /// Continual reinforcement learning with memory at multiple timescales (Kaplanis, 2020).
@@ -47,6 +47,13 @@ enum Command {
     },
     /// Redraw the figures and summary.json of a run directory.
     Plot {
+        /// The run directory (`<out>/<name>`).
+        run_dir: PathBuf,
+    },
+    /// Where each unit of a run directory stands (steps done of its total, finished /
+    /// running / stopped / not started, last checkpoint) and the grid's ETA; however it is
+    /// being run (one process, shards, a cluster's job array).
+    Status {
         /// The run directory (`<out>/<name>`).
         run_dir: PathBuf,
     },
@@ -354,6 +361,13 @@ fn main() -> ExitCode {
             println!("{}", run_dir.display());
         }),
         Command::Plot { run_dir } => run::replot(run_dir),
+        Command::Status { run_dir } => status::units(run_dir).map(|(units, counts)| {
+            let name = run_dir.file_name().unwrap_or_default().to_string_lossy();
+            let now = std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0, |d| d.as_secs());
+            print!("{}", status::report(&name, &units, counts, now));
+        }),
         Command::Env(cmd) => env_command(cmd),
         Command::List => {
             for e in catalog::CATALOG {

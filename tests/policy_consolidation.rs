@@ -106,7 +106,7 @@ fn config_errors_name_the_field() {
         (
             "minibatches = 4",
             "minibatches = 5",
-            "policy_consolidation.agents[0].minibatches",
+            "policy_consolidation.ppo.minibatches",
         ),
         (
             "n_policies = 3",

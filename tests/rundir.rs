@@ -502,3 +502,39 @@ fn run_into_a_directory_without_config_is_refused() {
         assert!(snapshot(&root) == files, "a file changed");
     }
 }
+
+#[test]
+fn status_reports_each_unit_and_the_grid() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (root, _) = stopped_tiny(tmp.path());
+    let held =
+        cascade_rl::experiment::rundir::Lock::acquire(&root.join("control/seed_4/.lock"), "test")
+            .unwrap();
+    let text = ok(&["status", root.to_str().unwrap()]);
+    // 3 agents × 2 seeds of 160 episodes, each stopped after 30 of this invocation.
+    assert!(text.contains("tiny: 6 units"), "{text}");
+    let line = |unit: &str| {
+        text.lines()
+            .find(|l| l.starts_with(unit))
+            .unwrap_or_else(|| panic!("no {unit} in {text}"))
+            .to_string()
+    };
+    let stopped = line("control/seed_3");
+    assert!(
+        stopped.contains("/ 160 (") && stopped.contains("stopped"),
+        "{stopped}"
+    );
+    let running = line("control/seed_4");
+    assert!(
+        running.contains(&format!("running (pid {}", std::process::id())),
+        "{running}"
+    );
+    assert!(text.contains("of 960 episodes"), "{text}");
+    drop(held);
+    ok(&["resume", root.to_str().unwrap(), "-q"]);
+    let text = ok(&["status", root.to_str().unwrap()]);
+    assert!(
+        text.contains("overall: 6 finished, 0 running, 0 stopped, 0 not started; 960 of 960 episodes (100.0 %); done"),
+        "{text}"
+    );
+}

@@ -481,6 +481,7 @@ impl Resumable<3> for RunState {
             tb_path: &mut self.tb_path,
             tb_len: &mut self.tb_len,
             finished: &mut self.finished,
+            done: self.step,
         }
     }
 }

@@ -29,7 +29,7 @@ use rayon::prelude::*;
 use super::config::{ExperimentConfig, Kind};
 use super::gridworld;
 use super::gridworld_figures;
-use super::rundir::{Identity, RunControl, run_dir};
+use super::rundir::{Goal, Identity, RunControl, run_dir};
 use super::{
     continual_sac, continual_sac_figures, deep_q, deep_q_figures, effective_lr, interrupt,
     policy_consolidation, policy_consolidation_figures, replay_ages, rundir,
@@ -165,17 +165,60 @@ fn check_available(cfg: &ExperimentConfig) -> Result<()> {
     }
 }
 
-/// The number of units (agents × seeds) of `cfg`'s grid; `None` for an experiment without
-/// one (computed in the figure step).
-fn grid_units(cfg: &ExperimentConfig) -> Option<usize> {
-    let agents = match cfg.kind() {
-        Kind::Gridworld(g) => g.agents.len(),
-        Kind::DeepQ(d) => d.agents.len(),
-        Kind::ContinualSac(c) => c.agents.len(),
-        Kind::PolicyConsolidation(p) => p.agents.len(),
+/// An experiment's grid of units: its agents with each one's length per seed.
+#[derive(Debug, Clone)]
+pub struct Grid {
+    /// Agent names, in the config's order, with the steps or episodes of one unit.
+    pub agents: Vec<(String, u64)>,
+    /// What a unit's length counts: `"steps"` or `"episodes"`.
+    pub counts: &'static str,
+}
+
+/// The grid of `cfg` at its scale; `None` for an experiment without one (computed in the
+/// figure step).
+pub fn grid(cfg: &ExperimentConfig) -> Option<Grid> {
+    let scale = cfg.scale;
+    let (agents, counts): (Vec<(String, u64)>, _) = match cfg.kind() {
+        Kind::Gridworld(g) => {
+            let per = g
+                .schedule
+                .epochs
+                .saturating_mul(g.episodes_per_epoch(scale));
+            (
+                g.agents.iter().map(|a| (a.name.clone(), per)).collect(),
+                "episodes",
+            )
+        }
+        Kind::DeepQ(d) => (
+            d.agents
+                .iter()
+                .map(|a| (a.name.clone(), d.schedule(a, scale).total_episodes))
+                .collect(),
+            "episodes",
+        ),
+        Kind::ContinualSac(c) => (
+            c.agents
+                .iter()
+                .map(|a| (a.name.clone(), c.total_steps(scale)))
+                .collect(),
+            "steps",
+        ),
+        Kind::PolicyConsolidation(p) => (
+            p.agents
+                .iter()
+                .map(|a| (a.name.clone(), p.total_steps(scale)))
+                .collect(),
+            "steps",
+        ),
         Kind::EffectiveLr(_) | Kind::ReplayAges(_) => return None,
     };
-    Some(agents * cfg.seeds.len())
+    Some(Grid { agents, counts })
+}
+
+/// The number of units (agents × seeds) of `cfg`'s grid; `None` for an experiment without
+/// one.
+fn grid_units(cfg: &ExperimentConfig) -> Option<usize> {
+    grid(cfg).map(|g| g.agents.len() * cfg.seeds.len())
 }
 
 /// A shard that owns no unit of the grid (`--shard 3/5` of a 2-unit grid) is an error, before
@@ -242,12 +285,24 @@ fn report(cfg: &ExperimentConfig, root: &Path) -> Result<()> {
 
 fn execute(cfg: &ExperimentConfig, root: &Path, opts: &RunOptions) -> Result<()> {
     let started = Instant::now();
-    let steps = match cfg.kind() {
-        Kind::Gridworld(g) => run_gridworld(cfg, g, root, opts)?,
-        Kind::EffectiveLr(_) | Kind::ReplayAges(_) => 0,
-        Kind::DeepQ(d) => run_deep_q(cfg, d, root, opts)?,
-        Kind::ContinualSac(c) => run_continual_sac(cfg, c, root, opts)?,
-        Kind::PolicyConsolidation(p) => run_policy_consolidation(cfg, p, root, opts)?,
+    let steps = match grid(cfg) {
+        None => 0,
+        Some(g) => run_grid(cfg, root, &g, opts, |a, s, dir, ctl| {
+            let seed = cfg.seeds[s];
+            match cfg.kind() {
+                Kind::Gridworld(g) => {
+                    gridworld::run_one(g, cfg.scale, &g.agents[a], seed, s == 0, dir, ctl)
+                }
+                Kind::DeepQ(d) => deep_q::run_one(d, cfg.scale, &d.agents[a], seed, dir, ctl),
+                Kind::ContinualSac(c) => {
+                    continual_sac::run_one(c, cfg.scale, &c.agents[a], seed, dir, ctl)
+                }
+                Kind::PolicyConsolidation(p) => {
+                    policy_consolidation::run_one(p, cfg.scale, &p.agents[a], seed, dir, ctl)
+                }
+                Kind::EffectiveLr(_) | Kind::ReplayAges(_) => unreachable!("no grid"),
+            }
+        })?,
     };
     if opts.stop_after.is_none() && opts.shard.is_none() {
         report(cfg, root)?;
@@ -268,9 +323,9 @@ fn execute(cfg: &ExperimentConfig, root: &Path, opts: &RunOptions) -> Result<()>
     )
 }
 
-/// Run `job(agent, seed_index, dir, ctl)` for every agent × seed (of `opts.shard` only, if
-/// set), in parallel over `opts.threads` workers (default: one per core), advancing one
-/// progress bar of `total` units over the whole grid (scaled to the shard's share); returns
+/// Run `job(agent, seed_index, dir, ctl)` for every agent × seed of `grid` (of `opts.shard`
+/// only, if set), in parallel over `opts.threads` workers (default: one per core), advancing
+/// one progress bar over the units run; returns
 /// the summed environment steps. Each unit runs in its directory `<root>/<agent>/seed_<s>`
 /// under an exclusive [`rundir::Lock`] held for the unit's life, with a [`RunControl`] that
 /// carries its [`Identity`] (so a foreign or outdated checkpoint is refused). After SIGINT /
@@ -279,28 +334,26 @@ fn execute(cfg: &ExperimentConfig, root: &Path, opts: &RunOptions) -> Result<()>
 fn run_grid(
     cfg: &ExperimentConfig,
     root: &Path,
-    agents: &[&str],
-    total: u64,
-    unit: &str,
+    grid: &Grid,
     opts: &RunOptions,
     job: impl Fn(usize, usize, &Path, &RunControl) -> Result<u64> + Sync,
 ) -> Result<u64> {
-    let all: Vec<(usize, usize)> = (0..agents.len())
+    let agents = &grid.agents;
+    let jobs: Vec<(usize, usize)> = (0..agents.len())
         .flat_map(|a| (0..cfg.seeds.len()).map(move |s| (a, s)))
-        .collect();
-    let n_all = all.len().max(1) as u64;
-    let jobs: Vec<(usize, usize)> = all
-        .into_iter()
         .enumerate()
         .filter(|(k, _)| opts.shard.is_none_or(|s| s.owns(*k)))
         .map(|(_, j)| j)
         .collect();
-    let total = (total as u128 * jobs.len() as u128 / n_all as u128) as u64;
+    let total = jobs
+        .iter()
+        .map(|&(a, _)| agents[a].1)
+        .fold(0, u64::saturating_add);
     let name = match opts.shard {
         Some(s) => format!("{} [shard {s}]", cfg.name),
         None => cfg.name.clone(),
     };
-    let progress = progress_bar(opts.quiet, total, &name, unit);
+    let progress = progress_bar(opts.quiet, total, &name, grid.counts);
     let settings: Vec<serde_json::Value> = (0..agents.len())
         .map(|a| unit_settings(cfg, a))
         .collect::<Result<_>>()?;
@@ -309,9 +362,9 @@ fn run_grid(
             return Ok(0);
         }
         let seed = cfg.seeds[s];
-        let dir = run_dir(root, agents[a], seed);
+        let dir = run_dir(root, &agents[a].0, seed);
         std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
-        let rel = format!("{}/seed_{seed}", agents[a]);
+        let rel = format!("{}/seed_{seed}", agents[a].0);
         let _lock = rundir::Lock::acquire(&dir.join(LOCK_FILE), &format!("unit {rel}"))?;
         let ctl = RunControl {
             stop_after: opts.stop_after,
@@ -321,6 +374,10 @@ fn run_grid(
                 settings: settings[a].clone(),
                 version: env!("CARGO_PKG_VERSION").into(),
                 shard: opts.shard.map(|s| s.to_string()),
+            }),
+            goal: Some(Goal {
+                total: agents[a].1,
+                counts: grid.counts,
             }),
         };
         job(a, s, &dir, &ctl)
@@ -369,88 +426,6 @@ fn unit_settings(cfg: &ExperimentConfig, agent: usize) -> Result<serde_json::Val
         }
     }
     Ok(v)
-}
-
-fn run_gridworld(
-    cfg: &ExperimentConfig,
-    g: &gridworld::GridworldConfig,
-    root: &Path,
-    opts: &RunOptions,
-) -> Result<u64> {
-    let per_run = g
-        .schedule
-        .epochs
-        .saturating_mul(g.episodes_per_epoch(cfg.scale));
-    let total = per_run.saturating_mul((g.agents.len() * cfg.seeds.len()) as u64);
-    let names: Vec<&str> = g.agents.iter().map(|a| a.name.as_str()).collect();
-    run_grid(
-        cfg,
-        root,
-        &names,
-        total,
-        "episodes",
-        opts,
-        |a, s, dir, ctl| {
-            gridworld::run_one(g, cfg.scale, &g.agents[a], cfg.seeds[s], s == 0, dir, ctl)
-        },
-    )
-}
-
-fn run_deep_q(
-    cfg: &ExperimentConfig,
-    d: &deep_q::DeepQConfig,
-    root: &Path,
-    opts: &RunOptions,
-) -> Result<u64> {
-    let total: u64 = d
-        .agents
-        .iter()
-        .map(|a| {
-            d.schedule(a, cfg.scale)
-                .total_episodes
-                .saturating_mul(cfg.seeds.len() as u64)
-        })
-        .fold(0, u64::saturating_add);
-    let names: Vec<&str> = d.agents.iter().map(|a| a.name.as_str()).collect();
-    run_grid(
-        cfg,
-        root,
-        &names,
-        total,
-        "episodes",
-        opts,
-        |a, s, dir, ctl| deep_q::run_one(d, cfg.scale, &d.agents[a], cfg.seeds[s], dir, ctl),
-    )
-}
-
-fn run_continual_sac(
-    cfg: &ExperimentConfig,
-    c: &continual_sac::ContinualSacConfig,
-    root: &Path,
-    opts: &RunOptions,
-) -> Result<u64> {
-    let total = c
-        .total_steps(cfg.scale)
-        .saturating_mul((c.agents.len() * cfg.seeds.len()) as u64);
-    let names: Vec<&str> = c.agents.iter().map(|a| a.name.as_str()).collect();
-    run_grid(cfg, root, &names, total, "steps", opts, |a, s, dir, ctl| {
-        continual_sac::run_one(c, cfg.scale, &c.agents[a], cfg.seeds[s], dir, ctl)
-    })
-}
-
-fn run_policy_consolidation(
-    cfg: &ExperimentConfig,
-    p: &policy_consolidation::PolicyConsolidationConfig,
-    root: &Path,
-    opts: &RunOptions,
-) -> Result<u64> {
-    let total = p
-        .total_steps(cfg.scale)
-        .saturating_mul((p.agents.len() * cfg.seeds.len()) as u64);
-    let names: Vec<&str> = p.agents.iter().map(|a| a.name.as_str()).collect();
-    run_grid(cfg, root, &names, total, "steps", opts, |a, s, dir, ctl| {
-        policy_consolidation::run_one(p, cfg.scale, &p.agents[a], cfg.seeds[s], dir, ctl)
-    })
 }
 
 fn progress_bar(quiet: bool, total: u64, name: &str, unit: &str) -> ProgressBar {

@@ -34,6 +34,17 @@ pub struct RunControl {
     /// What this unit's checkpoints belong to; a checkpoint of another identity is refused.
     /// `None` (library use, tests) checks nothing.
     pub identity: Option<Identity>,
+    /// The unit's length, for the progress its checkpoints record (`cascade status`).
+    pub goal: Option<Goal>,
+}
+
+/// How long a unit runs, in the unit its loop counts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Goal {
+    /// Steps or episodes in all.
+    pub total: u64,
+    /// What is counted: `"steps"` or `"episodes"`.
+    pub counts: &'static str,
 }
 
 /// What a checkpoint belongs to, written into it and checked on resume: the unit, the
@@ -126,6 +137,25 @@ pub struct Stamp {
     /// Each append-only file (path relative to the unit's directory) with its length and
     /// CRC-32C at the checkpoint.
     pub files: Vec<Covered>,
+    /// Progress at the checkpoint, for `cascade status` (not checked on resume).
+    #[serde(default)]
+    pub progress: Option<Progress>,
+}
+
+/// A unit's progress as a checkpoint records it.
+#[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
+pub struct Progress {
+    /// Steps or episodes done.
+    pub done: u64,
+    /// Steps or episodes in all.
+    pub total: u64,
+    /// What is counted: `steps` or `episodes`.
+    pub counts: String,
+    /// When the checkpoint was taken, seconds since the Unix epoch.
+    pub unix_time: u64,
+    /// Steps or episodes per second of wall time since the previous checkpoint of the same
+    /// process (or its start).
+    pub rate: f64,
 }
 
 /// One append-only file's prefix as a checkpoint recorded it.
@@ -217,6 +247,25 @@ impl Lock {
                 _file: file,
             });
         }
+    }
+}
+
+impl Lock {
+    /// Who holds the lock at `path` (`pid N on host H`), if anyone does: a probe that takes
+    /// the lock for an instant if it is free, and neither creates nor removes the file.
+    pub fn holder(path: &Path) -> Option<String> {
+        use std::os::unix::io::AsRawFd;
+        let file = File::open(path).ok()?;
+        // SAFETY: flock(2) on a descriptor this function owns; closing it releases it.
+        let free = unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_SH | libc::LOCK_NB) } == 0;
+        if free {
+            return None;
+        }
+        let text = fs::read_to_string(path).unwrap_or_default();
+        Some(match text.trim() {
+            "" => "holder unknown".into(),
+            h => h.to_string(),
+        })
     }
 }
 
@@ -540,6 +589,72 @@ pub struct Loaded<S> {
     /// What the checkpoint belongs to; `None` in a checkpoint of a version before stamps
     /// (accepted unchecked).
     pub stamp: Option<Stamp>,
+}
+
+/// What `cascade status` reads of a checkpoint: its header only, not its tensors.
+#[derive(Debug, Clone)]
+pub struct Head {
+    /// Whether it is the unit's final checkpoint.
+    pub finished: bool,
+    /// The run state's `step` or `episode` (progress for checkpoints without a stamp).
+    pub done: Option<u64>,
+    /// Its stamp, if it has one.
+    pub stamp: Option<Stamp>,
+    /// The file's modification time, seconds since the Unix epoch.
+    pub modified: Option<u64>,
+}
+
+/// Read the header of the checkpoint at `path` (8 bytes of length, then the JSON header with
+/// the metadata) without its tensors; `Ok(None)` if there is none.
+pub fn read_checkpoint_head(path: &Path) -> Result<Option<Head>> {
+    use std::io::Read;
+    let mut f = match File::open(path) {
+        Ok(f) => f,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        Err(e) => return Err(Error::io(path, e)),
+    };
+    let bad = |message: String| Error::Invalid {
+        path: path.to_owned(),
+        message,
+    };
+    let mut len = [0u8; 8];
+    f.read_exact(&mut len)
+        .map_err(|e| bad(format!("not a checkpoint: {e}")))?;
+    let len = u64::from_le_bytes(len);
+    let file_len = f.metadata().map_err(|e| Error::io(path, e))?.len();
+    if len > file_len.saturating_sub(8) {
+        return Err(bad(
+            "not a checkpoint: its header is longer than the file".into()
+        ));
+    }
+    let mut header = vec![0u8; len as usize];
+    f.read_exact(&mut header)
+        .map_err(|e| bad(format!("not a checkpoint: {e}")))?;
+    let header: serde_json::Value =
+        serde_json::from_slice(&header).map_err(|e| bad(format!("not a checkpoint: {e}")))?;
+    let meta = &header["__metadata__"];
+    let state: serde_json::Value = meta[STATE_KEY]
+        .as_str()
+        .and_then(|t| serde_json::from_str(t).ok())
+        .ok_or_else(|| bad("checkpoint has no run state".into()))?;
+    let stamp = match meta[STAMP_KEY].as_str() {
+        None => None,
+        Some(t) => {
+            Some(serde_json::from_str(t).map_err(|e| bad(format!("checkpoint stamp: {e}")))?)
+        }
+    };
+    let modified = f
+        .metadata()
+        .and_then(|m| m.modified())
+        .ok()
+        .and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok())
+        .map(|d| d.as_secs());
+    Ok(Some(Head {
+        finished: state["finished"].as_bool().unwrap_or(false),
+        done: state["step"].as_u64().or(state["episode"].as_u64()),
+        stamp,
+        modified,
+    }))
 }
 
 /// Read a checkpoint written by [`save_checkpoint`]; `Ok(None)` if there is none at `path`.

@@ -53,6 +53,7 @@
 //!             tb_path: &mut self.tb_path,
 //!             tb_len: &mut self.tb_len,
 //!             finished: &mut self.finished,
+//!             done: self.update,
 //!         }
 //!     }
 //! }
@@ -127,7 +128,7 @@ use serde::Serialize;
 use serde::de::DeserializeOwned;
 
 use super::interrupt;
-use super::rundir::{self, Covered, CsvLog, Loaded, RunControl, Stamp, Tensor};
+use super::rundir::{self, Covered, CsvLog, Loaded, Progress, RunControl, Stamp, Tensor};
 use super::tensorboard::EventWriter;
 use crate::error::{Error, Result};
 
@@ -171,6 +172,9 @@ pub struct Marks<'a, const N: usize> {
     pub tb_len: &'a mut u64,
     /// Whether the checkpoint is the run's last.
     pub finished: &'a mut bool,
+    /// Progress so far, in the unit the loop counts (steps, episodes): recorded in the
+    /// checkpoint's stamp for `cascade status`.
+    pub done: u64,
 }
 
 /// An experiment's checkpoint state (its own serde struct), with `N` logs.
@@ -199,6 +203,8 @@ pub struct Unit<const N: usize> {
     checkpoint: PathBuf,
     ctl: RunControl,
     stops_counted: u64,
+    /// Progress and time at the previous checkpoint of this process (or its start).
+    since: (u64, std::time::Instant),
 }
 
 impl<const N: usize> Unit<N> {
@@ -283,7 +289,9 @@ impl<const N: usize> Unit<N> {
         })?;
         let tb = EventWriter::resume(&dir.join(&rel), *marks.tb_len)?;
         *marks.tb_path = rel;
-        Ok(Self::new(logs, tb, dir, layout, ctl))
+        let mut unit = Self::new(logs, tb, dir, layout, ctl);
+        unit.since.0 = marks.done;
+        Ok(unit)
     }
 
     fn new(
@@ -303,6 +311,7 @@ impl<const N: usize> Unit<N> {
             checkpoint: layout.checkpoint_path(dir),
             ctl: ctl.clone(),
             stops_counted: 0,
+            since: (0, std::time::Instant::now()),
         }
     }
 
@@ -330,6 +339,21 @@ impl<const N: usize> Unit<N> {
     ) -> Result<()> {
         let marks = state.marks();
         *marks.finished = finished;
+        let progress = self.ctl.goal.map(|goal| {
+            let now = std::time::Instant::now();
+            let secs = now.duration_since(self.since.1).as_secs_f64();
+            let rate = marks.done.saturating_sub(self.since.0) as f64 / secs.max(1e-9);
+            self.since = (marks.done, now);
+            Progress {
+                done: marks.done,
+                total: goal.total,
+                counts: goal.counts.into(),
+                unix_time: std::time::SystemTime::now()
+                    .duration_since(std::time::UNIX_EPOCH)
+                    .map_or(0, |d| d.as_secs()),
+                rate,
+            }
+        });
         let mut files = Vec::with_capacity(N + 1);
         for (log, len) in self.logs.iter_mut().zip(marks.csv_lens) {
             *len = log.flush()?;
@@ -355,6 +379,7 @@ impl<const N: usize> Unit<N> {
                         })
                     })
                     .collect::<Result<_>>()?,
+                progress,
             }),
         };
         rundir::save_checkpoint(&self.checkpoint, tensors, state, stamp.as_ref())
@@ -454,6 +479,7 @@ mod tests {
                 tb_path: &mut self.tb_path,
                 tb_len: &mut self.tb_len,
                 finished: &mut self.finished,
+                done: self.n,
             }
         }
     }
