@@ -6,6 +6,7 @@ use std::process::ExitCode;
 
 use cascade_rl::Error;
 use cascade_rl::experiment::run::{self, RunOptions};
+use cascade_rl::experiment::slurm::{self, SlurmOptions};
 use cascade_rl::experiment::{ExperimentConfig, catalog, interrupt, status};
 use clap::{Args, Parser, Subcommand};
 
@@ -49,6 +50,51 @@ enum Command {
     Plot {
         /// The run directory (`<out>/<name>`).
         run_dir: PathBuf,
+    },
+    /// Submit an experiment's grid to a Slurm cluster: a job array of shards (one unit each by
+    /// default) into one run directory, and a plot job that waits for the array. Scripts go to
+    /// `<run>/slurm/`; resubmitting resumes unfinished units and skips finished ones.
+    Submit {
+        /// A config file (`….toml`) or a figure (`cascade list`).
+        target: String,
+        /// Submit to Slurm (the only scheduler supported).
+        #[arg(long, required = true)]
+        slurm: bool,
+        /// `sbatch --partition`.
+        #[arg(long)]
+        partition: Option<String>,
+        /// `sbatch --time` (e.g. 04:00:00).
+        #[arg(long)]
+        time: Option<String>,
+        /// `sbatch --cpus-per-task`, also each task's --threads (default 1: a core per unit).
+        #[arg(long, default_value_t = 1, allow_hyphen_values = true, value_parser = threads)]
+        cpus_per_task: usize,
+        /// `sbatch --mem` (e.g. 4G).
+        #[arg(long)]
+        mem: Option<String>,
+        /// At most this many array tasks at once (the `%K` throttle).
+        #[arg(long, allow_hyphen_values = true, value_parser = count)]
+        max_parallel: Option<u64>,
+        /// `sbatch --account`.
+        #[arg(long)]
+        account: Option<String>,
+        /// A further `#SBATCH` option, verbatim (repeatable), e.g. `--extra-sbatch=--qos=low`.
+        #[arg(long = "extra-sbatch", allow_hyphen_values = true)]
+        extra_sbatch: Vec<String>,
+        /// Array tasks (default: one per unit of the grid).
+        #[arg(long, allow_hyphen_values = true, value_parser = count)]
+        shards: Option<u64>,
+        /// Seconds before the time limit at which Slurm sends SIGTERM (units checkpoint).
+        #[arg(long, default_value_t = 120, allow_hyphen_values = true, value_parser = count)]
+        grace: u64,
+        /// Requeue a task stopped by SIGTERM (preemption, time limit).
+        #[arg(long)]
+        requeue: bool,
+        /// Write the scripts into the run directory, submit nothing.
+        #[arg(long)]
+        dry_run: bool,
+        #[command(flatten)]
+        overrides: Overrides,
     },
     /// Where each unit of a run directory stands (steps done of its total, finished /
     /// running / stopped / not started, last checkpoint) and the grid's ETA; however it is
@@ -271,6 +317,39 @@ fn apply(mut cfg: ExperimentConfig, o: &Overrides) -> Result<ExperimentConfig, E
     Ok(cfg)
 }
 
+/// `cascade submit`: each config of `target` (a TOML file or a figure) as a Slurm array and
+/// a plot job.
+fn submit(target: &str, o: &Overrides, opts: &SlurmOptions) -> Result<(), Error> {
+    let path = std::path::Path::new(target);
+    let cfgs = if target.ends_with(".toml") || path.exists() {
+        vec![ExperimentConfig::load(path)?]
+    } else {
+        catalog::configs_for(target)?
+    };
+    for cfg in cfgs {
+        let cfg = apply(cfg, o)?;
+        let s = slurm::submit(&cfg, &o.out, opts)?;
+        let root = s.root.display();
+        match &s.job_ids {
+            None => println!(
+                "{root}: wrote {} ({} tasks) and {}; submit with `sbatch {}`, then `sbatch \
+                 --dependency=afterok:<array job id> {}`",
+                s.array_script.display(),
+                s.shards,
+                s.plot_script.display(),
+                s.array_script.display(),
+                s.plot_script.display()
+            ),
+            Some((array, plot)) => println!(
+                "{root}: array job {array} ({} tasks), plot job {plot} after it; watch with \
+                 `squeue -j {array},{plot}` or `cascade status {root}`",
+                s.shards
+            ),
+        }
+    }
+    Ok(())
+}
+
 /// Run each config in turn (a figure may need several runs, e.g. one per environment).
 fn start(cfgs: Vec<ExperimentConfig>, o: &Overrides, exec: &Exec) -> Result<(), Error> {
     let cfgs = cfgs
@@ -361,6 +440,37 @@ fn main() -> ExitCode {
             println!("{}", run_dir.display());
         }),
         Command::Plot { run_dir } => run::replot(run_dir),
+        Command::Submit {
+            target,
+            slurm: _,
+            partition,
+            time,
+            cpus_per_task,
+            mem,
+            max_parallel,
+            account,
+            extra_sbatch,
+            shards,
+            grace,
+            requeue,
+            dry_run,
+            overrides,
+        } => {
+            let opts = SlurmOptions {
+                partition: partition.clone(),
+                time: time.clone(),
+                cpus_per_task: *cpus_per_task,
+                mem: mem.clone(),
+                max_parallel: max_parallel.map(|k| k as usize),
+                account: account.clone(),
+                extra: extra_sbatch.clone(),
+                shards: shards.map(|n| n as usize),
+                grace_seconds: *grace,
+                requeue: *requeue,
+                dry_run: *dry_run,
+            };
+            submit(target, overrides, &opts)
+        }
         Command::Status { run_dir } => status::units(run_dir).map(|(units, counts)| {
             let name = run_dir.file_name().unwrap_or_default().to_string_lossy();
             let now = std::time::SystemTime::now()

@@ -16,8 +16,6 @@ fn json(path: &Path) -> serde_json::Value {
     serde_json::from_str(&fs::read_to_string(path).unwrap()).unwrap()
 }
 
-/// Two tasks, a control and a Benna-Fusi agent with small networks: 4 epochs × 30 episodes.
-
 #[test]
 fn tiny_deep_run_writes_every_output_and_is_deterministic() {
     let tmp = tempfile::tempdir().unwrap();

@@ -9,9 +9,6 @@ use std::path::Path;
 use std::process::Command;
 use std::time::Duration;
 
-/// Two alternating copies of Pendulum (the default build has no MuJoCo): the switching
-/// mechanics without the bodies. Checkpoints every 256 steps fall inside 200-step episodes.
-
 fn path(p: &Path) -> &str {
     p.to_str().unwrap()
 }

@@ -15,6 +15,7 @@
 //! | [`continual_sac`], [`continual_sac_figures`] | §5.2–5.4: SAC with FIFO / reservoir / MTR / MTR-IRM replay under changing gravity |
 //! | [`policy_consolidation`], [`policy_consolidation_figures`] | §4.4: PPO baselines and policy consolidation on alternating / single MuJoCo tasks |
 //! | [`status`] | `cascade status`: each unit's progress and state, the grid's ETA |
+//! | [`slurm`] | `cascade submit --slurm`: a grid as a job array plus a plot job |
 //! | [`stats`] | mean ± s.d. over seeds |
 //! | [`plot`] | PNG + SVG figures |
 //! | [`tensorboard`] | TensorBoard scalar event files |
@@ -36,6 +37,7 @@ pub mod replay_ages;
 pub mod run;
 pub mod rundir;
 pub mod runloop;
+pub mod slurm;
 pub mod stats;
 pub mod status;
 pub mod tensorboard;

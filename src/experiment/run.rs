@@ -102,8 +102,23 @@ pub fn start(
     overwrite: bool,
     opts: &RunOptions,
 ) -> Result<PathBuf> {
-    check_available(cfg)?;
     check_shard(cfg, opts)?;
+    let root = make_root(cfg, out, overwrite, opts.shard.is_some())?;
+    execute(cfg, &root, opts)?;
+    Ok(root)
+}
+
+/// Make `<out>/<name>` with its `config.toml` for a scheduler's jobs to run in (`cascade
+/// submit`), or join it if it holds a run of the identical config; a different config is
+/// refused. Nothing runs.
+pub fn prepare(cfg: &ExperimentConfig, out: &Path) -> Result<PathBuf> {
+    make_root(cfg, out, false, true)
+}
+
+/// The run directory of `cfg` under `out`, made with its `config.toml` — or joined, where
+/// `join` and it holds a run of the identical config (shards; `submit`).
+fn make_root(cfg: &ExperimentConfig, out: &Path, overwrite: bool, join: bool) -> Result<PathBuf> {
+    check_available(cfg)?;
     let root = out.join(&cfg.name);
     let text = cfg.to_toml()?;
     let config = root.join(CONFIG_FILE);
@@ -127,7 +142,7 @@ pub fn start(
     if !rundir::create_new_atomic(&config, text.as_bytes())? {
         let existing = std::fs::read_to_string(&config).map_err(|e| Error::io(&config, e))?;
         let same = existing == text;
-        if !(same && opts.shard.is_some()) {
+        if !(same && join) {
             let what = if same {
                 "a run"
             } else {
@@ -143,7 +158,6 @@ pub fn start(
             });
         }
     }
-    execute(cfg, &root, opts)?;
     Ok(root)
 }
 

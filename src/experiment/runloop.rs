@@ -151,7 +151,7 @@ pub enum Start<S> {
     /// The checkpoint says the run finished: there is nothing to do.
     Finished,
     /// A checkpoint to restore the agent from; then [`Unit::resume`] with its state.
-    Resume(Loaded<S>),
+    Resume(Box<Loaded<S>>),
     /// No checkpoint: build a fresh state after [`Unit::create`].
     Fresh,
 }
@@ -252,7 +252,7 @@ impl<const N: usize> Unit<N> {
         Ok(if *ck.state.marks().finished {
             Start::Finished
         } else {
-            Start::Resume(ck)
+            Start::Resume(Box::new(ck))
         })
     }
 

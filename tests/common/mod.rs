@@ -26,7 +26,8 @@ good_policy_length = 8.0
 window = 5
 "#;
 
-/// A small deep-Q experiment: Cart-Pole then Catcher, 4 epochs of 30 episodes, control and Benna-Fusi, 2 seeds.
+/// A small deep-Q experiment: two tasks (Cart-Pole, Catcher), a control and a Benna-Fusi agent
+/// with small networks, 4 epochs × 30 episodes, 2 seeds.
 pub const TINY_DEEP_Q: &str = r#"
 name = "tiny_deep"
 seeds = [5, 6]
@@ -90,7 +91,9 @@ replay = { kind = "mtr", capacity = 500, nb = 5 }
 irm = true
 "#;
 
-/// A small policy-consolidation experiment on Pendulum (two identical tasks), 2,560 steps, every PPO objective, 1 seed.
+/// A small policy-consolidation experiment, 2,560 steps, every PPO objective, 1 seed: two
+/// alternating copies of Pendulum (the default build has no MuJoCo), the switching mechanics
+/// without the bodies. Checkpoints every 256 steps fall inside 200-step episodes.
 pub const TINY_PC: &str = r#"
 name = "pc_tiny"
 seeds = [3]
