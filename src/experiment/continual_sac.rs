@@ -239,6 +239,13 @@ impl ContinualSacConfig {
             a.replay
                 .check()
                 .map_err(|e| Error::config(c.file, f("replay"), e.to_string()))?;
+            // A transition: two observations (up to 64 floats each for the bodies here),
+            // the action, reward and flags.
+            c.fits(
+                &f("replay.capacity"),
+                a.replay.capacity as f64 * 4.0 * (2.0 * 64.0 + 8.0),
+                "the replay buffer",
+            )?;
             c.ensure(
                 !a.irm || a.replay.kind == ReplayKind::Mtr,
                 &f("irm"),
