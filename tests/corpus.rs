@@ -7,7 +7,7 @@ mod common;
 use std::fs;
 use std::path::{Path, PathBuf};
 
-use common::{TINY_DEEP_Q, TINY_GRIDWORLD, TINY_PC, TINY_SAC, cascade, ok, write};
+use common::{TINY_DEEP_Q, TINY_GRIDWORLD, TINY_PC, TINY_SAC, cascade, write};
 
 const EFFECTIVE_LR: &str = r#"
 name = "elr"
@@ -114,31 +114,11 @@ fn every_bad_input_of_the_corpus_is_one_clear_line_and_changes_nothing() {
     assert!(corpus.case.len() >= 60, "{} cases", corpus.case.len());
 
     let tmp = tempfile::tempdir().unwrap();
-    let tiny = write(tmp.path(), "tiny.toml", TINY_GRIDWORLD);
-    let runs = tmp.path().join("runs");
-    ok(&[
-        "run",
-        tiny.to_str().unwrap(),
-        "--out",
-        runs.to_str().unwrap(),
-        "-q",
-    ]);
-    let stopped_cfg = write(
-        tmp.path(),
-        "stopped.toml",
-        &TINY_GRIDWORLD.replace("name = \"tiny\"", "name = \"stopped\""),
-    );
-    let stopped = tmp.path().join("stopped_runs");
-    ok(&[
-        "run",
-        stopped_cfg.to_str().unwrap(),
-        "--out",
-        stopped.to_str().unwrap(),
-        "-q",
-        "--stop-after",
-        "20",
-    ]);
-    let (run, stopped) = (runs.join("tiny"), stopped.join("stopped"));
+    let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
+    fs::create_dir_all(&a).unwrap();
+    fs::create_dir_all(&b).unwrap();
+    let run = common::tiny_gridworld_run(&a, None);
+    let stopped = common::tiny_gridworld_run(&b, Some(20));
     // {cut}: a copy of {run} whose first log lost its last byte (a row cut mid-line).
     let cut = tmp.path().join("cut");
     for (p, bytes) in snapshot(&run) {

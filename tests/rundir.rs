@@ -87,20 +87,7 @@ fn a_moved_run_directory_resumes_from_any_working_directory() {
 #[test]
 fn a_log_shorter_than_its_checkpoint_is_refused_and_nothing_changes() {
     let tmp = tempfile::tempdir().unwrap();
-    let cfg = write(tmp.path(), "tiny.toml", TINY);
-    let out = tmp.path().join("out");
-    ok(&[
-        "run",
-        cfg.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-        "-q",
-        "--stop-after",
-        "30",
-        "--threads",
-        "1",
-    ]);
-    let root = out.join("tiny");
+    let root = common::tiny_gridworld_run(tmp.path(), Some(30));
     let log = root.join("control/seed_3/episodes.csv");
     let header = fs::read_to_string(&log).unwrap();
     let header = header.lines().next().unwrap();
@@ -330,25 +317,6 @@ fn sigterm_and_sigint_then_resume_are_bit_identical_for_every_agent_kind() {
     signalled_runs_resume_bit_identically(&pc, "pc_tiny", libc::SIGTERM);
 }
 
-/// A run of the tiny grid world stopped part-way (so every unit has a checkpoint to resume),
-/// and a snapshot of every file in it.
-fn stopped_tiny(tmp: &Path) -> (PathBuf, Vec<(PathBuf, Vec<u8>)>) {
-    let cfg = write(tmp, "tiny.toml", TINY);
-    let out = tmp.join("out");
-    ok(&[
-        "run",
-        cfg.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-        "-q",
-        "--stop-after",
-        "30",
-    ]);
-    let root = out.join("tiny");
-    let files = snapshot(&root);
-    (root, files)
-}
-
 fn snapshot(root: &Path) -> Vec<(PathBuf, Vec<u8>)> {
     all_files(root)
         .into_iter()
@@ -386,7 +354,7 @@ fn refused(root: &Path, unit: &str, files: &[(PathBuf, Vec<u8>)], needles: &[&st
 #[test]
 fn a_checkpoint_from_another_unit_is_refused() {
     let tmp = tempfile::tempdir().unwrap();
-    let (root, _) = stopped_tiny(tmp.path());
+    let root = common::tiny_gridworld_run(tmp.path(), Some(30));
     fs::copy(
         root.join("benna_fusi/seed_3/checkpoint.safetensors"),
         root.join("control/seed_3/checkpoint.safetensors"),
@@ -407,7 +375,7 @@ fn a_checkpoint_from_another_unit_is_refused() {
 #[test]
 fn an_edited_config_is_refused_naming_the_field() {
     let tmp = tempfile::tempdir().unwrap();
-    let (root, _) = stopped_tiny(tmp.path());
+    let root = common::tiny_gridworld_run(tmp.path(), Some(30));
     let config = root.join("config.toml");
     let text = fs::read_to_string(&config).unwrap();
     fs::write(&config, with(&text, "max_steps = 2000", "max_steps = 1999")).unwrap();
@@ -436,7 +404,7 @@ fn an_edited_config_is_refused_naming_the_field() {
 #[test]
 fn an_altered_log_is_refused() {
     let tmp = tempfile::tempdir().unwrap();
-    let (root, _) = stopped_tiny(tmp.path());
+    let root = common::tiny_gridworld_run(tmp.path(), Some(30));
     let log = root.join("control/seed_3/episodes.csv");
     let mut bytes = fs::read(&log).unwrap();
     let i = bytes.iter().position(|&b| b == b'\n').unwrap() + 1; // first row's first byte
@@ -454,7 +422,7 @@ fn an_altered_log_is_refused() {
 #[test]
 fn a_unit_in_use_is_refused_naming_the_holder_and_a_stale_lock_is_taken_over() {
     let tmp = tempfile::tempdir().unwrap();
-    let (root, _) = stopped_tiny(tmp.path());
+    let root = common::tiny_gridworld_run(tmp.path(), Some(30));
     let lock = root.join("control/seed_3/.lock");
     let held = cascade_rl::experiment::rundir::Lock::acquire(&lock, "test").unwrap();
     let files = snapshot(&root);
@@ -478,7 +446,7 @@ fn a_unit_in_use_is_refused_naming_the_holder_and_a_stale_lock_is_taken_over() {
 #[test]
 fn run_into_a_directory_without_config_is_refused() {
     let tmp = tempfile::tempdir().unwrap();
-    let (root, _) = stopped_tiny(tmp.path());
+    let root = common::tiny_gridworld_run(tmp.path(), Some(30));
     fs::remove_file(root.join("config.toml")).unwrap();
     let files = snapshot(&root);
     let cfg = tmp.path().join("tiny.toml");
@@ -506,7 +474,7 @@ fn run_into_a_directory_without_config_is_refused() {
 #[test]
 fn status_reports_each_unit_and_the_grid() {
     let tmp = tempfile::tempdir().unwrap();
-    let (root, _) = stopped_tiny(tmp.path());
+    let root = common::tiny_gridworld_run(tmp.path(), Some(30));
     let held =
         cascade_rl::experiment::rundir::Lock::acquire(&root.join("control/seed_4/.lock"), "test")
             .unwrap();

@@ -1106,6 +1106,19 @@ fn draw_colour_bar<DB: DrawingBackend>(
     Ok(())
 }
 
+/// `n` with thousands separators: `5,000,000`.
+pub fn thousands(n: u64) -> String {
+    let digits = n.to_string();
+    let mut out = String::new();
+    for (i, c) in digits.chars().enumerate() {
+        if i > 0 && (digits.len() - i).is_multiple_of(3) {
+            out.push(',');
+        }
+        out.push(c);
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

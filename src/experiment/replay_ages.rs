@@ -27,7 +27,7 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use super::config::Check;
-use super::plot::{self, Figure, Panel, Series};
+use super::plot::{self, Figure, Panel, Series, thousands};
 use super::rundir;
 use super::stats::{AcrossSeeds, across_seeds};
 use crate::error::Result;
@@ -518,19 +518,6 @@ pub fn run(cfg: &ReplayAgesConfig, scale: f64, seeds: &[u64], root: &Path) -> Re
         panels,
     };
     plot::write_line_figure(&root.join("fig5_2"), &fig)
-}
-
-/// `n` with thousands separators: `5,000,000`.
-fn thousands(n: u64) -> String {
-    let digits = n.to_string();
-    let mut out = String::new();
-    for (i, c) in digits.chars().enumerate() {
-        if i > 0 && (digits.len() - i).is_multiple_of(3) {
-            out.push(',');
-        }
-        out.push(c);
-    }
-    out
 }
 
 #[cfg(test)]

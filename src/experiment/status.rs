@@ -10,6 +10,7 @@
 
 use std::path::Path;
 
+use super::plot::thousands;
 use super::run::{self, LOCK_FILE};
 use super::rundir::{self, Lock, run_dir};
 use crate::error::{Error, Result};
@@ -169,19 +170,6 @@ pub fn report(name: &str, units: &[UnitStatus], counts: &str, now: u64) -> Strin
         thousands(total_all),
         100.0 * done_all as f64 / total_all.max(1) as f64
     ));
-    out
-}
-
-/// `1234567` as `1,234,567`.
-fn thousands(n: u64) -> String {
-    let s = n.to_string();
-    let mut out = String::new();
-    for (i, c) in s.chars().enumerate() {
-        if i > 0 && (s.len() - i).is_multiple_of(3) {
-            out.push(',');
-        }
-        out.push(c);
-    }
     out
 }
 

@@ -129,6 +129,27 @@ name = "adaptive"
 objective = "adaptive_kl"
 "#;
 
+/// [`TINY_GRIDWORLD`] run into `dir/out` (its config written to `dir/tiny.toml`), to the end
+/// or stopped after `stop_after` episodes of each unit (so every unit has a checkpoint to
+/// resume); the run directory.
+pub fn tiny_gridworld_run(dir: &Path, stop_after: Option<u64>) -> PathBuf {
+    let cfg = write(dir, "tiny.toml", TINY_GRIDWORLD);
+    let out = dir.join("out");
+    let stop = stop_after.map(|n| n.to_string());
+    let mut args = vec![
+        "run",
+        cfg.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "-q",
+    ];
+    if let Some(n) = &stop {
+        args.extend(["--stop-after", n]);
+    }
+    ok(&args);
+    out.join("tiny")
+}
+
 /// Run `cascade` with `args`.
 pub fn cascade(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_cascade"))
