@@ -506,3 +506,48 @@ fn status_reports_each_unit_and_the_grid() {
         "{text}"
     );
 }
+
+#[test]
+fn a_plot_killed_at_any_moment_leaves_no_empty_figure_once_plotted_again() {
+    let tmp = tempfile::tempdir().unwrap();
+    let root = common::tiny_gridworld_run(tmp.path(), None);
+    let figures = |root: &Path| -> Vec<PathBuf> {
+        all_files(root)
+            .into_iter()
+            .filter(|p| p.extension().is_some_and(|e| e == "png" || e == "svg"))
+            .collect()
+    };
+    let good = metrics_files(&root);
+    for delay_ms in [5u64, 15, 30, 60, 100, 150] {
+        let child = Command::new(env!("CARGO_BIN_EXE_cascade"))
+            .args(["plot", root.to_str().unwrap()])
+            .spawn()
+            .unwrap();
+        std::thread::sleep(std::time::Duration::from_millis(delay_ms));
+        // SAFETY: kill(2) on our own, not yet reaped, child.
+        unsafe { libc::kill(child.id() as i32, libc::SIGKILL) };
+        let _ = child.wait_with_output();
+        // Whatever the moment, every figure under its own name is whole (the old or the new;
+        // a temporary one may be left by the kill, for the next plot to remove).
+        for f in figures(&root)
+            .into_iter()
+            .filter(|f| !f.to_string_lossy().contains(".tmp"))
+        {
+            assert!(
+                fs::metadata(&f).unwrap().len() > 0,
+                "{} is empty",
+                f.display()
+            );
+        }
+    }
+    ok(&["plot", root.to_str().unwrap()]);
+    for f in all_files(&root) {
+        let name = f.file_name().unwrap().to_string_lossy();
+        assert!(
+            !name.ends_with(".tmp") && name != ".lock",
+            "{} left",
+            f.display()
+        );
+    }
+    assert_eq!(metrics_files(&root), good);
+}

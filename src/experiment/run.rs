@@ -285,6 +285,11 @@ pub fn replot(root: &Path) -> Result<()> {
 /// figure at once.
 fn report(cfg: &ExperimentConfig, root: &Path) -> Result<()> {
     let _lock = rundir::Lock::acquire(&root.join(LOCK_FILE), "the run directory's figures")?;
+    // A plot killed mid-write left temporary figures: this process is now their only writer.
+    // (config.toml's and the shards' timing files' belong to `run` invocations, maybe live.)
+    rundir::remove_stale_temps(root, |name| {
+        name == CONFIG_FILE || name.starts_with("timing")
+    });
     match cfg.kind() {
         Kind::Gridworld(g) => gridworld_figures::report(g, cfg.scale, &cfg.seeds, root).map(|_| ()),
         Kind::EffectiveLr(e) => effective_lr::run(e, root),
@@ -380,6 +385,8 @@ fn run_grid(
         std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
         let rel = format!("{}/seed_{seed}", agents[a].0);
         let _lock = rundir::Lock::acquire(&dir.join(LOCK_FILE), &format!("unit {rel}"))?;
+        // A checkpoint write cut by a kill: under the unit's lock nobody else writes here.
+        rundir::remove_stale_temps(&dir, |_| false);
         let ctl = RunControl {
             stop_after: opts.stop_after,
             progress: Some(progress.clone()),

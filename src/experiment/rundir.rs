@@ -300,6 +300,38 @@ pub fn temp_sibling(path: &Path) -> PathBuf {
     PathBuf::from(tmp)
 }
 
+/// Remove the temporary files ([`temp_sibling`]) in `dir` that a killed writer left behind,
+/// for the final names `keep` does not protect: the caller holds the lock that makes it the
+/// only writer of the others (a unit's lock for its directory, the plot lock for figures).
+/// Returns how many it removed.
+pub fn remove_stale_temps(dir: &Path, keep: impl Fn(&str) -> bool) -> usize {
+    let Ok(entries) = fs::read_dir(dir) else {
+        return 0;
+    };
+    let mut removed = 0;
+    for e in entries.flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        // `<final name>.<pid>-<n>.tmp`, or `….tmp.png` for a figure (the PNG encoder goes by
+        // the extension).
+        let Some(stem) = name
+            .strip_suffix(".tmp")
+            .or_else(|| name.strip_suffix(".tmp.png"))
+        else {
+            continue;
+        };
+        let Some((final_name, tag)) = stem.rsplit_once('.') else {
+            continue;
+        };
+        let ours = tag
+            .split_once('-')
+            .is_some_and(|(pid, n)| pid.parse::<u32>().is_ok() && n.parse::<u64>().is_ok());
+        if ours && !keep(final_name) && fs::remove_file(e.path()).is_ok() {
+            removed += 1;
+        }
+    }
+    removed
+}
+
 /// Write `bytes` to a fresh temporary file next to `path` and sync it; the temporary file is
 /// removed again if that fails.
 fn write_temp(path: &Path, bytes: &[u8]) -> Result<PathBuf> {
@@ -925,5 +957,27 @@ mod tests {
         fs::write(&p, "a,b\n1,2\n3\n").unwrap();
         let err = read_csv(&p).unwrap_err().to_string();
         assert!(err.contains("line 3: 1 fields, the header has 2"), "{err}");
+    }
+
+    #[test]
+    fn stale_temporaries_are_removed_except_the_protected_and_foreign_ones() {
+        let dir = tempfile::tempdir().unwrap();
+        let d = dir.path();
+        for name in [
+            "fig3_2.png.41-0.tmp.png",
+            "summary.json.41-3.tmp",
+            "config.toml.7-0.tmp",
+            "notes.tmp",
+            "summary.json",
+        ] {
+            fs::write(d.join(name), b"x").unwrap();
+        }
+        assert_eq!(remove_stale_temps(d, |n| n == "config.toml"), 2);
+        let mut left: Vec<String> = fs::read_dir(d)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        left.sort();
+        assert_eq!(left, ["config.toml.7-0.tmp", "notes.tmp", "summary.json"]);
     }
 }
