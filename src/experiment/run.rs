@@ -6,7 +6,12 @@
 //!   `checkpoint.safetensors`, and experiment-specific files;
 //! - `summary.json`: the numbers every figure plots; `fig*.png` and `fig*.svg`;
 //! - `timing.json`: wall time and throughput of the last invocation (not deterministic, so
-//!   kept apart from the metrics); `timing_shard_<i>_of_<n>.json` for a shard.
+//!   kept apart from the metrics); `timing_shard_<i>_of_<n>.json` for a shard;
+//! - `.lock` files while a process works on a unit (in its directory) or draws the figures (in
+//!   the run directory): [`rundir::Lock`]; `slurm/` with the scripts of `cascade submit`.
+//!
+//! Each unit's checkpoint is stamped with what it belongs to ([`rundir::Stamp`]) and checked on
+//! resume; `cascade status` ([`super::status`]) reads the stamps and locks.
 //!
 //! ## Shards
 //! With `--shard i/n` ([`Shard`], `i` 0-based) an invocation runs only the units (one agent ×
