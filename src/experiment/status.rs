@@ -156,6 +156,8 @@ pub fn report(name: &str, units: &[UnitStatus], counts: &str, now: u64) -> Strin
             "ETA {} at the running units' recent rates",
             duration(left as f64 / rate_all)
         )
+    } else if by_state[1] > 0 {
+        "no ETA yet: the running units have not checkpointed in this process".to_string()
     } else {
         "no ETA: nothing is running".to_string()
     };
@@ -232,6 +234,9 @@ mod tests {
         );
         let idle = report("grid", &units[2..], "steps", 160);
         assert!(idle.contains("no ETA: nothing is running"), "{idle}");
+        let fresh = [unit("b/seed_0", None, State::Running("pid 7".into()), None)];
+        let fresh = report("grid", &fresh, "steps", 160);
+        assert!(fresh.contains("no ETA yet"), "{fresh}");
         assert!(report("grid", &units[..1], "steps", 160).contains("; done"));
     }
 
