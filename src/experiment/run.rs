@@ -129,10 +129,12 @@ fn make_root(cfg: &ExperimentConfig, out: &Path, overwrite: bool, join: bool) ->
     let config = root.join(CONFIG_FILE);
     if overwrite && config.exists() {
         std::fs::remove_dir_all(&root).map_err(|e| Error::io(&root, e))?;
-    } else if !config.exists() && holds_anything(&root) {
+    } else if holds_anything(&root) && !config.exists() {
         // Units (checkpoints) without the config they ran under: resuming them under this
         // one could mix settings, so nothing is started; and a directory that is not a run
-        // directory is never deleted, not even with --overwrite.
+        // directory is never deleted, not even with --overwrite. The contents are looked at
+        // first: a shard starting beside this one writes config.toml before any unit, so
+        // units seen here mean the config is there too unless it really is missing.
         return Err(Error::Invalid {
             path: root,
             message: format!(
