@@ -286,22 +286,12 @@ fn list_jobs(n: usize, roots: &[PathBuf]) -> Result<(), Error> {
             args.push(a);
         }
     }
-    let quote = |a: &str| {
-        if !a.is_empty()
-            && a.chars()
-                .all(|c| c.is_ascii_alphanumeric() || "-_./=,:".contains(c))
-        {
-            a.to_string()
-        } else {
-            format!("'{}'", a.replace('\'', "'\\''"))
-        }
-    };
-    let line: Vec<String> = args.iter().map(|a| quote(a)).collect();
+    let line: Vec<String> = args.iter().map(|a| slurm::quote(a)).collect();
     for i in 0..n {
         println!("cascade {} --shard {i}/{n}", line.join(" "));
     }
     for r in roots {
-        println!("cascade plot {}", quote(&r.display().to_string()));
+        println!("cascade plot {}", slurm::quote(&r.display().to_string()));
     }
     Ok(())
 }

@@ -8,7 +8,7 @@ use std::fs;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use common::{TINY_GRIDWORLD as TINY, metrics_files, ok, write};
+use common::{TINY_GRIDWORLD as TINY, all_files, metrics_files, ok, snapshot, write};
 
 fn cascade_in(cwd: &Path, args: &[&str]) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_cascade"))
@@ -26,24 +26,6 @@ fn ok_in(cwd: &Path, args: &[&str]) {
         cwd.display(),
         String::from_utf8_lossy(&out.stderr)
     );
-}
-
-/// Every file under `root`, recursively.
-fn all_files(root: &Path) -> Vec<PathBuf> {
-    let mut out = Vec::new();
-    let mut stack = vec![root.to_path_buf()];
-    while let Some(d) = stack.pop() {
-        for e in fs::read_dir(&d).unwrap() {
-            let p = e.unwrap().path();
-            if p.is_dir() {
-                stack.push(p);
-            } else {
-                out.push(p);
-            }
-        }
-    }
-    out.sort();
-    out
 }
 
 #[test]
@@ -315,13 +297,6 @@ fn sigterm_and_sigint_then_resume_are_bit_identical_for_every_agent_kind() {
     signalled_runs_resume_bit_identically(&sac, "sac_tiny", libc::SIGTERM);
     let pc = with(TINY_PC, "total_steps = 2560", "total_steps = 40960");
     signalled_runs_resume_bit_identically(&pc, "pc_tiny", libc::SIGTERM);
-}
-
-fn snapshot(root: &Path) -> Vec<(PathBuf, Vec<u8>)> {
-    all_files(root)
-        .into_iter()
-        .map(|p| (p.clone(), fs::read(p).unwrap()))
-        .collect()
 }
 
 /// `resume` of `root` fails with one line containing each of `needles`, and leaves the

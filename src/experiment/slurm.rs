@@ -133,8 +133,9 @@ pub fn submit(cfg: &ExperimentConfig, out: &Path, opts: &SlurmOptions) -> Result
     })
 }
 
-/// Shell-quote `s` for a script line.
-fn quote(s: &str) -> String {
+/// `s` as one shell word: as it is when it holds only safe characters, else single-quoted
+/// (for sbatch scripts and the commands `--list-jobs` prints).
+pub fn quote(s: &str) -> String {
     if !s.is_empty()
         && s.chars()
             .all(|c| c.is_ascii_alphanumeric() || "-_./=,:%+@".contains(c))
