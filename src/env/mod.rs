@@ -13,6 +13,8 @@ pub mod grid_world;
 pub mod mujoco;
 pub mod pendulum;
 pub mod registry;
+#[cfg(feature = "mujoco")]
+pub mod robosumo;
 pub mod schedule;
 pub mod vector;
 pub mod wrappers;

@@ -74,7 +74,7 @@ use std::sync::{Mutex, OnceLock};
 use mujoco_rs::prelude::{MjData, MjModel};
 
 /// `mjSTATE_INTEGRATION`: every field `mj_step` reads.
-const INTEGRATION_STATE: u32 = mujoco_rs::mujoco_c::mjtState::mjSTATE_INTEGRATION as u32;
+pub(crate) const INTEGRATION_STATE: u32 = mujoco_rs::mujoco_c::mjtState::mjSTATE_INTEGRATION as u32;
 use rand::Rng as _;
 use rand_distr::StandardNormal;
 
@@ -239,7 +239,7 @@ impl Variant {
 }
 
 /// Checks the linked library once and routes MuJoCo's messages to stderr.
-fn init() -> Result<()> {
+pub(crate) fn init() -> Result<()> {
     static INIT: OnceLock<std::result::Result<(), String>> = OnceLock::new();
     INIT.get_or_init(|| {
         let linked = mujoco_rs::mujoco_version();
@@ -735,7 +735,7 @@ impl Env for MujocoEnv {
 }
 
 /// `np.clip` for one value: NaN stays NaN.
-fn clip(x: f64, lo: f64, hi: f64) -> f64 {
+pub(crate) fn clip(x: f64, lo: f64, hi: f64) -> f64 {
     if x < lo {
         lo
     } else if x > hi {
