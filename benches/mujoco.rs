@@ -15,6 +15,10 @@
 //! - `vec/<body>/<n>x<threads>t`: a `VecEnv` of `n` such copies (same-step auto-reset) on
 //!   1 or 2 threads; throughput counts the steps of all copies.
 //!
+//! - `robosumo/episodes` and `robosumo/vec/<n>x<threads>t`: the two-player RoboSumo ring
+//!   (both players stepped per env step, random actions, an episode reset when someone is
+//!   out or at the 500-step limit), alone and as a `VecEnv` of `n` copies on 1 or 2 threads.
+//!
 //! Run: `cargo bench --features mujoco --bench mujoco -- --warm-up-time 1 --measurement-time 3`
 //! (append a filter such as `Humanoid` or `raw/` to run a part).
 
@@ -129,5 +133,52 @@ fn vectorised(c: &mut Criterion) {
     }
 }
 
-criterion_group!(benches, single, vectorised);
+fn robosumo(c: &mut Criterion) {
+    use cascade_rl::env::robosumo::{ACT_DIM, JointView, RoboSumo, TRAIN_STEPS};
+    const COPIES: usize = 8;
+    let make = || JointView(RoboSumo::new(TRAIN_STEPS).expect("the RoboSumo scene"));
+    let mut r = rng::stream(0, "bench_actions");
+    let acts: Vec<Vec<f64>> = (0..STEPS * COPIES)
+        .map(|_| {
+            (0..2 * ACT_DIM)
+                .map(|_| r.random_range(-1.0..1.0))
+                .collect()
+        })
+        .collect();
+    let mut g = c.benchmark_group("robosumo");
+    g.sample_size(10);
+    g.throughput(Throughput::Elements(STEPS as u64));
+    let mut env = make();
+    env.reset(Some(0));
+    g.bench_function("episodes", |b| {
+        b.iter(|| {
+            let mut total = 0.0;
+            for a in &acts[..STEPS] {
+                let st = env.step(a);
+                total += st.reward;
+                if st.done() {
+                    env.reset(None);
+                }
+            }
+            total
+        })
+    });
+    g.throughput(Throughput::Elements((STEPS * COPIES) as u64));
+    for threads in [1, 2] {
+        let mut v: VecEnv<JointView> = VecEnv::from_fn(COPIES, threads, |_| make());
+        v.reset(Some(0));
+        g.bench_function(format!("vec/{COPIES}x{threads}t"), |b| {
+            b.iter(|| {
+                let mut r = 0.0;
+                for batch in acts.chunks(COPIES) {
+                    r += v.step(batch).reward.iter().sum::<f64>();
+                }
+                r
+            })
+        });
+    }
+    g.finish();
+}
+
+criterion_group!(benches, single, vectorised, robosumo);
 criterion_main!(benches);

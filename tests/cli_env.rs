@@ -55,6 +55,7 @@ fn list_names_every_env() {
         "Walker2dBigLeg",
         "HumanoidSmallLeg",
         "HumanoidBigLeg",
+        "RoboSumo-Ant-vs-Ant",
     ] {
         assert!(
             text.lines().any(|l| l.starts_with(id)),

@@ -12,6 +12,7 @@
 //! | `Pendulum-v1` | Gymnasium's Pendulum-v1 | 200 |
 //! | `HalfCheetah-v5`, `Ant-v5`, `Walker2d-v5`, `Humanoid-v5` | MuJoCo (feature `mujoco`) | 1000 |
 //! | `HalfCheetahBigLeg`, `Walker2dBigLeg`, `HumanoidSmallLeg`, `HumanoidBigLeg` | the same, legs scaled | 1000 |
+//! | `RoboSumo-Ant-vs-Ant` | two ants on a sumo ring (§4.4.2), both players as one env ([`super::robosumo::JointView`]) | 500 |
 //!
 //! Observations and actions cross [`DynEnv`] as [`Value`]s: an integer for a `Discrete`
 //! space, a list of numbers for a `Box`. An action of the wrong kind or length, or a discrete
@@ -114,6 +115,12 @@ pub const ENVS: &[EnvInfo] = &[
         "HumanoidBigLeg",
         "Humanoid-v5, shins x1.25 (gym-extensions)",
         1000,
+        true,
+    ),
+    info(
+        "RoboSumo-Ant-vs-Ant",
+        "two ants on a sumo ring (§4.4.2); both players as one env",
+        500,
         true,
     ),
 ];
@@ -349,6 +356,10 @@ pub fn make(id: &str) -> Result<Box<dyn DynEnv>> {
 
 #[cfg(feature = "mujoco")]
 fn make_mujoco(id: &'static str) -> Result<Box<dyn DynEnv>> {
+    if id == super::robosumo::ID {
+        let env = super::robosumo::RoboSumo::new(super::robosumo::TRAIN_STEPS)?;
+        return Ok(erased(id, super::robosumo::JointView(env)));
+    }
     let env = super::mujoco::MujocoEnv::make(id)?;
     Ok(with_gravity(id, env.with_time_limit()))
 }

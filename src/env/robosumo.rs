@@ -403,3 +403,43 @@ pub fn shaping(
         push_out,
     }
 }
+
+/// Both players as one single-agent [`Env`](super::Env), for `cascade env rollout` and
+/// tools that know only that interface: the observation is player 0's then player 1's (240),
+/// the action player 0's then player 1's (16, each in [−1, 1]), the reward player 0's
+/// `dense + sparse`; a win or both out is `terminated`, a draw `truncated`.
+#[derive(Debug)]
+pub struct JointView(pub RoboSumo);
+
+impl super::Env for JointView {
+    type Obs = Vec<f64>;
+    type Action = Vec<f64>;
+
+    fn observation_space(&self) -> super::Space {
+        super::Space::Box {
+            low: vec![f64::NEG_INFINITY; 2 * OBS_DIM],
+            high: vec![f64::INFINITY; 2 * OBS_DIM],
+        }
+    }
+
+    fn action_space(&self) -> super::Space {
+        super::Space::Box {
+            low: vec![-1.0; 2 * ACT_DIM],
+            high: vec![1.0; 2 * ACT_DIM],
+        }
+    }
+
+    fn reset(&mut self, seed: Option<u64>) -> Vec<f64> {
+        self.0.reset(seed).concat()
+    }
+
+    fn step(&mut self, action: &Vec<f64>) -> super::Step<Vec<f64>> {
+        let st = self.0.step([&action[..ACT_DIM], &action[ACT_DIM..]]);
+        super::Step {
+            reward: st.shaping[0].total() + st.outcome.map_or(0.0, |o| o.sparse(0)),
+            terminated: matches!(st.outcome, Some(Outcome::Win(_) | Outcome::BothOut)),
+            truncated: st.outcome == Some(Outcome::Draw),
+            obs: st.obs.concat(),
+        }
+    }
+}
