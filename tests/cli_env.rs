@@ -204,3 +204,22 @@ fn mujoco_rollouts_keep_stdout_clean() {
     }
     assert!(!dir.path().join("MUJOCO_LOG.TXT").exists());
 }
+
+#[cfg(feature = "mujoco")]
+#[test]
+fn robosumo_rolls_out_as_one_env_of_both_players() {
+    let args = ["env", "rollout", "RoboSumo-Ant-vs-Ant", "--seed", "2"];
+    let lines = json_lines(&args, None);
+    assert_eq!(lines[0]["obs"].as_array().unwrap().len(), 240);
+    // One episode, to its outcome: someone out (terminated) or the 500-step draw (truncated).
+    let last = lines.last().unwrap();
+    assert!(last["terminated"] == true || last["truncated"] == true);
+    assert!(lines.len() <= 501);
+    // The outcome's sparse reward (±2000, or 0 for both out) dominates the last reward.
+    let r = last["reward"].as_f64().unwrap();
+    assert!(
+        r.abs() > 1000.0 || last["truncated"] == true || r.abs() < 100.0,
+        "{r}"
+    );
+    assert_eq!(json_lines(&args, None), lines);
+}

@@ -21,6 +21,7 @@
 //! | [`tensorboard`] | TensorBoard scalar event files |
 
 pub mod catalog;
+pub mod cl_metrics;
 pub mod config;
 pub mod continual_sac;
 pub mod continual_sac_figures;
