@@ -47,7 +47,7 @@ fn main() {
             .into_par_iter()
             .map_init(
                 || RoboSumo::new(limit).expect("the scene compiles"),
-                |env, i| episode(env, i),
+                episode,
             )
             .collect()
     });

@@ -12,7 +12,7 @@
 //! | `Pendulum-v1` | Gymnasium's Pendulum-v1 | 200 |
 //! | `HalfCheetah-v5`, `Ant-v5`, `Walker2d-v5`, `Humanoid-v5` | MuJoCo (feature `mujoco`) | 1000 |
 //! | `HalfCheetahBigLeg`, `Walker2dBigLeg`, `HumanoidSmallLeg`, `HumanoidBigLeg` | the same, legs scaled | 1000 |
-//! | `RoboSumo-Ant-vs-Ant` | two ants on a sumo ring (§4.4.2), both players as one env ([`super::robosumo::JointView`]) | 500 |
+//! | `RoboSumo-Ant-vs-Ant` | two ants on a sumo ring (§4.4.2), both players as one env (`robosumo::JointView`, feature `mujoco`) | 500 |
 //!
 //! Observations and actions cross [`DynEnv`] as [`Value`]s: an integer for a `Discrete`
 //! space, a list of numbers for a `Box`. An action of the wrong kind or length, or a discrete

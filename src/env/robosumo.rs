@@ -115,7 +115,8 @@ impl Outcome {
         match self {
             Outcome::Win(w) if w == player => WIN,
             Outcome::Win(_) => -WIN,
-            Outcome::BothOut => WIN - WIN,
+            // Its loss and its win (RoboSumo adds the two).
+            Outcome::BothOut => 0.0,
             Outcome::Draw => DRAW,
         }
     }
