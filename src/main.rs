@@ -1,13 +1,13 @@
 //! `cascade`: the command line of cascade-rl. It only parses and dispatches; the work is in
 //! the library.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use cascade_rl::Error;
 use cascade_rl::experiment::run::{self, RunOptions};
 use cascade_rl::experiment::slurm::{self, SlurmOptions};
-use cascade_rl::experiment::{ExperimentConfig, catalog, interrupt, status};
+use cascade_rl::experiment::{ExperimentConfig, catalog, interrupt, status, tournament};
 use clap::{Args, Parser, Subcommand};
 
 /// Continual reinforcement learning with memory at multiple timescales (Kaplanis, 2020).
@@ -103,6 +103,28 @@ enum Command {
         /// The run directory (`<out>/<name>`).
         run_dir: PathBuf,
     },
+    /// Play the tournaments of Fig 4.3 on a self-play run directory: each unit's final
+    /// policy against its own snapshots, and each policy-consolidation unit against each
+    /// baseline at equal points of history; writes `tournament.json` and `fig4_3.{png,svg}`.
+    Tournament {
+        /// The run directory (`<out>/<name>`) of a `[self_play]` config.
+        run_dir: PathBuf,
+        /// Matches per pairing (the thesis: 30).
+        #[arg(long, default_value_t = 30, allow_hyphen_values = true, value_parser = count)]
+        matches: u64,
+        /// Step limit of a match (the thesis' test episodes: 5000).
+        #[arg(long, default_value_t = 5000, allow_hyphen_values = true, value_parser = count)]
+        max_steps: u64,
+        /// Play at most this many snapshots per unit, evenly spaced (default: all).
+        #[arg(long, allow_hyphen_values = true, value_parser = count)]
+        max_snapshots: Option<u64>,
+        /// Moving-average window of the figure, in points.
+        #[arg(long, default_value_t = 5, allow_hyphen_values = true, value_parser = count)]
+        smooth: u64,
+        /// Worker threads for the matches (results do not depend on it).
+        #[arg(long, default_value_t = 1, allow_hyphen_values = true, value_parser = threads)]
+        threads: usize,
+    },
     /// List the figures `reproduce` knows.
     List,
     /// Inspect the environments: list them, or roll one out as JSON lines.
@@ -182,6 +204,27 @@ fn env_command(cmd: &EnvCommand) -> Result<(), Error> {
             registry::rollout(env.as_mut(), &opts, given, &mut out).map(|_| ())
         }
     }
+}
+
+/// `cascade tournament`: play on `threads` workers, print each curve's last score.
+fn tournament_command(run_dir: &Path, opts: tournament::Options, threads: usize) -> Result<(), Error> {
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .map_err(|e| Error::Run(format!("cannot start {threads} threads: {e}")))?;
+    let (history, versus) = pool.install(|| tournament::run(run_dir, &opts))?;
+    for (what, curves) in [("history", &history), ("versus", &versus)] {
+        for c in curves {
+            if let Some(p) = c.points.last() {
+                println!(
+                    "{what}: {} vs {} at update {}: score {:.3} ({} wins, {} draws, {} losses)",
+                    c.who, c.opponent, p.update, p.score, p.wins, p.draws, p.losses
+                );
+            }
+        }
+    }
+    println!("{}", run_dir.join("tournament.json").display());
+    Ok(())
 }
 
 /// A whole number ≥ 0 (seeds, counts): the message says so for "-1" or "2.5".
@@ -468,6 +511,23 @@ fn main() -> ExitCode {
                 .map_or(0, |d| d.as_secs());
             print!("{}", status::report(&name, &units, counts, now));
         }),
+        Command::Tournament {
+            run_dir,
+            matches,
+            max_steps,
+            max_snapshots,
+            smooth,
+            threads,
+        } => tournament_command(
+            run_dir,
+            tournament::Options {
+                matches: *matches,
+                max_steps: u32::try_from(*max_steps).unwrap_or(u32::MAX),
+                max_snapshots: max_snapshots.map(|k| k as usize),
+                smooth: (*smooth).max(1) as usize,
+            },
+            *threads,
+        ),
         Command::Env(cmd) => env_command(cmd),
         Command::List => {
             for e in catalog::CATALOG {

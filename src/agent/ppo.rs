@@ -125,8 +125,13 @@ pub struct PpoParams {
     pub gamma: f64,
     /// GAE λ (0.95).
     pub gae_lambda: f64,
-    /// Steps per rollout (2048).
+    /// Steps per rollout and env (2048).
     pub horizon: usize,
+    /// Envs stepped side by side into one rollout (Table 4.1's "# Environments": 1; 16 in
+    /// self-play): a rollout holds `horizon · num_envs` steps, time-major (step `t` of env
+    /// `e` at `t · num_envs + e`), with GAE run along each env's own stream and the reward
+    /// normaliser tracking each env's discounted return (baselines' `VecNormalize`).
+    pub num_envs: usize,
     /// Passes over each rollout (10).
     pub epochs: usize,
     /// Minibatches per pass (32, so 64 samples each).
@@ -178,6 +183,7 @@ impl Default for PpoParams {
             gamma: 0.99,
             gae_lambda: 0.95,
             horizon: 2048,
+            num_envs: 1,
             epochs: 10,
             minibatches: 32,
             lr: 3e-4,
@@ -225,19 +231,29 @@ impl PpoParams {
         if self.horizon == 0 {
             return bad("horizon", "must be at least 1, got 0".into());
         }
-        if self.minibatches == 0 || !self.horizon.is_multiple_of(self.minibatches) {
+        if self.num_envs == 0 || self.num_envs > 1024 {
             return bad(
-                "minibatches",
+                "num_envs",
+                format!("must be 1..=1024, got {}", self.num_envs),
+            );
+        }
+        if self.horizon > 1 << 24 || self.horizon * self.num_envs > 1 << 24 {
+            return bad(
+                "horizon",
                 format!(
-                    "must divide horizon ({}) into equal minibatches, got {}",
-                    self.horizon, self.minibatches
+                    "must be at most 2^24 steps per rollout (horizon × num_envs), got {} × {}",
+                    self.horizon, self.num_envs
                 ),
             );
         }
-        if self.horizon > 1 << 24 {
+        let batch = self.horizon * self.num_envs;
+        if self.minibatches == 0 || !batch.is_multiple_of(self.minibatches) {
             return bad(
-                "horizon",
-                format!("must be at most 2^24, got {}", self.horizon),
+                "minibatches",
+                format!(
+                    "must divide the rollout (horizon × num_envs = {batch}) into equal minibatches, got {}",
+                    self.minibatches
+                ),
             );
         }
         if self.epochs == 0 || self.epochs > 1000 {
@@ -443,8 +459,8 @@ pub struct Ppo {
     nets: Vec<PolicyNet>,
     obs_rms: RunningMeanStd,
     ret_rms: RunningMeanStd,
-    /// The discounted return the reward normaliser tracks.
-    ret: f64,
+    /// The discounted return the reward normaliser tracks, per env.
+    ret: Vec<f64>,
     /// Current β of π1's own term (adaptive-KL changes it).
     beta: f64,
     rng: Rng,
@@ -535,7 +551,7 @@ impl Ppo {
             nets,
             obs_rms: RunningMeanStd::new(obs_dim),
             ret_rms: RunningMeanStd::new(1),
-            ret: 0.0,
+            ret: vec![0.0; params.num_envs],
             rng,
             roll: Rollout::default(),
             action: vec![0.0; act_dim],
@@ -569,9 +585,10 @@ impl Ppo {
         self.rng = rng;
     }
 
-    /// Observation and return normalisers, the tracked return, and the current β.
-    pub fn normaliser_state(&self) -> (&RunningMeanStd, &RunningMeanStd, f64, f64) {
-        (&self.obs_rms, &self.ret_rms, self.ret, self.beta)
+    /// Observation and return normalisers, the tracked return of each env, and the current
+    /// β.
+    pub fn normaliser_state(&self) -> (&RunningMeanStd, &RunningMeanStd, &[f64], f64) {
+        (&self.obs_rms, &self.ret_rms, &self.ret, self.beta)
     }
 
     /// Restore what [`Self::normaliser_state`] returned.
@@ -579,12 +596,13 @@ impl Ppo {
         &mut self,
         obs: RunningMeanStd,
         ret: RunningMeanStd,
-        r: f64,
+        r: &[f64],
         beta: f64,
     ) {
+        assert_eq!(r.len(), self.params.num_envs, "one tracked return per env");
         self.obs_rms = obs;
         self.ret_rms = ret;
-        self.ret = r;
+        self.ret = r.to_vec();
         self.beta = beta;
     }
 
@@ -593,7 +611,7 @@ impl Ppo {
     pub fn reset_normalisers(&mut self) {
         self.obs_rms = RunningMeanStd::new(self.obs_dim);
         self.ret_rms = RunningMeanStd::new(1);
-        self.ret = 0.0;
+        self.ret.fill(0.0);
     }
 
     /// Normalise a raw observation into `out`, first counting it if `count` (VecNormalize
@@ -616,20 +634,21 @@ impl Ppo {
         );
     }
 
-    /// The reward the learner sees: divided by the running s.d. of the discounted return and
-    /// clipped (`norm_reward`); `done` resets the tracked return after this reward.
-    pub fn normalise_reward(&mut self, r: f64, done: bool) -> f64 {
+    /// The reward the learner sees from env `env`: divided by the running s.d. of the
+    /// discounted return and clipped (`norm_reward`); `done` resets that env's tracked
+    /// return after this reward.
+    pub fn normalise_reward(&mut self, env: usize, r: f64, done: bool) -> f64 {
         if !self.params.norm_reward {
             return r;
         }
-        self.ret = self.ret * self.params.gamma + r;
-        self.ret_rms.update(&[self.ret]);
-        let c = self.params.norm_clip;
-        let out = (r / (self.ret_rms.var[0] + 1e-8).sqrt()).clamp(-c, c);
+        let ret = &mut self.ret[env];
+        *ret = *ret * self.params.gamma + r;
+        self.ret_rms.update(&[*ret]);
         if done {
-            self.ret = 0.0;
+            *ret = 0.0;
         }
-        out
+        let c = self.params.norm_clip;
+        (r / (self.ret_rms.var[0] + 1e-8).sqrt()).clamp(-c, c)
     }
 
     /// π1's mean (and the value) at one normalised observation.
@@ -679,6 +698,25 @@ impl Ppo {
         &self.env_action
     }
 
+    /// Sample an action of π1 at the normalised observation `obs` without recording it (the
+    /// opponent's move in self-play: the same policy, not trained on), clipped like
+    /// [`Self::act`]'s. Draws from the agent's random stream.
+    pub fn sample(&mut self, obs: &[f32]) -> &[f64] {
+        debug_assert_eq!(obs.len(), self.obs_dim);
+        self.forward_one(obs);
+        let ls = &self.nets[0].log_std;
+        for i in 0..self.act_dim {
+            let e: f64 = StandardNormal.sample(&mut self.rng);
+            let x = f64::from(self.action[i]) + f64::from(ls[i]).exp() * e;
+            self.env_action[i] = if self.params.clip_actions {
+                x.clamp(self.low[i], self.high[i])
+            } else {
+                x
+            };
+        }
+        &self.env_action
+    }
+
     /// The second half of the step: the (normalised) reward and whether the return ends
     /// here. For a truncation with `truncation = "bootstrap"`, pass `bootstrap = Some(V(s'))`
     /// and the discounted value is added to the reward.
@@ -689,9 +727,9 @@ impl Ppo {
         self.roll.len += 1;
     }
 
-    /// Whether the rollout holds `horizon` steps.
+    /// Whether the rollout holds `horizon · num_envs` steps.
     pub fn rollout_full(&self) -> bool {
-        self.roll.len >= self.params.horizon
+        self.roll.len >= self.params.horizon * self.params.num_envs
     }
 
     /// The deterministic action (mean, clipped) of policy `k0` at a raw observation, with
@@ -706,23 +744,27 @@ impl Ppo {
             .collect()
     }
 
-    /// GAE(γ, λ) advantages and returns of the rollout, `last_value` = V of the state after
-    /// its last step.
-    fn advantages(&self, last_value: f64) -> (Vec<f64>, Vec<f64>) {
+    /// GAE(γ, λ) advantages and returns of the rollout, along each env's stream;
+    /// `last_values[e]` = V of env `e`'s state after its last step.
+    fn advantages(&self, last_values: &[f64]) -> (Vec<f64>, Vec<f64>) {
         let r = &self.roll;
+        let n = last_values.len();
         let (g, lam) = (self.params.gamma, self.params.gae_lambda);
         let mut adv = vec![0.0f64; r.len];
-        let mut next_adv = 0.0;
-        for t in (0..r.len).rev() {
-            let nonterminal = if r.ends[t] { 0.0 } else { 1.0 };
-            let next_v = if t + 1 == r.len {
-                last_value
-            } else {
-                f64::from(r.values[t + 1])
-            };
-            let delta = f64::from(r.rewards[t]) + g * next_v * nonterminal - f64::from(r.values[t]);
-            next_adv = delta + g * lam * nonterminal * next_adv;
-            adv[t] = next_adv;
+        for (e, &last_value) in last_values.iter().enumerate() {
+            let mut next_adv = 0.0;
+            for i in (e..r.len).step_by(n).rev() {
+                let nonterminal = if r.ends[i] { 0.0 } else { 1.0 };
+                let next_v = if i + n >= r.len {
+                    last_value
+                } else {
+                    f64::from(r.values[i + n])
+                };
+                let delta =
+                    f64::from(r.rewards[i]) + g * next_v * nonterminal - f64::from(r.values[i]);
+                next_adv = delta + g * lam * nonterminal * next_adv;
+                adv[i] = next_adv;
+            }
         }
         let ret = adv
             .iter()
@@ -732,12 +774,13 @@ impl Ppo {
         (adv, ret)
     }
 
-    /// One iteration's update on the full rollout; `next_obs` is the normalised observation
-    /// after its last step. Clears the rollout.
+    /// One iteration's update on the full rollout; `next_obs` holds the normalised
+    /// observation after its last step of every env (`num_envs` rows). Clears the rollout.
     pub fn update(&mut self, next_obs: &[f32]) -> UpdateStats {
         let (t_len, a, d) = (self.roll.len, self.act_dim, self.obs_dim);
-        let last_value = self.value(next_obs);
-        let (adv, ret) = self.advantages(last_value);
+        assert_eq!(next_obs.len(), self.params.num_envs * d, "one next obs per env");
+        let last_values: Vec<f64> = next_obs.chunks_exact(d).map(|o| self.value(o)).collect();
+        let (adv, ret) = self.advantages(&last_values);
         let n = self.nets.len();
         let shared = self.params.value_net == ValueNet::Shared;
 
@@ -1255,7 +1298,7 @@ mod tests {
                 raw = (0..3)
                     .map(|_| StandardNormal.sample(&mut env_rng))
                     .collect();
-                let rn = agent.normalise_reward(r, false);
+                let rn = agent.normalise_reward(0, r, false);
                 agent.observe(rn, true, None);
                 agent.normalise_obs(&raw, true, &mut obs_n);
             }

@@ -124,6 +124,12 @@ pub const CATALOG: &[Entry] = &[
         text: include_str!("../../experiments/fig4_2b_humanoid.toml"),
     },
     Entry {
+        figure: "fig4.3",
+        about: "RoboSumo Ant-vs-Ant self-play: PC vs fixed-KL, adaptive-KL and clipped PPO; then `cascade tournament` (§4.4.2)",
+        file: "experiments/fig4_3_self_play.toml",
+        text: include_str!("../../experiments/fig4_3_self_play.toml"),
+    },
+    Entry {
         figure: "fig4.4a",
         about: "each policy of the PC cascade evaluated on HumanoidSmallLeg during alternating training (§4.4.3)",
         file: "experiments/fig4_4a_humanoid_policies.toml",

@@ -15,6 +15,7 @@ use super::deep_q::DeepQConfig;
 use super::effective_lr::EffectiveLrConfig;
 use super::gridworld::GridworldConfig;
 use super::policy_consolidation::PolicyConsolidationConfig;
+use super::self_play::SelfPlayConfig;
 use super::replay_ages::ReplayAgesConfig;
 use crate::error::{Error, Result};
 
@@ -50,6 +51,9 @@ pub struct ExperimentConfig {
     /// 4.2, 4.4–4.6).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub policy_consolidation: Option<PolicyConsolidationConfig>,
+    /// PPO and policy consolidation in RoboSumo self-play (§4.4.2, Fig 4.3).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub self_play: Option<SelfPlayConfig>,
 }
 
 fn default_seeds() -> Vec<u64> {
@@ -75,6 +79,8 @@ pub enum Kind<'a> {
     ContinualSac(&'a ContinualSacConfig),
     /// `[policy_consolidation]`.
     PolicyConsolidation(&'a PolicyConsolidationConfig),
+    /// `[self_play]`.
+    SelfPlay(&'a SelfPlayConfig),
 }
 
 impl ExperimentConfig {
@@ -120,6 +126,9 @@ impl ExperimentConfig {
         if let Some(x) = &self.policy_consolidation {
             found.push(Kind::PolicyConsolidation(x));
         }
+        if let Some(x) = &self.self_play {
+            found.push(Kind::SelfPlay(x));
+        }
         found
     }
 
@@ -159,7 +168,7 @@ impl ExperimentConfig {
             self.sections().len() == 1,
             "<root>",
             "needs exactly one experiment section: [gridworld], [effective_lr], [replay_ages], \
-             [deep_q], [continual_sac] or [policy_consolidation]",
+             [deep_q], [continual_sac], [policy_consolidation] or [self_play]",
         )?;
         match self.kind() {
             Kind::Gridworld(g) => g.validate(&check),
@@ -168,6 +177,7 @@ impl ExperimentConfig {
             Kind::DeepQ(d) => d.validate(&check),
             Kind::ContinualSac(c) => c.validate(&check),
             Kind::PolicyConsolidation(p) => p.validate(&check),
+            Kind::SelfPlay(p) => p.validate(&check),
         }
     }
 

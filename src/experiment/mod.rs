@@ -14,6 +14,7 @@
 //! | [`replay_ages`] | §5.3: Fig 5.2 |
 //! | [`continual_sac`], [`continual_sac_figures`] | §5.2–5.4: SAC with FIFO / reservoir / MTR / MTR-IRM replay under changing gravity |
 //! | [`policy_consolidation`], [`policy_consolidation_figures`] | §4.4: PPO baselines and policy consolidation on alternating / single MuJoCo tasks |
+//! | [`self_play`], [`tournament`] | §4.4.2: RoboSumo self-play, the history tournaments of Fig 4.3 |
 //! | [`status`] | `cascade status`: each unit's progress and state, the grid's ETA |
 //! | [`slurm`] | `cascade submit --slurm`: a grid as a job array plus a plot job |
 //! | [`stats`] | mean ± s.d. over seeds |
@@ -38,9 +39,11 @@ pub mod replay_ages;
 pub mod run;
 pub mod rundir;
 pub mod runloop;
+pub mod self_play;
 pub mod slurm;
 pub mod stats;
 pub mod status;
 pub mod tensorboard;
+pub mod tournament;
 
 pub use config::ExperimentConfig;

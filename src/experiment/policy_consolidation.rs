@@ -29,7 +29,7 @@ use serde::{Deserialize, Serialize};
 use super::config::Check;
 use super::rundir::{RunControl, Tensor};
 use super::runloop::{self, Layout, Marks, Resumable, Start, Unit};
-use crate::agent::ppo::{Objective, Ppo, PpoParams, RunningMeanStd, Truncation};
+use crate::agent::ppo::{Objective, Ppo, PpoParams, RunningMeanStd, Truncation, UpdateStats};
 use crate::env::{Env, Pendulum, Space, TimeLimit};
 use crate::error::{Error, Result};
 use crate::memory::policy::KlDirection;
@@ -184,6 +184,11 @@ impl PolicyConsolidationConfig {
         self.ppo
             .check()
             .map_err(|(f, m)| Error::config(c.file, format!("{s}.ppo.{f}"), m))?;
+        c.ensure(
+            self.ppo.num_envs == 1,
+            &format!("{s}.ppo.num_envs"),
+            "must be 1 in the single-agent experiments (several envs are for self-play)",
+        )?;
         c.agent_names(s, self.agents.iter().map(|a| a.name.as_str()))?;
         for (i, a) in self.agents.iter().enumerate() {
             a.params(&self.ppo)
@@ -492,7 +497,7 @@ pub fn run_one(
                 let [ret, beta, ep_return] = f64s("scalars")?[..] else {
                     return Err(bad("scalars must hold 3 values".into()));
                 };
-                agent.set_normaliser_state(obs_rms, ret_rms, ret, beta);
+                agent.set_normaliser_state(obs_rms, ret_rms, &[ret], beta);
                 agent.set_rng(ck.state.agent_rng.clone());
                 eval_rng = ck.state.eval_rng.clone();
                 if ck.state.env_rngs.len() != envs.len() || ck.state.env_elapsed.len() != envs.len()
@@ -576,7 +581,7 @@ pub fn run_one(
                         agent.normalise_obs(&step.obs, false, &mut final_n);
                         agent.value(&final_n)
                     });
-            let r = agent.normalise_reward(step.reward, done);
+            let r = agent.normalise_reward(0, step.reward, done);
             agent.observe(r, done, bootstrap);
             if done {
                 let row = [
@@ -603,44 +608,9 @@ pub fn run_one(
         // One update of every network, then its diagnostics.
         let stats = agent.update(&obs_n);
         st.update += 1;
-        let sps =
-            (st.step - rollout_start.0) as f64 / rollout_start.1.elapsed().as_secs_f64().max(1e-9);
-        unit.logs[UPDATES].row(&[
-            Some(st.update as f64),
-            Some(st.step as f64),
-            Some(task as f64),
-            Some(stats.policy_loss),
-            Some(stats.value_loss),
-            Some(stats.kl_loss),
-            Some(stats.entropy),
-            Some(stats.approx_kl),
-            Some(stats.clip_fraction),
-            Some(stats.explained_variance).filter(|v| v.is_finite()),
-            Some(stats.beta),
-            Some(stats.grad_norm),
-        ])?;
+        let ids = [st.update as f64, st.step as f64, task as f64];
+        log_update(&mut unit, [UPDATES, CASCADE_KL], &ids, &stats, rollout_start)?;
         let s = st.step as i64;
-        for (tag, v) in [
-            ("losses/policy_loss", stats.policy_loss),
-            ("losses/value_loss", stats.value_loss),
-            ("losses/kl_loss", stats.kl_loss),
-            ("losses/entropy", stats.entropy),
-            ("losses/approx_kl", stats.approx_kl),
-            ("losses/clip_fraction", stats.clip_fraction),
-            ("losses/explained_variance", stats.explained_variance),
-            ("charts/beta", stats.beta),
-            ("charts/grad_norm", stats.grad_norm),
-            ("charts/steps_per_second", sps),
-        ] {
-            unit.tb.add_scalar(tag, v as f32, s)?;
-        }
-        for (k, kl) in stats.neighbour_kl.iter().enumerate() {
-            let row = [st.update as f64, st.step as f64, (k + 1) as f64, *kl];
-            unit.logs[CASCADE_KL].row(&row.map(Some))?;
-            unit.tb
-                .add_scalar(&format!("cascade/kl_{}_{}", k + 1, k + 2), *kl as f32, s)?;
-        }
-        unit.progress(st.step - rollout_start.0);
 
         // Evaluations (Fig 4.4a) and the checkpoint, on their cadences.
         if let (Some(e), Some(env)) = (&cfg.eval, eval_env.as_mut())
@@ -678,6 +648,72 @@ pub fn run_one(
     Ok(steps_this_call)
 }
 
+/// Log one update: a row of `logs[0]` (the update file: `ids`, then the diagnostics of
+/// [`UpdateStats`]), a row of `logs[1]` per neighbouring pair of policies (the first two
+/// of `ids`, `k`, the KL), and the same to TensorBoard with the steps per second since
+/// `rollout_start` (step, time); advances the progress bar by the rollout's steps.
+pub(super) fn log_update<const N: usize>(
+    unit: &mut Unit<N>,
+    logs: [usize; 2],
+    ids: &[f64],
+    stats: &UpdateStats,
+    rollout_start: (u64, std::time::Instant),
+) -> Result<()> {
+    let (update, step) = (ids[0], ids[1]);
+    let steps = step as u64 - rollout_start.0;
+    let sps = steps as f64 / rollout_start.1.elapsed().as_secs_f64().max(1e-9);
+    let mut row: Vec<Option<f64>> = ids.iter().map(|&v| Some(v)).collect();
+    row.extend([
+        Some(stats.policy_loss),
+        Some(stats.value_loss),
+        Some(stats.kl_loss),
+        Some(stats.entropy),
+        Some(stats.approx_kl),
+        Some(stats.clip_fraction),
+        Some(stats.explained_variance).filter(|v| v.is_finite()),
+        Some(stats.beta),
+        Some(stats.grad_norm),
+    ]);
+    unit.logs[logs[0]].row(&row)?;
+    let s = step as i64;
+    for (tag, v) in [
+        ("losses/policy_loss", stats.policy_loss),
+        ("losses/value_loss", stats.value_loss),
+        ("losses/kl_loss", stats.kl_loss),
+        ("losses/entropy", stats.entropy),
+        ("losses/approx_kl", stats.approx_kl),
+        ("losses/clip_fraction", stats.clip_fraction),
+        ("losses/explained_variance", stats.explained_variance),
+        ("charts/beta", stats.beta),
+        ("charts/grad_norm", stats.grad_norm),
+        ("charts/steps_per_second", sps),
+    ] {
+        unit.tb.add_scalar(tag, v as f32, s)?;
+    }
+    for (k, kl) in stats.neighbour_kl.iter().enumerate() {
+        let row = [update, step, (k + 1) as f64, *kl];
+        unit.logs[logs[1]].row(&row.map(Some))?;
+        unit.tb
+            .add_scalar(&format!("cascade/kl_{}_{}", k + 1, k + 2), *kl as f32, s)?;
+    }
+    unit.progress(steps);
+    Ok(())
+}
+
+/// The diagnostic columns [`log_update`] writes after the ids.
+#[cfg_attr(not(feature = "mujoco"), allow(dead_code))] // self-play's header, a MuJoCo run
+pub(super) const UPDATE_COLUMNS: [&str; 9] = [
+    "policy_loss",
+    "value_loss",
+    "kl_loss",
+    "entropy",
+    "approx_kl",
+    "clip_fraction",
+    "explained_variance",
+    "beta",
+    "grad_norm",
+];
+
 /// One deterministic episode of policy `k0` on `env` (reseeded from `rng`); its return.
 fn evaluate(
     agent: &mut Ppo,
@@ -700,13 +736,14 @@ fn evaluate(
 }
 
 /// A tensor the checkpoint owns (the agent's are copied: a checkpoint is rare).
-enum Owned {
+pub(super) enum Owned {
     F32(Vec<f32>),
     F64(Vec<f64>),
 }
 
 impl Owned {
-    fn view(&self) -> Tensor<'_> {
+    /// The tensor as [`Unit::checkpoint`] takes it.
+    pub(super) fn view(&self) -> Tensor<'_> {
         match self {
             Owned::F32(v) => Tensor::F32(v),
             Owned::F64(v) => Tensor::F64(v),
@@ -724,28 +761,11 @@ fn state_tensors(
     raw_obs: &[f64],
     ep_return: f64,
 ) -> Vec<(String, Owned)> {
-    let mut out: Vec<(String, Owned)> = Vec::new();
-    let mut f32s = |name: String, v: &[f32]| out.push((name, Owned::F32(v.to_vec())));
-    st.adam_t.clear();
-    for (k, net) in agent.nets().iter().enumerate() {
-        f32s(format!("net{k}.mlp"), net.mlp.params());
-        f32s(format!("net{k}.log_std"), &net.log_std);
-        f32s(format!("net{k}.adam.m"), &net.adam.m);
-        f32s(format!("net{k}.adam.v"), &net.adam.v);
-        f32s(format!("net{k}.adam_log_std.m"), &net.adam_log_std.m);
-        f32s(format!("net{k}.adam_log_std.v"), &net.adam_log_std.v);
-        st.adam_t.extend([net.adam.t, net.adam_log_std.t]);
-        if let (Some(v), Some(a)) = (&net.value, &net.adam_value) {
-            f32s(format!("net{k}.value"), v.params());
-            f32s(format!("net{k}.adam_value.m"), &a.m);
-            f32s(format!("net{k}.adam_value.v"), &a.v);
-            st.adam_t.push(a.t);
-        }
-    }
+    let mut out = agent_tensors(agent, &mut st.adam_t);
     let (obs_rms, ret_rms, ret, beta) = agent.normaliser_state();
     out.push(("obs_rms".into(), Owned::F64(obs_rms.to_flat())));
     out.push(("ret_rms".into(), Owned::F64(ret_rms.to_flat())));
-    out.push(("scalars".into(), Owned::F64(vec![ret, beta, ep_return])));
+    out.push(("scalars".into(), Owned::F64(vec![ret[0], beta, ep_return])));
     out.push(("obs".into(), Owned::F64(raw_obs.to_vec())));
     st.env_rngs.clear();
     st.env_elapsed.clear();
@@ -759,7 +779,32 @@ fn state_tensors(
     out
 }
 
-fn restore_agent(
+/// Every network, log-std and Adam moment of `agent` (f32, exact), named `net{k}.…` as
+/// [`restore_agent`] reads them; the Adam step counts go to `adam_t`.
+pub(super) fn agent_tensors(agent: &Ppo, adam_t: &mut Vec<u64>) -> Vec<(String, Owned)> {
+    let mut out: Vec<(String, Owned)> = Vec::new();
+    let mut f32s = |name: String, v: &[f32]| out.push((name, Owned::F32(v.to_vec())));
+    adam_t.clear();
+    for (k, net) in agent.nets().iter().enumerate() {
+        f32s(format!("net{k}.mlp"), net.mlp.params());
+        f32s(format!("net{k}.log_std"), &net.log_std);
+        f32s(format!("net{k}.adam.m"), &net.adam.m);
+        f32s(format!("net{k}.adam.v"), &net.adam.v);
+        f32s(format!("net{k}.adam_log_std.m"), &net.adam_log_std.m);
+        f32s(format!("net{k}.adam_log_std.v"), &net.adam_log_std.v);
+        adam_t.extend([net.adam.t, net.adam_log_std.t]);
+        if let (Some(v), Some(a)) = (&net.value, &net.adam_value) {
+            f32s(format!("net{k}.value"), v.params());
+            f32s(format!("net{k}.adam_value.m"), &a.m);
+            f32s(format!("net{k}.adam_value.v"), &a.v);
+            adam_t.push(a.t);
+        }
+    }
+    out
+}
+
+/// Restore what [`agent_tensors`] saved; `Err` names what is missing or misshapen.
+pub(super) fn restore_agent(
     agent: &mut Ppo,
     f32s: &std::collections::HashMap<String, Vec<f32>>,
     adam_t: &[u64],

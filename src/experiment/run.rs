@@ -37,7 +37,7 @@ use super::gridworld_figures;
 use super::rundir::{Goal, Identity, RunControl, run_dir};
 use super::{
     continual_sac, continual_sac_figures, deep_q, deep_q_figures, effective_lr, interrupt,
-    policy_consolidation, policy_consolidation_figures, replay_ages, rundir,
+    policy_consolidation, policy_consolidation_figures, replay_ages, rundir, self_play,
 };
 use crate::error::{Error, Result};
 
@@ -182,6 +182,7 @@ fn check_available(cfg: &ExperimentConfig) -> Result<()> {
     match cfg.kind() {
         Kind::ContinualSac(c) => c.check_available(),
         Kind::PolicyConsolidation(p) => p.check_available(),
+        Kind::SelfPlay(p) => p.check_available(),
         _ => Ok(()),
     }
 }
@@ -225,6 +226,13 @@ pub fn grid(cfg: &ExperimentConfig) -> Option<Grid> {
             "steps",
         ),
         Kind::PolicyConsolidation(p) => (
+            p.agents
+                .iter()
+                .map(|a| (a.name.clone(), p.total_steps(scale)))
+                .collect(),
+            "steps",
+        ),
+        Kind::SelfPlay(p) => (
             p.agents
                 .iter()
                 .map(|a| (a.name.clone(), p.total_steps(scale)))
@@ -306,6 +314,7 @@ fn report(cfg: &ExperimentConfig, root: &Path) -> Result<()> {
         Kind::PolicyConsolidation(p) => {
             policy_consolidation_figures::report(p, cfg.scale, &cfg.seeds, root)
         }
+        Kind::SelfPlay(p) => self_play::report(p, cfg.scale, &cfg.seeds, root),
     }
 }
 
@@ -326,6 +335,7 @@ fn execute(cfg: &ExperimentConfig, root: &Path, opts: &RunOptions) -> Result<()>
                 Kind::PolicyConsolidation(p) => {
                     policy_consolidation::run_one(p, cfg.scale, &p.agents[a], seed, dir, ctl)
                 }
+                Kind::SelfPlay(p) => self_play::run_one(p, cfg.scale, &p.agents[a], seed, dir, ctl),
                 Kind::EffectiveLr(_) | Kind::ReplayAges(_) => unreachable!("no grid"),
             }
         })?,

@@ -1,0 +1,717 @@
+//! Chapter 4's competitive self-play (§4.2.2, §4.4.2, §4.7.2; Table 4.1's "Self-play"
+//! column): one PPO / policy-consolidation agent controls both Ants of
+//! [`crate::env::robosumo`] and trains only against its current self.
+//!
+//! - **Envs**: `ppo.num_envs` rings (Table 4.1: 16) stepped side by side (in parallel over
+//!   the unit's threads; results do not depend on their number), each episode at most
+//!   [`TRAIN_STEPS`](crate::env::robosumo::TRAIN_STEPS) steps. In every ring both players
+//!   act with the current π1 (sampled); only player 0's experience enters the rollout
+//!   ("Only the experiences from one of the players in each environment was used to update
+//!   the agent", §4.7.2). Player 1's action is drawn from the same random stream and not
+//!   recorded; the observation normaliser counts player 0's observations only (the ones
+//!   trained on) and normalises both players' with the same statistics.
+//! - **Reward curriculum** (§4.7.2): `α·r_dense + (1 − α)·r_sparse`, α decayed linearly from
+//!   1 to 0 over the first `curriculum_fraction` (0.15) of training. The thesis counts that
+//!   fraction in episodes; the length of a run is set in steps, so it is counted here in
+//!   steps (`α = max(0, 1 − step / (0.15 · total_steps))`, at the step an experience was
+//!   collected; episodes are 500 steps or fewer, so the two readings differ only by how
+//!   episode lengths change over the first 15 %). The draw at the step limit is an outcome
+//!   with its sparse reward, so it ends the return (no truncation to bootstrap).
+//! - **Snapshots** (Fig 4.3's history): π1 (its network, log-std and observation
+//!   normaliser) at the start and after every `snapshot_every` updates, each a safetensors
+//!   file `snapshots/update_<update>.safetensors` in the unit's directory;
+//!   [`crate::experiment::tournament`] plays them.
+//! - **Metrics**: `episodes.csv` — every finished episode of player 0 (its score 1 / ½ / 0,
+//!   whether both fell, length, curriculum return, α); `updates.csv`, `cascade_kl.csv` and
+//!   TensorBoard as the single-agent experiments ([`super::policy_consolidation`]).
+//! - **Checkpoints**: every network, Adam moment and normaliser, every ring's physics
+//!   mid-episode and every random stream, at the first update boundary after every
+//!   `checkpoint_every` steps and on SIGINT / SIGTERM: a resumed run continues bit for bit.
+//! - **Scale**: `--scale` runs that fraction of `total_steps` (Table 4.1: 600 M), with the
+//!   curriculum and the snapshot cadence as configured.
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use super::config::Check;
+use super::policy_consolidation::PpoAgentSpec;
+use crate::agent::ppo::PpoParams;
+use crate::error::{Error, Result};
+
+/// The `[self_play]` section.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SelfPlayConfig {
+    /// Steps per run at scale 1, counted in player 0's experiences over all rings
+    /// (Table 4.1: 600 M).
+    pub total_steps: u64,
+    /// Fraction of training over which the curriculum's α falls from 1 to 0 (§4.7.2: 0.15).
+    #[serde(default = "default_curriculum")]
+    pub curriculum_fraction: f64,
+    /// Write a snapshot of π1 after every this many updates (and one at the start).
+    pub snapshot_every: u64,
+    /// Checkpoint at the first update boundary after every this many steps.
+    #[serde(default = "default_checkpoint_every")]
+    pub checkpoint_every: u64,
+    /// Episode step limit in training (RoboSumo's and §4.4.2's 500; smoke tests use fewer).
+    #[serde(default = "default_episode_steps")]
+    pub episode_steps: u32,
+    /// The agents.
+    pub agents: Vec<PpoAgentSpec>,
+    /// Hyperparameters shared by the agents (Table 4.1's self-play column; the config
+    /// states them: the defaults are the single-agent ones).
+    #[serde(default)]
+    pub ppo: PpoParams,
+    /// A line under every figure's title: how a reduced config departs from the thesis'
+    /// scale.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub figure_note: Option<String>,
+}
+
+fn default_curriculum() -> f64 {
+    0.15
+}
+
+fn default_checkpoint_every() -> u64 {
+    1_000_000
+}
+
+fn default_episode_steps() -> u32 {
+    500
+}
+
+impl SelfPlayConfig {
+    /// Check every value.
+    pub fn validate(&self, c: &Check<'_>) -> Result<()> {
+        let s = "self_play";
+        c.at_least(&format!("{s}.total_steps"), self.total_steps, 1)?;
+        c.ensure(
+            self.total_steps <= 1 << 40,
+            &format!("{s}.total_steps"),
+            "must be at most 2^40",
+        )?;
+        c.in_range(
+            &format!("{s}.curriculum_fraction"),
+            self.curriculum_fraction,
+            0.0,
+            1.0,
+        )?;
+        c.at_least(&format!("{s}.snapshot_every"), self.snapshot_every, 1)?;
+        c.at_least(&format!("{s}.checkpoint_every"), self.checkpoint_every, 1)?;
+        c.at_least(
+            &format!("{s}.episode_steps"),
+            u64::from(self.episode_steps),
+            1,
+        )?;
+        self.ppo
+            .check()
+            .map_err(|(f, m)| Error::config(c.file, format!("{s}.ppo.{f}"), m))?;
+        c.agent_names(s, self.agents.iter().map(|a| a.name.as_str()))?;
+        for (i, a) in self.agents.iter().enumerate() {
+            a.params(&self.ppo)
+                .check()
+                .map_err(|(f, m)| Error::config(c.file, format!("{s}.agents[{i}].{f}"), m))?;
+            c.ensure(
+                a.switch_every.is_none(),
+                &format!("{s}.agents[{i}].switch_every"),
+                "has no meaning in self-play (there are no tasks to switch)",
+            )?;
+        }
+        Ok(())
+    }
+
+    /// Fail with one line if this build cannot run self-play (it needs MuJoCo).
+    pub fn check_available(&self) -> Result<()> {
+        if cfg!(feature = "mujoco") {
+            Ok(())
+        } else {
+            Err(Error::Run(
+                "self-play needs MuJoCo (RoboSumo): build with `--features mujoco` \
+                 (scripts/setup_mujoco.sh fetches it)"
+                    .into(),
+            ))
+        }
+    }
+
+    /// Steps per run at `scale`.
+    pub fn total_steps(&self, scale: f64) -> u64 {
+        ((self.total_steps as f64 * scale).round() as u64).max(1)
+    }
+
+    /// The curriculum's α at `step` of a run of `total` steps.
+    pub fn alpha(&self, step: u64, total: u64) -> f64 {
+        let span = self.curriculum_fraction * total as f64;
+        if span <= 0.0 {
+            0.0
+        } else {
+            (1.0 - step as f64 / span).max(0.0)
+        }
+    }
+}
+
+/// File names in a unit's run directory.
+pub mod files {
+    /// One row per finished episode of player 0.
+    pub const EPISODES: &str = "episodes.csv";
+    /// One row per update.
+    pub const UPDATES: &str = "updates.csv";
+    /// One row per update and pair of neighbouring policies.
+    pub const CASCADE_KL: &str = "cascade_kl.csv";
+    /// The checkpoint.
+    pub const CHECKPOINT: &str = "checkpoint.safetensors";
+    /// TensorBoard event files.
+    pub const TB_DIR: &str = "tb";
+    /// The snapshots of π1.
+    pub const SNAPSHOTS: &str = "snapshots";
+}
+
+/// The path of the snapshot taken after `update` updates in the unit directory `dir`.
+pub fn snapshot_path(dir: &Path, update: u64) -> std::path::PathBuf {
+    dir.join(files::SNAPSHOTS)
+        .join(format!("update_{update:07}.safetensors"))
+}
+
+/// What a snapshot's metadata holds beside its tensors.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct SnapshotMeta {
+    /// Updates before it.
+    pub update: u64,
+    /// Environment steps (player 0's) before it.
+    pub step: u64,
+    /// Always false (a snapshot is not a run's last checkpoint; `cascade status` reads it so).
+    pub finished: bool,
+}
+
+/// The snapshots in unit directory `dir`, sorted by update: `(update, path)`.
+pub fn snapshots(dir: &Path) -> Result<Vec<(u64, std::path::PathBuf)>> {
+    let d = dir.join(files::SNAPSHOTS);
+    let mut out = Vec::new();
+    for e in std::fs::read_dir(&d).map_err(|e| Error::io(&d, e))? {
+        let p = e.map_err(|e| Error::io(&d, e))?.path();
+        let name = p.file_name().and_then(|n| n.to_str()).unwrap_or_default();
+        if let Some(u) = name
+            .strip_prefix("update_")
+            .and_then(|n| n.strip_suffix(".safetensors"))
+            .and_then(|n| n.parse::<u64>().ok())
+        {
+            out.push((u, p));
+        }
+    }
+    out.sort();
+    Ok(out)
+}
+
+/// Summarise every unit under `root` (`summary.json`) and draw `training.{png,svg}`: per
+/// agent, player 0's curriculum return and episode length over steps (episodes binned by
+/// the step they ended at), mean ± s.d. over seeds. Units not started are listed as such.
+pub fn report(cfg: &SelfPlayConfig, scale: f64, seeds: &[u64], root: &Path) -> Result<()> {
+    use super::continual_sac_figures::{bin_centres, binned, bins_for};
+    use super::gridworld_figures::scale_note;
+    use super::plot::{self, Figure, Panel, Series};
+    use super::rundir::{self, run_dir};
+    use super::stats::{self, AcrossSeeds};
+
+    let total = cfg.total_steps(scale) as f64;
+    let mut not_started = Vec::new();
+    // Per agent: (bin centres, return, length, draw fraction) across seeds.
+    let mut curves: Vec<(String, Vec<f64>, [AcrossSeeds; 3])> = Vec::new();
+    for a in &cfg.agents {
+        let mut per: [Vec<Vec<Option<f64>>>; 3] = Default::default();
+        let mut bins = 1;
+        for &seed in seeds {
+            let dir = run_dir(root, &a.name, seed);
+            if !dir.join(files::EPISODES).exists() {
+                not_started.push(format!("{}/seed_{seed}", a.name));
+                continue;
+            }
+            let t = rundir::read_csv(&dir.join(files::EPISODES))?;
+            // Columns: episode, step, env, score, both_out, length, return, alpha.
+            let col = |c: usize| -> Vec<(f64, f64)> {
+                t.rows
+                    .iter()
+                    .filter_map(|r| Some((r.get(1).copied()??, r.get(c).copied()??)))
+                    .collect()
+            };
+            let draws: Vec<(f64, f64)> = col(3)
+                .into_iter()
+                .map(|(s, v)| (s, f64::from(u8::from(v == 0.5))))
+                .collect();
+            bins = bins.max(bins_for(draws.len()));
+            for (k, rows) in [col(6), col(5), draws].iter().enumerate() {
+                per[k].push(binned(rows, total));
+            }
+        }
+        let [r, l, d] = per.map(stats::across_seeds);
+        curves.push((a.name.clone(), bin_centres(bins, total), [r, l, d]));
+    }
+    rundir::write_json_atomic(
+        &root.join("summary.json"),
+        &serde_json::json!({
+            "scale": scale,
+            "total_steps": total,
+            "seeds": seeds,
+            "units_not_started": not_started,
+            "definitions": "per agent and bin of environment steps (player 0's episodes, binned by the step they ended at): the curriculum return, the episode length and the fraction of draws (both out counted as a draw), mean and s.d. over seeds; tournament scores: `cascade tournament`",
+            "agents": curves.iter().map(|(n, x, [r, l, d])| serde_json::json!({
+                "name": n, "steps": x, "return": r, "length": l, "draw_fraction": d,
+            })).collect::<Vec<_>>(),
+        }),
+    )?;
+    let note = [
+        cfg.figure_note.clone(),
+        scale_note(scale, &format!("{} steps per run", plot::thousands(total as u64))),
+    ]
+    .into_iter()
+    .flatten()
+    .reduce(|a, b| format!("{a} · {b}"));
+    let panel = |k: usize, title: &str, y: &str| Panel {
+        title: title.into(),
+        x_label: "environment steps (player 0)".into(),
+        y_label: y.into(),
+        series: curves
+            .iter()
+            .filter(|c| !c.2[k].mean.is_empty())
+            .map(|(n, x, c)| Series {
+                label: n.clone(),
+                x: x.clone(),
+                y: c[k].mean.iter().map(|v| v.unwrap_or(f64::NAN)).collect(),
+                err: Some(c[k].sd.iter().map(|v| v.unwrap_or(f64::NAN)).collect()),
+            })
+            .collect(),
+        log_x: false,
+        log_y: false,
+    };
+    plot::write_line_figure(
+        &root.join("training"),
+        &Figure {
+            title: format!(
+                "RoboSumo self-play training (mean ± s.d., {})",
+                plot::seeds(seeds.len())
+            ),
+            note,
+            rows: 3,
+            cols: 1,
+            panels: vec![
+                panel(0, "return (α·dense + (1 − α)·sparse)", "return"),
+                panel(1, "episode length", "steps"),
+                panel(2, "draws", "fraction of episodes"),
+            ],
+        },
+    )
+}
+
+#[cfg(feature = "mujoco")]
+pub use imp::{load_snapshot, run_one};
+
+#[cfg(not(feature = "mujoco"))]
+/// Self-play needs MuJoCo: without the feature every unit is refused.
+pub fn run_one(
+    cfg: &SelfPlayConfig,
+    _scale: f64,
+    _spec: &PpoAgentSpec,
+    _seed: u64,
+    _dir: &Path,
+    _ctl: &super::rundir::RunControl,
+) -> Result<u64> {
+    cfg.check_available().map(|_| 0)
+}
+
+#[cfg(feature = "mujoco")]
+mod imp {
+    use std::path::Path;
+
+    use rayon::prelude::*;
+    use serde::{Deserialize, Serialize};
+
+    use super::super::policy_consolidation::{
+        Owned, PpoAgentSpec, UPDATE_COLUMNS, agent_tensors, log_update, restore_agent,
+    };
+    use super::super::rundir::{self, RunControl, Tensor};
+    use super::super::runloop::{self, Layout, Marks, Resumable, Start, Unit};
+    use super::{SelfPlayConfig, SnapshotMeta, files, snapshot_path};
+    use crate::agent::ppo::{Ppo, PpoParams, RunningMeanStd};
+    use crate::env::robosumo::{ACT_DIM, OBS_DIM, Outcome, RoboSumo, SumoStep};
+    use crate::error::{Error, Result};
+    use crate::rng::{self, Rng};
+
+    const fn update_header() -> [&'static str; 11] {
+        let mut h = [""; 11];
+        h[0] = "update";
+        h[1] = "step";
+        let mut i = 0;
+        while i < UPDATE_COLUMNS.len() {
+            h[2 + i] = UPDATE_COLUMNS[i];
+            i += 1;
+        }
+        h
+    }
+    const UPDATE_HEADER: [&str; 11] = update_header();
+
+    const LAYOUT: Layout<3> = Layout {
+        logs: [
+            (
+                files::EPISODES,
+                &[
+                    "episode", "step", "env", "score", "both_out", "length", "return", "alpha",
+                ],
+            ),
+            (files::UPDATES, &UPDATE_HEADER),
+            (files::CASCADE_KL, &["update", "step", "k", "kl"]),
+        ],
+        tb_dir: files::TB_DIR,
+        checkpoint: files::CHECKPOINT,
+    };
+    const EPISODES: usize = 0;
+    const UPDATES: usize = 1;
+    const CASCADE_KL: usize = 2;
+
+    /// Scalar state of a run, saved in the checkpoint beside the tensors.
+    #[derive(Debug, Clone, Serialize, Deserialize)]
+    struct RunState {
+        step: u64,
+        update: u64,
+        episode: u64,
+        agent_rng: Rng,
+        env_rngs: Vec<Rng>,
+        env_steps: Vec<u32>,
+        ep_len: Vec<u64>,
+        adam_t: Vec<u64>,
+        episodes_len: u64,
+        updates_len: u64,
+        cascade_kl_len: u64,
+        tb_path: String,
+        tb_len: u64,
+        finished: bool,
+    }
+
+    impl Resumable<3> for RunState {
+        fn marks(&mut self) -> Marks<'_, 3> {
+            Marks {
+                csv_lens: [
+                    &mut self.episodes_len,
+                    &mut self.updates_len,
+                    &mut self.cascade_kl_len,
+                ],
+                tb_path: &mut self.tb_path,
+                tb_len: &mut self.tb_len,
+                finished: &mut self.finished,
+                done: self.step,
+            }
+        }
+    }
+
+    /// One ring in play: the env, both players' raw observations, player 0's return so far.
+    struct Ring {
+        env: RoboSumo,
+        obs: [Vec<f64>; 2],
+        ret: f64,
+    }
+
+    fn bounds() -> (Vec<f64>, Vec<f64>) {
+        (vec![-1.0; ACT_DIM], vec![1.0; ACT_DIM])
+    }
+
+    /// A fresh agent of `params` for the ring.
+    pub(in super::super) fn new_agent(params: PpoParams, rng: Rng) -> Ppo {
+        let (low, high) = bounds();
+        Ppo::new(OBS_DIM, &low, &high, params, rng)
+    }
+
+    /// Run (or resume) one agent with one seed in `dir`; returns the environment steps
+    /// (player 0's) taken by this invocation. `stop_after` counts updates.
+    pub fn run_one(
+        cfg: &SelfPlayConfig,
+        scale: f64,
+        spec: &PpoAgentSpec,
+        seed: u64,
+        dir: &Path,
+        ctl: &RunControl,
+    ) -> Result<u64> {
+        let total = cfg.total_steps(scale);
+        let params = spec.params(&cfg.ppo);
+        let n = params.num_envs;
+        let mut agent = new_agent(params, rng::stream(seed, "agent"));
+        let mut rings = (0..n)
+            .map(|_| {
+                Ok(Ring {
+                    env: RoboSumo::new(cfg.episode_steps)?,
+                    obs: [Vec::new(), Vec::new()],
+                    ret: 0.0,
+                })
+            })
+            .collect::<Result<Vec<_>>>()?;
+
+        // Player 0's normalised observation per ring, normalised when it arrived (with the
+        // statistics of that moment: the checkpoint keeps it as it was).
+        let mut obs0: Vec<Vec<f32>> = vec![Vec::with_capacity(OBS_DIM); n];
+        let (mut st, mut unit) = match Unit::start::<RunState>(dir, &LAYOUT, ctl)? {
+            Start::Finished => return Ok(0),
+            Start::Resume(mut ck) => {
+                let path = LAYOUT.checkpoint_path(dir);
+                let bad = |m: String| Error::Invalid {
+                    path: path.clone(),
+                    message: m,
+                };
+                let f64s = |name: &str, len: usize| {
+                    ck.f64s
+                        .get(name)
+                        .filter(|v| v.len() == len)
+                        .ok_or_else(|| bad(format!("checkpoint lacks {name} of {len} values")))
+                };
+                restore_agent(&mut agent, &ck.f32s, &ck.state.adam_t).map_err(bad)?;
+                let obs_rms = RunningMeanStd::from_flat(f64s("obs_rms", 2 * OBS_DIM + 1)?, OBS_DIM)
+                    .ok_or_else(|| bad("obs_rms has the wrong size".into()))?;
+                let ret_rms = RunningMeanStd::from_flat(f64s("ret_rms", 3)?, 1)
+                    .ok_or_else(|| bad("ret_rms has the wrong size".into()))?;
+                let beta = f64s("beta", 1)?[0];
+                agent.set_normaliser_state(obs_rms, ret_rms, f64s("ret", n)?, beta);
+                agent.set_rng(ck.state.agent_rng.clone());
+                let s = &ck.state;
+                if s.env_rngs.len() != n || s.env_steps.len() != n || s.ep_len.len() != n {
+                    return Err(bad("checkpoint has another number of rings".into()));
+                }
+                let obs = f64s("obs", n * 2 * OBS_DIM)?;
+                let ep_ret = f64s("ep_return", n)?;
+                let obs0_n = ck
+                    .f32s
+                    .get("obs0_normalised")
+                    .filter(|v| v.len() == n * OBS_DIM)
+                    .ok_or_else(|| bad("checkpoint lacks obs0_normalised".into()))?;
+                for (o, v) in obs0.iter_mut().zip(obs0_n.chunks_exact(OBS_DIM)) {
+                    o.extend_from_slice(v);
+                }
+                for (e, r) in rings.iter_mut().enumerate() {
+                    let name = format!("env{e}.physics");
+                    let phys = ck
+                        .f64s
+                        .get(&name)
+                        .ok_or_else(|| bad(format!("checkpoint lacks {name}")))?;
+                    r.env.set_physics_state(phys, s.env_steps[e])?;
+                    r.env.set_rng(s.env_rngs[e].clone());
+                    let o = &obs[e * 2 * OBS_DIM..(e + 1) * 2 * OBS_DIM];
+                    r.obs = [o[..OBS_DIM].to_vec(), o[OBS_DIM..].to_vec()];
+                    r.ret = ep_ret[e];
+                }
+                let unit = Unit::resume(dir, &LAYOUT, ctl, &mut ck.state)?;
+                (ck.state, unit)
+            }
+            Start::Fresh => {
+                let unit = Unit::create(dir, &LAYOUT, ctl)?;
+                for (e, r) in rings.iter_mut().enumerate() {
+                    r.obs = r
+                        .env
+                        .reset(Some(rng::derive_seed(seed, &format!("ring{e}"))));
+                    agent.normalise_obs(&r.obs[0], true, &mut obs0[e]);
+                }
+                write_snapshot(dir, &agent, 0, 0)?;
+                let st = RunState {
+                    step: 0,
+                    update: 0,
+                    episode: 0,
+                    agent_rng: agent.rng().clone(),
+                    env_rngs: Vec::new(),
+                    env_steps: Vec::new(),
+                    ep_len: vec![0; n],
+                    adam_t: Vec::new(),
+                    episodes_len: 0,
+                    updates_len: 0,
+                    cascade_kl_len: 0,
+                    tb_path: unit.tb_path(),
+                    tb_len: 0,
+                    finished: false,
+                };
+                (st, unit)
+            }
+        };
+        unit.progress(st.step.min(total));
+
+        let mut scratch = Vec::with_capacity(OBS_DIM);
+        let mut actions = vec![[vec![0.0; ACT_DIM], vec![0.0; ACT_DIM]]; n];
+        let mut steps_this_call = 0u64;
+
+        while st.step < total {
+            let rollout_start = (st.step, std::time::Instant::now());
+            while !agent.rollout_full() {
+                let alpha = cfg.alpha(st.step, total);
+                for (e, r) in rings.iter().enumerate() {
+                    actions[e][0].copy_from_slice(agent.act(&obs0[e]));
+                    agent.normalise_obs(&r.obs[1], false, &mut scratch);
+                    actions[e][1].copy_from_slice(agent.sample(&scratch));
+                }
+                // Every ring steps (and, at an episode's end, resets) on its own state.
+                let steps: Vec<SumoStep> = rings
+                    .par_iter_mut()
+                    .zip(&actions)
+                    .map(|(r, [a0, a1])| {
+                        let step = r.env.step([a0, a1]);
+                        r.obs = if step.done() {
+                            r.env.reset(None)
+                        } else {
+                            step.obs.clone()
+                        };
+                        step
+                    })
+                    .collect();
+                for (e, (step, r)) in steps.iter().zip(&mut rings).enumerate() {
+                    st.step += 1;
+                    steps_this_call += 1;
+                    st.ep_len[e] += 1;
+                    let reward = step.reward(0, alpha);
+                    r.ret += reward;
+                    let done = step.done();
+                    let rn = agent.normalise_reward(e, reward, done);
+                    agent.observe(rn, done, None);
+                    if let Some(outcome) = step.outcome {
+                        let row = [
+                            st.episode as f64,
+                            st.step as f64,
+                            e as f64,
+                            outcome.score(0),
+                            f64::from(u8::from(outcome == Outcome::BothOut)),
+                            st.ep_len[e] as f64,
+                            r.ret,
+                            alpha,
+                        ];
+                        unit.logs[EPISODES].row(&row.map(Some))?;
+                        st.episode += 1;
+                        st.ep_len[e] = 0;
+                        r.ret = 0.0;
+                    }
+                    agent.normalise_obs(&r.obs[0], true, &mut obs0[e]);
+                }
+            }
+
+            let next: Vec<f32> = obs0.concat();
+            let stats = agent.update(&next);
+            st.update += 1;
+            let ids = [st.update as f64, st.step as f64];
+            log_update(&mut unit, [UPDATES, CASCADE_KL], &ids, &stats, rollout_start)?;
+            let s = st.step as i64;
+            unit.tb.add_scalar(
+                "charts/alpha",
+                cfg.alpha(st.step.min(total), total) as f32,
+                s,
+            )?;
+            if st.update.is_multiple_of(cfg.snapshot_every) {
+                write_snapshot(dir, &agent, st.update, st.step)?;
+            }
+
+            let finished = st.step >= total;
+            let interrupted = unit.interrupted();
+            let stop = unit.stop_now(finished);
+            if finished
+                || interrupted
+                || stop
+                || runloop::crossed(cfg.checkpoint_every, rollout_start.0, st.step)
+            {
+                if finished && !st.update.is_multiple_of(cfg.snapshot_every) {
+                    write_snapshot(dir, &agent, st.update, st.step)?;
+                }
+                let mut tensors = state_tensors(&mut st, &agent, &rings);
+                tensors.push(("obs0_normalised".into(), Owned::F32(obs0.concat())));
+                let views: Vec<(&str, Tensor<'_>)> = tensors
+                    .iter()
+                    .map(|(n, t)| (n.as_str(), t.view()))
+                    .collect();
+                unit.checkpoint(&mut st, finished, &views)?;
+            }
+            if interrupted || stop {
+                break;
+            }
+        }
+        Ok(steps_this_call)
+    }
+
+    /// Everything a resumed run needs beside the state's JSON.
+    fn state_tensors(st: &mut RunState, agent: &Ppo, rings: &[Ring]) -> Vec<(String, Owned)> {
+        let mut out = agent_tensors(agent, &mut st.adam_t);
+        let (obs_rms, ret_rms, ret, beta) = agent.normaliser_state();
+        out.push(("obs_rms".into(), Owned::F64(obs_rms.to_flat())));
+        out.push(("ret_rms".into(), Owned::F64(ret_rms.to_flat())));
+        out.push(("ret".into(), Owned::F64(ret.to_vec())));
+        out.push(("beta".into(), Owned::F64(vec![beta])));
+        let obs: Vec<f64> = rings.iter().flat_map(|r| r.obs.concat()).collect();
+        out.push(("obs".into(), Owned::F64(obs)));
+        let ep: Vec<f64> = rings.iter().map(|r| r.ret).collect();
+        out.push(("ep_return".into(), Owned::F64(ep)));
+        st.env_rngs.clear();
+        st.env_steps.clear();
+        for (e, r) in rings.iter().enumerate() {
+            st.env_rngs.push(r.env.rng().clone());
+            st.env_steps.push(r.env.steps());
+            out.push((
+                format!("env{e}.physics"),
+                Owned::F64(r.env.physics_state()),
+            ));
+        }
+        st.agent_rng = agent.rng().clone();
+        out
+    }
+
+    /// Write π1 (network, log-std, observation normaliser) as snapshot `update`.
+    fn write_snapshot(dir: &Path, agent: &Ppo, update: u64, step: u64) -> Result<()> {
+        let path = snapshot_path(dir, update);
+        let parent = path.parent().expect("snapshot dir");
+        std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
+        let net = &agent.nets()[0];
+        let obs_rms = agent.normaliser_state().0.to_flat();
+        let mut tensors = vec![
+            ("net0.mlp", Tensor::F32(net.mlp.params())),
+            ("net0.log_std", Tensor::F32(&net.log_std)),
+            ("obs_rms", Tensor::F64(&obs_rms)),
+        ];
+        if let Some(v) = &net.value {
+            tensors.push(("net0.value", Tensor::F32(v.params())));
+        }
+        let meta = SnapshotMeta {
+            update,
+            step,
+            finished: false,
+        };
+        rundir::save_checkpoint(&path, &tensors, &meta, None)
+    }
+
+    /// A player of snapshot `path` for an agent of `params`: an agent whose π1 is the
+    /// snapshot's (the other networks of a cascade are not needed to play), with its
+    /// observation normaliser; `rng` drives its action sampling.
+    pub fn load_snapshot(path: &Path, params: &PpoParams, rng: Rng) -> Result<(Ppo, SnapshotMeta)> {
+        let ck = rundir::load_checkpoint::<SnapshotMeta>(path)?.ok_or_else(|| Error::Invalid {
+            path: path.to_owned(),
+            message: "no such snapshot".into(),
+        })?;
+        let bad = |m: String| Error::Invalid {
+            path: path.to_owned(),
+            message: m,
+        };
+        // π1 alone: the clipped objective builds one network of the same shape.
+        let one = PpoParams {
+            objective: crate::agent::ppo::Objective::Clip,
+            num_envs: 1,
+            ..params.clone()
+        };
+        let mut agent = new_agent(one, rng);
+        let net = &mut agent.nets_mut()[0];
+        let get = |name: &str, len: usize| {
+            ck.f32s
+                .get(name)
+                .filter(|v| v.len() == len)
+                .ok_or_else(|| bad(format!("snapshot lacks {name} of {len} values")))
+        };
+        let n = net.mlp.params().len();
+        net.mlp.params_mut().copy_from_slice(get("net0.mlp", n)?);
+        net.log_std.copy_from_slice(get("net0.log_std", ACT_DIM)?);
+        if let Some(v) = &mut net.value {
+            let n = v.params().len();
+            v.params_mut().copy_from_slice(get("net0.value", n)?);
+        }
+        let obs_rms = ck
+            .f64s
+            .get("obs_rms")
+            .and_then(|v| RunningMeanStd::from_flat(v, OBS_DIM))
+            .ok_or_else(|| bad("snapshot lacks obs_rms".into()))?;
+        let ret_rms = RunningMeanStd::new(1);
+        agent.set_normaliser_state(obs_rms, ret_rms, &[0.0], 0.0);
+        Ok((agent, ck.state))
+    }
+}

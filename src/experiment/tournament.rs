@@ -1,0 +1,401 @@
+//! The self-play tournaments of Fig 4.3 (§4.4.2), played between the snapshots a self-play
+//! run directory holds ([`super::self_play`]):
+//! - **(a) history**: each unit's final policy against each of its own snapshots;
+//! - **(b) versus baselines**: each policy-consolidation unit against each baseline unit at
+//!   equal points of history (snapshots after the same number of updates).
+//!
+//! A pairing is `matches` matches (the thesis: 30) on a ring of at most `max_steps` steps
+//! (§4.4.2's test episodes: 5000), scored 1 for a win, ½ for a draw (or both out), 0 for a
+//! loss; the pairing's score is the mean. Both players sample their actions, as in
+//! training; the first player takes side 0 in even matches and side 1 in odd ones, so
+//! neither has the start's side to itself. Match `i` of a pairing is seeded from the
+//! pairing's names and `i`, so the tournament is the same at any thread count.
+//!
+//! `max_snapshots` plays at most that many snapshots per unit (evenly spaced over its
+//! history, the first and the last always included) to bound a tournament's cost; it is
+//! recorded in `tournament.json` beside the scores. The figure plots the scores with a
+//! moving average over `smooth` points, as the thesis' Fig 4.3 does.
+
+use std::path::Path;
+
+use serde::Serialize;
+
+use super::config::Kind;
+use super::gridworld_figures::scale_note;
+use super::plot::{self, Figure, Panel, Series};
+use super::run::load_run_config;
+use super::rundir::{self, run_dir};
+use super::self_play::{self, SelfPlayConfig};
+use crate::agent::ppo::Objective;
+use crate::error::{Error, Result};
+
+/// How a tournament is played.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Options {
+    /// Matches per pairing (30).
+    pub matches: u64,
+    /// Step limit of a match (5000).
+    pub max_steps: u32,
+    /// At most this many snapshots per unit (evenly spaced; `None`: all).
+    pub max_snapshots: Option<usize>,
+    /// Moving-average window of the figure, in points (1: none).
+    pub smooth: usize,
+}
+
+impl Default for Options {
+    fn default() -> Self {
+        Self {
+            matches: 30,
+            // §4.4.2's test episodes (`robosumo::TEST_STEPS`).
+            max_steps: 5000,
+            max_snapshots: None,
+            smooth: 5,
+        }
+    }
+}
+
+/// One pairing's result at one point of history.
+#[derive(Debug, Clone, Serialize)]
+pub struct Point {
+    /// The snapshot's update (the opponent's, in (a); both players', in (b)).
+    pub update: u64,
+    /// Its environment steps.
+    pub step: u64,
+    /// The first player's mean score.
+    pub score: f64,
+    /// Wins, draws (both out included) and losses of the first player.
+    pub wins: u64,
+    /// Draws.
+    pub draws: u64,
+    /// Losses.
+    pub losses: u64,
+}
+
+/// A curve of pairings: `who` against `opponent` over history.
+#[derive(Debug, Clone, Serialize)]
+pub struct Curve {
+    /// The first player (`agent/seed_s`).
+    pub who: String,
+    /// The opponent (`agent/seed_s`; in (a) the same unit's past).
+    pub opponent: String,
+    /// Scores by point of history.
+    pub points: Vec<Point>,
+}
+
+/// Snapshots of every unit of `cfg` under `root` that has any: `(agent index, seed,
+/// snapshots)`.
+fn units(
+    cfg: &SelfPlayConfig,
+    seeds: &[u64],
+    root: &Path,
+) -> Result<Vec<(usize, u64, Vec<(u64, std::path::PathBuf)>)>> {
+    let mut out = Vec::new();
+    for (a, spec) in cfg.agents.iter().enumerate() {
+        for &seed in seeds {
+            let dir = run_dir(root, &spec.name, seed);
+            if dir.join(self_play::files::SNAPSHOTS).is_dir() {
+                let snaps = self_play::snapshots(&dir)?;
+                if !snaps.is_empty() {
+                    out.push((a, seed, snaps));
+                }
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// At most `k` of `n` indices, evenly spaced, the first and the last included.
+fn spaced(n: usize, k: Option<usize>) -> Vec<usize> {
+    match k {
+        Some(k) if k < n => {
+            let k = k.max(2);
+            let mut v: Vec<usize> = (0..k)
+                .map(|i| (i as f64 * (n - 1) as f64 / (k - 1) as f64).round() as usize)
+                .collect();
+            v.dedup();
+            v
+        }
+        _ => (0..n).collect(),
+    }
+}
+
+/// `x` smoothed by a trailing moving average over `w` points (fewer at the start).
+pub fn moving_average(x: &[f64], w: usize) -> Vec<f64> {
+    let w = w.max(1);
+    (0..x.len())
+        .map(|i| {
+            let s = &x[i + 1 - (i + 1).min(w)..=i];
+            s.iter().sum::<f64>() / s.len() as f64
+        })
+        .collect()
+}
+
+/// Play both tournaments on the run directory `root`, write `tournament.json` and the
+/// figure `fig4_3.{png,svg}` there; returns the two sets of curves.
+pub fn run(root: &Path, opts: &Options) -> Result<(Vec<Curve>, Vec<Curve>)> {
+    let cfg = load_run_config(root)?;
+    let Kind::SelfPlay(sp) = cfg.kind() else {
+        return Err(Error::Invalid {
+            path: root.to_owned(),
+            message: "not a self-play run directory (its config has no [self_play] section)"
+                .into(),
+        });
+    };
+    sp.check_available()?;
+    if opts.matches == 0 {
+        return Err(Error::config(
+            "<command line>",
+            "--matches",
+            "must be at least 1",
+        ));
+    }
+    let units = units(sp, &cfg.seeds, root)?;
+    if units.is_empty() {
+        return Err(Error::Invalid {
+            path: root.to_owned(),
+            message: "no unit has snapshots yet: run or resume the experiment first".into(),
+        });
+    }
+    let name = |a: usize, seed: u64| format!("{}/seed_{seed}", sp.agents[a].name);
+    let params = |a: usize| sp.agents[a].params(&sp.ppo);
+
+    // (a) Each unit's final policy against its past.
+    let mut history = Vec::new();
+    for (a, seed, snaps) in &units {
+        let last = snaps.last().expect("non-empty");
+        let picks = spaced(snaps.len(), opts.max_snapshots);
+        let mut points = Vec::new();
+        for &j in &picks {
+            let (u, path) = &snaps[j];
+            let key = format!("history {} final vs {u}", name(*a, *seed));
+            points.push(imp::pairing(
+                (&last.1, &params(*a)),
+                (path, &params(*a)),
+                &key,
+                opts,
+            )?);
+        }
+        history.push(Curve {
+            who: name(*a, *seed),
+            opponent: name(*a, *seed),
+            points,
+        });
+    }
+
+    // (b) Policy consolidation against each baseline at equal points of history.
+    let is_pc = |a: usize| params(a).objective == Objective::Cascade;
+    let mut versus = Vec::new();
+    for (a, seed, snaps) in units.iter().filter(|u| is_pc(u.0)) {
+        for (b, bseed, bsnaps) in units.iter().filter(|u| !is_pc(u.0)) {
+            let common: Vec<(&(u64, std::path::PathBuf), &(u64, std::path::PathBuf))> = snaps
+                .iter()
+                .filter_map(|s| bsnaps.iter().find(|t| t.0 == s.0).map(|t| (s, t)))
+                .collect();
+            let mut points = Vec::new();
+            for j in spaced(common.len(), opts.max_snapshots) {
+                let (s, t) = common[j];
+                let key = format!("versus {} vs {} at {}", name(*a, *seed), name(*b, *bseed), s.0);
+                points.push(imp::pairing(
+                    (&s.1, &params(*a)),
+                    (&t.1, &params(*b)),
+                    &key,
+                    opts,
+                )?);
+            }
+            versus.push(Curve {
+                who: name(*a, *seed),
+                opponent: name(*b, *bseed),
+                points,
+            });
+        }
+    }
+
+    rundir::write_json_atomic(
+        &root.join("tournament.json"),
+        &serde_json::json!({
+            "options": opts,
+            "scale": cfg.scale,
+            "definitions": "score: mean over the pairing's matches of 1 (win), 0.5 (draw or both out), 0 (loss) for the first player; history: each unit's final snapshot (first player) against its own snapshots; versus: each policy-consolidation unit (first player) against each baseline unit, snapshots after the same number of updates",
+            "history": history,
+            "versus": versus,
+        }),
+    )?;
+    figure(root, sp, cfg.scale, opts, &history, &versus)?;
+    Ok((history, versus))
+}
+
+fn figure(
+    root: &Path,
+    sp: &SelfPlayConfig,
+    scale: f64,
+    opts: &Options,
+    history: &[Curve],
+    versus: &[Curve],
+) -> Result<()> {
+    let series = |label: String, c: &Curve| {
+        let y: Vec<f64> = c.points.iter().map(|p| p.score).collect();
+        Series {
+            label,
+            x: c.points.iter().map(|p| p.step as f64).collect(),
+            y: moving_average(&y, opts.smooth),
+            err: None,
+        }
+    };
+    let note = [
+        sp.figure_note.clone(),
+        scale_note(
+            scale,
+            &format!(
+                "{} steps per run",
+                plot::thousands(sp.total_steps(scale))
+            ),
+        ),
+        Some(format!(
+            "{} matches per point, ≤ {} steps each, moving average over {} points",
+            opts.matches, opts.max_steps, opts.smooth
+        )),
+    ]
+    .into_iter()
+    .flatten()
+    .reduce(|a, b| format!("{a} · {b}"));
+    plot::write_line_figure(
+        &root.join("fig4_3"),
+        &Figure {
+            title: "RoboSumo self-play tournaments (score: win 1, draw ½, loss 0)".into(),
+            note,
+            rows: 2,
+            cols: 1,
+            panels: vec![
+                Panel {
+                    title: "(a) final agent against its past selves".into(),
+                    x_label: "opponent's environment steps".into(),
+                    y_label: "score".into(),
+                    series: history.iter().map(|c| series(c.who.clone(), c)).collect(),
+                    log_x: false,
+                    log_y: false,
+                },
+                Panel {
+                    title: "(b) policy consolidation against the baselines at equal history"
+                        .into(),
+                    x_label: "environment steps of both".into(),
+                    y_label: "score".into(),
+                    series: versus
+                        .iter()
+                        .map(|c| series(format!("{} vs {}", c.who, c.opponent), c))
+                        .collect(),
+                    log_x: false,
+                    log_y: false,
+                },
+            ],
+        },
+    )
+}
+
+#[cfg(feature = "mujoco")]
+mod imp {
+    use std::path::Path;
+
+    use rayon::prelude::*;
+
+    use super::{Options, Point};
+    use crate::agent::ppo::{Ppo, PpoParams};
+    use crate::env::robosumo::{Outcome, RoboSumo};
+    use crate::error::Result;
+    use crate::experiment::self_play::load_snapshot;
+    use crate::rng;
+
+    /// One match: `players[0]` on side 0; the outcome.
+    pub(super) fn play(players: [&mut Ppo; 2], seed: u64, max_steps: u32) -> Result<Outcome> {
+        let mut env = RoboSumo::new(max_steps)?;
+        let mut obs = env.reset(Some(seed));
+        let mut scratch = Vec::new();
+        let [p0, p1] = players;
+        loop {
+            p0.normalise_obs(&obs[0], false, &mut scratch);
+            let a0 = p0.sample(&scratch).to_vec();
+            p1.normalise_obs(&obs[1], false, &mut scratch);
+            let a1 = p1.sample(&scratch).to_vec();
+            let step = env.step([&a0, &a1]);
+            if let Some(o) = step.outcome {
+                return Ok(o);
+            }
+            obs = step.obs;
+        }
+    }
+
+    /// Play `opts.matches` matches of snapshot `a` against snapshot `b`; `key` seeds them.
+    pub(super) fn pairing(
+        a: (&Path, &PpoParams),
+        b: (&Path, &PpoParams),
+        key: &str,
+        opts: &Options,
+    ) -> Result<Point> {
+        // Each match reseeds both players' streams.
+        let (pa, _) = load_snapshot(a.0, a.1, rng::stream(0, key))?;
+        let (pb, meta_b) = load_snapshot(b.0, b.1, rng::stream(1, key))?;
+        let scores = (0..opts.matches)
+            .into_par_iter()
+            .map(|i| {
+                let seed = rng::derive_seed(i, key);
+                let (mut x, mut y) = (pa.clone(), pb.clone());
+                x.set_rng(rng::stream(seed, "first"));
+                y.set_rng(rng::stream(seed, "second"));
+                let side = (i % 2) as usize;
+                let players = if side == 0 {
+                    [&mut x, &mut y]
+                } else {
+                    [&mut y, &mut x]
+                };
+                play(players, seed, opts.max_steps).map(|o| o.score(side))
+            })
+            .collect::<Result<Vec<f64>>>()?;
+        let count = |v: f64| scores.iter().filter(|&&s| s == v).count() as u64;
+        Ok(Point {
+            update: meta_b.update,
+            step: meta_b.step,
+            score: scores.iter().sum::<f64>() / scores.len() as f64,
+            wins: count(1.0),
+            draws: count(0.5),
+            losses: count(0.0),
+        })
+    }
+}
+
+#[cfg(not(feature = "mujoco"))]
+mod imp {
+    use std::path::Path;
+
+    use super::{Options, Point};
+    use crate::agent::ppo::PpoParams;
+    use crate::error::{Error, Result};
+
+    pub(super) fn pairing(
+        _a: (&Path, &PpoParams),
+        _b: (&Path, &PpoParams),
+        _key: &str,
+        _opts: &Options,
+    ) -> Result<Point> {
+        Err(Error::Run("tournaments need MuJoCo: build with `--features mujoco`".into()))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn spaced_keeps_ends_and_count() {
+        assert_eq!(spaced(5, None), vec![0, 1, 2, 3, 4]);
+        assert_eq!(spaced(5, Some(9)), vec![0, 1, 2, 3, 4]);
+        assert_eq!(spaced(11, Some(3)), vec![0, 5, 10]);
+        assert_eq!(spaced(10, Some(4)), vec![0, 3, 6, 9]);
+        assert_eq!(spaced(3, Some(1)), vec![0, 2]);
+    }
+
+    #[test]
+    fn moving_average_is_trailing() {
+        let m = moving_average(&[1.0, 0.0, 1.0, 1.0], 2);
+        assert_eq!(m, vec![1.0, 0.5, 0.5, 1.0]);
+        assert_eq!(moving_average(&[3.0, 5.0], 1), vec![3.0, 5.0]);
+    }
+}
