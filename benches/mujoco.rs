@@ -180,5 +180,70 @@ fn robosumo(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, single, vectorised, robosumo);
+/// The whole self-play loop of §4.7.2 (`experiment::self_play::run_one`): 16 rings, both
+/// players acting with the policy-consolidation agent (8 networks, Table 4.1's self-play
+/// column), rollouts of 16 × 256 steps then 6 epochs over them in one minibatch of 4096 (the
+/// size of Table 4.1's 32 minibatches of 16 × 8192), from a fresh unit to 2 updates. Per
+/// step this is the full-scale mix of stepping and learning; elements are player 0's steps.
+/// Threads: the rings step in parallel (the rest is sequential).
+fn self_play_loop(c: &mut Criterion) {
+    use cascade_rl::agent::ppo::{Objective, PpoParams};
+    use cascade_rl::experiment::policy_consolidation::PpoAgentSpec;
+    use cascade_rl::experiment::rundir::RunControl;
+    use cascade_rl::experiment::self_play::{SelfPlayConfig, run_one};
+    const ROLLOUT: u64 = 16 * 256;
+    let cfg = SelfPlayConfig {
+        total_steps: 2 * ROLLOUT,
+        curriculum_fraction: 0.15,
+        snapshot_every: 1000,
+        checkpoint_every: 1 << 40,
+        episode_steps: 500,
+        agents: vec![],
+        ppo: PpoParams {
+            num_envs: 16,
+            horizon: 256,
+            epochs: 6,
+            minibatches: 1,
+            gamma: 0.995,
+            lr: 1e-4,
+            omega12: 0.25,
+            beta: 0.1,
+            ..PpoParams::default()
+        },
+        figure_note: None,
+    };
+    let spec = |objective, name: &str| PpoAgentSpec {
+        name: name.into(),
+        objective,
+        clip_range: None,
+        beta: None,
+        kl_direction: None,
+        n_policies: None,
+        omega: None,
+        omega12: None,
+        switch_every: None,
+    };
+    let mut g = c.benchmark_group("self_play_loop");
+    g.sample_size(10);
+    g.throughput(Throughput::Elements(2 * ROLLOUT));
+    for (objective, name) in [(Objective::Cascade, "pc"), (Objective::Clip, "clip")] {
+        for threads in [1, 2] {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .expect("threads");
+            g.bench_function(format!("{name}/16x256/{threads}t"), |b| {
+                b.iter(|| {
+                    let dir = tempfile::tempdir().expect("temp dir");
+                    let spec = spec(objective, name);
+                    pool.install(|| run_one(&cfg, 1.0, &spec, 0, dir.path(), &RunControl::default()))
+                        .expect("self-play run")
+                })
+            });
+        }
+    }
+    g.finish();
+}
+
+criterion_group!(benches, single, vectorised, robosumo, self_play_loop);
 criterion_main!(benches);
