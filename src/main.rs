@@ -102,6 +102,10 @@ enum Command {
     Status {
         /// The run directory (`<out>/<name>`).
         run_dir: PathBuf,
+        /// Print JSON (one object: the run, what units count, one entry per unit) instead of
+        /// the table.
+        #[arg(long)]
+        json: bool,
     },
     /// Play the tournaments of Fig 4.3 on a self-play run directory: each unit's final
     /// policy against its own snapshots, and each policy-consolidation unit against each
@@ -207,7 +211,11 @@ fn env_command(cmd: &EnvCommand) -> Result<(), Error> {
 }
 
 /// `cascade tournament`: play on `threads` workers, print each curve's last score.
-fn tournament_command(run_dir: &Path, opts: tournament::Options, threads: usize) -> Result<(), Error> {
+fn tournament_command(
+    run_dir: &Path,
+    opts: tournament::Options,
+    threads: usize,
+) -> Result<(), Error> {
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build()
@@ -504,8 +512,12 @@ fn main() -> ExitCode {
             };
             submit(target, overrides, &opts)
         }
-        Command::Status { run_dir } => status::units(run_dir).map(|(units, counts)| {
+        Command::Status { run_dir, json } => status::units(run_dir).map(|(units, counts)| {
             let name = run_dir.file_name().unwrap_or_default().to_string_lossy();
+            if *json {
+                println!("{:#}", status::json(&name, &units, counts));
+                return;
+            }
             let now = std::time::SystemTime::now()
                 .duration_since(std::time::UNIX_EPOCH)
                 .map_or(0, |d| d.as_secs());

@@ -473,6 +473,24 @@ fn status_reports_each_unit_and_the_grid() {
         "{running}"
     );
     assert!(text.contains("of 960 episodes"), "{text}");
+    // The same as JSON.
+    let j: serde_json::Value =
+        serde_json::from_str(&ok(&["status", root.to_str().unwrap(), "--json"])).unwrap();
+    assert_eq!(j["run"], "tiny");
+    assert_eq!(j["counts"], "episodes");
+    let units = j["units"].as_array().unwrap();
+    assert_eq!(units.len(), 6);
+    let unit = |name: &str| units.iter().find(|u| u["unit"] == name).unwrap();
+    assert_eq!(unit("control/seed_3")["state"], "stopped");
+    assert_eq!(unit("control/seed_3")["total"], 160);
+    assert!(unit("control/seed_3")["done"].as_u64().unwrap() < 160);
+    assert_eq!(unit("control/seed_4")["state"], "running");
+    assert!(
+        unit("control/seed_4")["holder"]
+            .as_str()
+            .unwrap()
+            .contains(&format!("pid {}", std::process::id()))
+    );
     drop(held);
     ok(&["resume", root.to_str().unwrap(), "-q"]);
     let text = ok(&["status", root.to_str().unwrap()]);

@@ -88,6 +88,34 @@ pub fn units(root: &Path) -> Result<(Vec<UnitStatus>, &'static str)> {
     Ok((out, grid.counts))
 }
 
+/// The same as JSON (`cascade status --json`): `{"run", "counts", "units": [{"unit", "total",
+/// "done", "state" ("not_started" | "running" | "stopped" | "finished"), "holder" (running:
+/// `pid N on host H`), "checkpoint_time" (Unix seconds), "rate" (per second)}]}`, absent
+/// values as `null`.
+pub fn json(name: &str, units: &[UnitStatus], counts: &str) -> serde_json::Value {
+    let units: Vec<serde_json::Value> = units
+        .iter()
+        .map(|u| {
+            let (state, holder) = match &u.state {
+                State::NotStarted => ("not_started", None),
+                State::Running(h) => ("running", Some(h.as_str())),
+                State::Stopped => ("stopped", None),
+                State::Finished => ("finished", None),
+            };
+            serde_json::json!({
+                "unit": u.unit,
+                "total": u.total,
+                "done": u.done,
+                "state": state,
+                "holder": holder,
+                "checkpoint_time": u.checkpoint_time,
+                "rate": u.rate,
+            })
+        })
+        .collect();
+    serde_json::json!({ "run": name, "counts": counts, "units": units })
+}
+
 /// The report `cascade status` prints: one line per unit, then the grid's totals and ETA
 /// (remaining work over the summed recent rates of the running units), relative to `now`
 /// (seconds since the Unix epoch).
