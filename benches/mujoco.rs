@@ -236,8 +236,10 @@ fn self_play_loop(c: &mut Criterion) {
                 b.iter(|| {
                     let dir = tempfile::tempdir().expect("temp dir");
                     let spec = spec(objective, name);
-                    pool.install(|| run_one(&cfg, 1.0, &spec, 0, dir.path(), &RunControl::default()))
-                        .expect("self-play run")
+                    pool.install(|| {
+                        run_one(&cfg, 1.0, &spec, 0, dir.path(), &RunControl::default())
+                    })
+                    .expect("self-play run")
                 })
             });
         }

@@ -57,7 +57,15 @@ fn self_play_trains_snapshots_and_resumes_bit_identically() {
         tmp.path().join("parts"),
         tmp.path().join("two"),
     );
-    ok(&["run", path(&cfg), "--out", path(&whole), "-q", "--threads", "1"]);
+    ok(&[
+        "run",
+        path(&cfg),
+        "--out",
+        path(&whole),
+        "-q",
+        "--threads",
+        "1",
+    ]);
     let root = whole.join("sp_tiny");
     assert_has(
         &root,
@@ -97,9 +105,15 @@ fn self_play_trains_snapshots_and_resumes_bit_identically() {
         assert!(alpha <= 1.0 && alpha >= 0.0);
         // α is that of the episode's last step (collected at step − 1 of the 1-based count);
         // rings step in order, so the last step's count is within 2 of the row's.
-        assert!((alpha - expect).abs() <= 2.0 / (0.6 * 256.0) + 1e-12, "{r:?}");
+        assert!(
+            (alpha - expect).abs() <= 2.0 / (0.6 * 256.0) + 1e-12,
+            "{r:?}"
+        );
     }
-    assert!(rows.iter().any(|r| r[7] == 0.0), "some episode after the curriculum");
+    assert!(
+        rows.iter().any(|r| r[7] == 0.0),
+        "some episode after the curriculum"
+    );
 
     // Stopped after each update (`--stop-after` counts updates), resumed: the same files.
     ok(&[
@@ -115,15 +129,32 @@ fn self_play_trains_snapshots_and_resumes_bit_identically() {
     ]);
     let proot = parts.join("sp_tiny");
     for _ in 0..2 {
-        ok(&["resume", path(&proot), "-q", "--threads", "1", "--stop-after", "1"]);
+        ok(&[
+            "resume",
+            path(&proot),
+            "-q",
+            "--threads",
+            "1",
+            "--stop-after",
+            "1",
+        ]);
     }
     ok(&["resume", path(&proot), "-q", "--threads", "1"]);
     assert_eq!(metrics_files(&root), metrics_files(&proot));
-    let snap = |r: &Path| std::fs::read(r.join("pc/seed_1/snapshots/update_0000004.safetensors")).unwrap();
+    let snap =
+        |r: &Path| std::fs::read(r.join("pc/seed_1/snapshots/update_0000004.safetensors")).unwrap();
     assert_eq!(snap(&root), snap(&proot));
 
     // Two threads (the rings step in parallel): the same files.
-    ok(&["run", path(&cfg), "--out", path(&two), "-q", "--threads", "2"]);
+    ok(&[
+        "run",
+        path(&cfg),
+        "--out",
+        path(&two),
+        "-q",
+        "--threads",
+        "2",
+    ]);
     assert_eq!(metrics_files(&root), metrics_files(&two.join("sp_tiny")));
 
     // Both tournaments, on one and on two threads.
@@ -179,7 +210,11 @@ fn self_play_config_errors_name_the_field() {
         assert!(!out.status.success());
         let err = String::from_utf8_lossy(&out.stderr);
         let name = field.split(' ').next().unwrap();
-        assert!(err.contains(&format!("self_play.ppo.{name}")) || err.contains(&format!("self_play.{name}")), "{err}");
+        assert!(
+            err.contains(&format!("self_play.ppo.{name}"))
+                || err.contains(&format!("self_play.{name}")),
+            "{err}"
+        );
         assert_eq!(err.trim().lines().count(), 1, "{err}");
     }
 }

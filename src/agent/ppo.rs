@@ -778,7 +778,11 @@ impl Ppo {
     /// observation after its last step of every env (`num_envs` rows). Clears the rollout.
     pub fn update(&mut self, next_obs: &[f32]) -> UpdateStats {
         let (t_len, a, d) = (self.roll.len, self.act_dim, self.obs_dim);
-        assert_eq!(next_obs.len(), self.params.num_envs * d, "one next obs per env");
+        assert_eq!(
+            next_obs.len(),
+            self.params.num_envs * d,
+            "one next obs per env"
+        );
         let last_values: Vec<f64> = next_obs.chunks_exact(d).map(|o| self.value(o)).collect();
         let (adv, ret) = self.advantages(&last_values);
         let n = self.nets.len();

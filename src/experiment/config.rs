@@ -15,8 +15,8 @@ use super::deep_q::DeepQConfig;
 use super::effective_lr::EffectiveLrConfig;
 use super::gridworld::GridworldConfig;
 use super::policy_consolidation::PolicyConsolidationConfig;
-use super::self_play::SelfPlayConfig;
 use super::replay_ages::ReplayAgesConfig;
+use super::self_play::SelfPlayConfig;
 use crate::error::{Error, Result};
 
 /// A whole experiment file.

@@ -609,7 +609,13 @@ pub fn run_one(
         let stats = agent.update(&obs_n);
         st.update += 1;
         let ids = [st.update as f64, st.step as f64, task as f64];
-        log_update(&mut unit, [UPDATES, CASCADE_KL], &ids, &stats, rollout_start)?;
+        log_update(
+            &mut unit,
+            [UPDATES, CASCADE_KL],
+            &ids,
+            &stats,
+            rollout_start,
+        )?;
         let s = st.step as i64;
 
         // Evaluations (Fig 4.4a) and the checkpoint, on their cadences.

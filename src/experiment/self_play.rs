@@ -260,7 +260,10 @@ pub fn report(cfg: &SelfPlayConfig, scale: f64, seeds: &[u64], root: &Path) -> R
     )?;
     let note = [
         cfg.figure_note.clone(),
-        scale_note(scale, &format!("{} steps per run", plot::thousands(total as u64))),
+        scale_note(
+            scale,
+            &format!("{} steps per run", plot::thousands(total as u64)),
+        ),
     ]
     .into_iter()
     .flatten()
@@ -586,7 +589,13 @@ mod imp {
             let stats = agent.update(&next);
             st.update += 1;
             let ids = [st.update as f64, st.step as f64];
-            log_update(&mut unit, [UPDATES, CASCADE_KL], &ids, &stats, rollout_start)?;
+            log_update(
+                &mut unit,
+                [UPDATES, CASCADE_KL],
+                &ids,
+                &stats,
+                rollout_start,
+            )?;
             let s = st.step as i64;
             unit.tb.add_scalar(
                 "charts/alpha",
@@ -640,10 +649,7 @@ mod imp {
         for (e, r) in rings.iter().enumerate() {
             st.env_rngs.push(r.env.rng().clone());
             st.env_steps.push(r.env.steps());
-            out.push((
-                format!("env{e}.physics"),
-                Owned::F64(r.env.physics_state()),
-            ));
+            out.push((format!("env{e}.physics"), Owned::F64(r.env.physics_state())));
         }
         st.agent_rng = agent.rng().clone();
         out

@@ -137,8 +137,7 @@ pub fn run(root: &Path, opts: &Options) -> Result<(Vec<Curve>, Vec<Curve>)> {
     let Kind::SelfPlay(sp) = cfg.kind() else {
         return Err(Error::Invalid {
             path: root.to_owned(),
-            message: "not a self-play run directory (its config has no [self_play] section)"
-                .into(),
+            message: "not a self-play run directory (its config has no [self_play] section)".into(),
         });
     };
     sp.check_available()?;
@@ -194,7 +193,12 @@ pub fn run(root: &Path, opts: &Options) -> Result<(Vec<Curve>, Vec<Curve>)> {
             let mut points = Vec::new();
             for j in spaced(common.len(), opts.max_snapshots) {
                 let (s, t) = common[j];
-                let key = format!("versus {} vs {} at {}", name(*a, *seed), name(*b, *bseed), s.0);
+                let key = format!(
+                    "versus {} vs {} at {}",
+                    name(*a, *seed),
+                    name(*b, *bseed),
+                    s.0
+                );
                 points.push(imp::pairing(
                     (&s.1, &params(*a)),
                     (&t.1, &params(*b)),
@@ -245,10 +249,7 @@ fn figure(
         sp.figure_note.clone(),
         scale_note(
             scale,
-            &format!(
-                "{} steps per run",
-                plot::thousands(sp.total_steps(scale))
-            ),
+            &format!("{} steps per run", plot::thousands(sp.total_steps(scale))),
         ),
         Some(format!(
             "{} matches per point, ≤ {} steps each, moving average over {} points",
@@ -275,8 +276,7 @@ fn figure(
                     log_y: false,
                 },
                 Panel {
-                    title: "(b) policy consolidation against the baselines at equal history"
-                        .into(),
+                    title: "(b) policy consolidation against the baselines at equal history".into(),
                     x_label: "environment steps of both".into(),
                     y_label: "score".into(),
                     series: versus
@@ -375,7 +375,9 @@ mod imp {
         _key: &str,
         _opts: &Options,
     ) -> Result<Point> {
-        Err(Error::Run("tournaments need MuJoCo: build with `--features mujoco`".into()))
+        Err(Error::Run(
+            "tournaments need MuJoCo: build with `--features mujoco`".into(),
+        ))
     }
 }
 
