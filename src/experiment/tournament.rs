@@ -1,6 +1,7 @@
 //! The self-play tournaments of Fig 4.3 (§4.4.2), played between the snapshots a self-play
 //! run directory holds ([`super::self_play`]):
-//! - **(a) history**: each unit's final policy against each of its own snapshots;
+//! - **(a) history**: each unit's final policy (its last snapshot: the final one once the unit
+//!   has finished, the latest so far while it runs) against each of its own snapshots;
 //! - **(b) versus baselines**: each policy-consolidation unit against each baseline unit at
 //!   equal points of history (snapshots after the same number of updates).
 //!
