@@ -180,20 +180,13 @@ impl PolicyConsolidationConfig {
         )?;
         c.at_least(&format!("{s}.switch_every"), self.switch_every, 1)?;
         c.at_least(&format!("{s}.checkpoint_every"), self.checkpoint_every, 1)?;
-        // The shared settings first, so a bad one is named where it was written.
-        self.ppo
-            .check()
-            .map_err(|(f, m)| Error::config(c.file, format!("{s}.ppo.{f}"), m))?;
+        check_agents(c, s, &self.ppo, &self.agents)?;
         c.ensure(
             self.ppo.num_envs == 1,
             &format!("{s}.ppo.num_envs"),
             "must be 1 in the single-agent experiments (several envs are for self-play)",
         )?;
-        c.agent_names(s, self.agents.iter().map(|a| a.name.as_str()))?;
         for (i, a) in self.agents.iter().enumerate() {
-            a.params(&self.ppo)
-                .check()
-                .map_err(|(f, m)| Error::config(c.file, format!("{s}.agents[{i}].{f}"), m))?;
             if let Some(n) = a.switch_every {
                 c.at_least(&format!("{s}.agents[{i}].switch_every"), n, 1)?;
             }
@@ -226,6 +219,25 @@ impl PolicyConsolidationConfig {
     pub fn switch_every(&self, agent: &PpoAgentSpec) -> u64 {
         agent.switch_every.unwrap_or(self.switch_every)
     }
+}
+
+/// Check section `s`'s shared PPO settings `ppo` (first, so a bad one is named where it was
+/// written), then its agents' names and each agent's full parameters.
+pub(super) fn check_agents(
+    c: &Check<'_>,
+    s: &str,
+    ppo: &PpoParams,
+    agents: &[PpoAgentSpec],
+) -> Result<()> {
+    ppo.check()
+        .map_err(|(f, m)| Error::config(c.file, format!("{s}.ppo.{f}"), m))?;
+    c.agent_names(s, agents.iter().map(|a| a.name.as_str()))?;
+    for (i, a) in agents.iter().enumerate() {
+        a.params(ppo)
+            .check()
+            .map_err(|(f, m)| Error::config(c.file, format!("{s}.agents[{i}].{f}"), m))?;
+    }
+    Ok(())
 }
 
 /// Env ids these experiments accept.

@@ -104,14 +104,8 @@ impl SelfPlayConfig {
             u64::from(self.episode_steps),
             1,
         )?;
-        self.ppo
-            .check()
-            .map_err(|(f, m)| Error::config(c.file, format!("{s}.ppo.{f}"), m))?;
-        c.agent_names(s, self.agents.iter().map(|a| a.name.as_str()))?;
+        super::policy_consolidation::check_agents(c, s, &self.ppo, &self.agents)?;
         for (i, a) in self.agents.iter().enumerate() {
-            a.params(&self.ppo)
-                .check()
-                .map_err(|(f, m)| Error::config(c.file, format!("{s}.agents[{i}].{f}"), m))?;
             c.ensure(
                 a.switch_every.is_none(),
                 &format!("{s}.agents[{i}].switch_every"),
