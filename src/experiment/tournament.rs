@@ -280,16 +280,52 @@ fn figure(
                     title: "(b) policy consolidation against the baselines at equal history".into(),
                     x_label: "environment steps of both".into(),
                     y_label: "score".into(),
-                    series: versus
-                        .iter()
-                        .map(|c| series(format!("{} vs {}", c.who, c.opponent), c))
-                        .collect(),
+                    series: versus_by_baseline(versus, opts.smooth),
                     log_x: false,
                     log_y: false,
                 },
             ],
         },
     )
+}
+
+/// Panel (b)'s series: one per baseline agent, the mean ± s.d. over the policy-consolidation
+/// units (and the baseline's seeds) of the scores at each point of history, smoothed as the
+/// other panel (Fig 4.3b's error bars: s.d. across the PC runs).
+fn versus_by_baseline(versus: &[Curve], smooth: usize) -> Vec<Series> {
+    let agent = |unit: &str| unit.split('/').next().unwrap_or(unit).to_string();
+    let mut baselines: Vec<String> = versus.iter().map(|c| agent(&c.opponent)).collect();
+    baselines.sort();
+    baselines.dedup();
+    baselines
+        .into_iter()
+        .map(|b| {
+            let curves: Vec<&Curve> = versus.iter().filter(|c| agent(&c.opponent) == b).collect();
+            let mut steps: Vec<u64> = curves
+                .iter()
+                .flat_map(|c| c.points.iter().map(|p| p.step))
+                .collect();
+            steps.sort_unstable();
+            steps.dedup();
+            let at = |s: u64| -> Vec<Option<f64>> {
+                curves
+                    .iter()
+                    .map(|c| c.points.iter().find(|p| p.step == s).map(|p| p.score))
+                    .collect()
+            };
+            let ms: Vec<super::stats::MeanSd> = steps
+                .iter()
+                .map(|&s| super::stats::mean_sd(&at(s)))
+                .collect();
+            let mean: Vec<f64> = ms.iter().map(|m| m.mean.unwrap_or(f64::NAN)).collect();
+            Series {
+                label: format!("PC vs {b}"),
+                x: steps.iter().map(|&s| s as f64).collect(),
+                y: moving_average(&mean, smooth),
+                err: Some(ms.iter().map(|m| m.sd.unwrap_or(0.0)).collect()),
+            }
+        })
+        .collect()
 }
 
 #[cfg(feature = "mujoco")]
@@ -393,6 +429,37 @@ mod tests {
         assert_eq!(spaced(11, Some(3)), vec![0, 5, 10]);
         assert_eq!(spaced(10, Some(4)), vec![0, 3, 6, 9]);
         assert_eq!(spaced(3, Some(1)), vec![0, 2]);
+    }
+
+    #[test]
+    fn versus_panel_averages_over_pc_units_per_baseline() {
+        let point = |step, score| Point {
+            update: step,
+            step,
+            score,
+            wins: 0,
+            draws: 0,
+            losses: 0,
+        };
+        let curve = |who: &str, opp: &str, scores: [f64; 2]| Curve {
+            who: who.into(),
+            opponent: opp.into(),
+            points: vec![point(0, scores[0]), point(10, scores[1])],
+        };
+        let v = [
+            curve("pc/seed_0", "clip/seed_0", [0.2, 1.0]),
+            curve("pc/seed_1", "clip/seed_0", [0.4, 0.5]),
+            curve("pc/seed_0", "kl/seed_0", [0.5, 0.5]),
+        ];
+        let s = versus_by_baseline(&v, 1);
+        assert_eq!(s.len(), 2);
+        assert_eq!(s[0].label, "PC vs clip");
+        assert_eq!(s[0].x, vec![0.0, 10.0]);
+        assert!((s[0].y[0] - 0.3).abs() < 1e-12 && (s[0].y[1] - 0.75).abs() < 1e-12);
+        let sd = s[0].err.as_ref().unwrap();
+        assert!((sd[0] - 0.02f64.sqrt()).abs() < 1e-12, "{sd:?}");
+        assert_eq!(s[1].label, "PC vs kl");
+        assert_eq!(s[1].err.as_ref().unwrap(), &vec![0.0, 0.0]);
     }
 
     #[test]
