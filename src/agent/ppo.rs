@@ -1321,6 +1321,74 @@ mod tests {
         }
     }
 
+    /// With several envs the rollout is time-major and GAE runs along each env's own stream:
+    /// the advantages of env `e` are those of a one-env agent given `e`'s steps alone.
+    #[test]
+    fn gae_runs_along_each_envs_stream() {
+        let (n, t) = (3usize, 7usize);
+        let p = |num_envs| PpoParams {
+            num_envs,
+            horizon: t,
+            minibatches: 1,
+            ..small()
+        };
+        use rand::Rng as _;
+        let mut rng = crate::rng::stream(4, "gae");
+        let mut many = Ppo::new(2, &[-1.0], &[1.0], p(n), crate::rng::stream(1, "a"));
+        let mut streams: Vec<Rollout> = vec![Rollout::default(); n];
+        for _ in 0..t {
+            for s in streams.iter_mut() {
+                let v: f32 = rng.random_range(-1.0..1.0);
+                let r: f32 = rng.random_range(-1.0..1.0);
+                let end = rng.random_range(0.0..1.0) < 0.3;
+                for roll in [&mut many.roll, s] {
+                    roll.values.push(v);
+                    roll.rewards.push(r);
+                    roll.ends.push(end);
+                    roll.len += 1;
+                }
+            }
+        }
+        assert!(many.rollout_full());
+        let last = [0.5, -0.25, 2.0];
+        let (adv, ret) = many.advantages(&last);
+        for (e, s) in streams.into_iter().enumerate() {
+            let mut one = Ppo::new(2, &[-1.0], &[1.0], p(1), crate::rng::stream(1, "a"));
+            one.roll = s;
+            let (a1, r1) = one.advantages(&[last[e]]);
+            for i in 0..t {
+                assert_eq!(adv[i * n + e], a1[i], "env {e} step {i}");
+                assert_eq!(ret[i * n + e], r1[i]);
+            }
+        }
+    }
+
+    /// Each env's reward normaliser tracks its own discounted return.
+    #[test]
+    fn reward_normaliser_tracks_a_return_per_env() {
+        let mut a = Ppo::new(
+            2,
+            &[-1.0],
+            &[1.0],
+            PpoParams {
+                num_envs: 2,
+                ..small()
+            },
+            crate::rng::stream(1, "a"),
+        );
+        a.normalise_reward(0, 1.0, false);
+        a.normalise_reward(1, -2.0, false);
+        a.normalise_reward(0, 1.0, true);
+        let g = a.params.gamma;
+        // Env 0's return was 1, then 1·γ + 1 and reset at its end; env 1's is −2.
+        assert_eq!(a.ret, vec![0.0, -2.0]);
+        let mut b = RunningMeanStd::new(1);
+        for x in [1.0, -2.0, g + 1.0] {
+            b.update(&[x]);
+        }
+        assert_eq!(a.ret_rms, b);
+    }
+
     /// With N = 1 the PC agent is fixed-KL PPO with the same β, bit for bit.
     #[test]
     fn a_cascade_of_one_is_fixed_kl_ppo() {
