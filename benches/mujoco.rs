@@ -183,7 +183,7 @@ fn robosumo(c: &mut Criterion) {
 /// The whole self-play loop of §4.7.2 (`experiment::self_play::run_one`): 16 rings, both
 /// players acting with the policy-consolidation agent (8 networks, Table 4.1's self-play
 /// column), rollouts of 16 × 256 steps then 6 epochs over them in one minibatch of 4096 (the
-/// size of Table 4.1's 32 minibatches of 16 × 8192), from a fresh unit to 2 updates. Per
+/// size of Table 4.1's 32 minibatches of 16 × 8192), from a fresh unit to its first update. Per
 /// step this is the full-scale mix of stepping and learning; elements are player 0's steps.
 /// Threads: the rings step in parallel (the rest is sequential).
 fn self_play_loop(c: &mut Criterion) {
@@ -193,7 +193,7 @@ fn self_play_loop(c: &mut Criterion) {
     use cascade_rl::experiment::self_play::{SelfPlayConfig, run_one};
     const ROLLOUT: u64 = 16 * 256;
     let cfg = SelfPlayConfig {
-        total_steps: 2 * ROLLOUT,
+        total_steps: ROLLOUT,
         curriculum_fraction: 0.15,
         snapshot_every: 1000,
         checkpoint_every: 1 << 40,
@@ -225,7 +225,7 @@ fn self_play_loop(c: &mut Criterion) {
     };
     let mut g = c.benchmark_group("self_play_loop");
     g.sample_size(10);
-    g.throughput(Throughput::Elements(2 * ROLLOUT));
+    g.throughput(Throughput::Elements(ROLLOUT));
     for (objective, name) in [(Objective::Cascade, "pc"), (Objective::Clip, "clip")] {
         for threads in [1, 2] {
             let pool = rayon::ThreadPoolBuilder::new()
