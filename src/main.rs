@@ -7,7 +7,7 @@ use std::process::ExitCode;
 use cascade_rl::Error;
 use cascade_rl::experiment::run::{self, RunOptions};
 use cascade_rl::experiment::slurm::{self, SlurmOptions};
-use cascade_rl::experiment::{ExperimentConfig, catalog, interrupt, status};
+use cascade_rl::experiment::{ExperimentConfig, catalog, interrupt, report, status};
 use clap::{Args, Parser, Subcommand};
 
 /// Continual reinforcement learning with memory at multiple timescales (Kaplanis, 2020).
@@ -46,10 +46,31 @@ enum Command {
         #[command(flatten)]
         exec: Exec,
     },
-    /// Redraw the figures and summary.json of a run directory.
+    /// Redraw the figures, summary.json and report.{md,csv,json,html} of a run directory.
     Plot {
         /// The run directory (`<out>/<name>`).
         run_dir: PathBuf,
+    },
+    /// Continual-learning metrics (final performance, forgetting, area under the curve, time
+    /// to relearn, forward transfer) of one or several run directories: one table per metric,
+    /// agents as rows, settings as columns, mean over seeds [95 % bootstrap interval], with
+    /// every pairwise agent difference. Written to report.md, report.csv and report.json in
+    /// the first run directory (or --out) and printed in --format; a directory without its
+    /// units' metrics files is read from its summary.json.
+    Report {
+        /// The run directories (`<out>/<name>`), e.g. a figure and its shards' directories.
+        #[arg(required = true)]
+        run_dirs: Vec<PathBuf>,
+        /// A reference run (e.g. the single-task run) for forward transfer.
+        #[arg(long)]
+        reference: Option<PathBuf>,
+        /// What to print: md, csv, json, or html (which also writes a self-contained
+        /// report.html with the figures, and prints its path).
+        #[arg(long, default_value = "md", value_parser = report_format)]
+        format: report::Format,
+        /// Directory for the report files (default: the first run directory).
+        #[arg(long)]
+        out: Option<PathBuf>,
     },
     /// Submit an experiment's grid to a Slurm cluster: a job array of shards (one unit each by
     /// default) into one run directory, and a plot job that waits for the array. Scripts go to
@@ -205,6 +226,11 @@ fn finite(text: &str) -> Result<f64, String> {
         Ok(v) if v.is_finite() => Ok(v),
         _ => Err(format!("expected a finite number, got '{text}'")),
     }
+}
+
+/// `--format` of `cascade report`.
+fn report_format(text: &str) -> Result<report::Format, String> {
+    text.trim().parse()
 }
 
 /// `--scale`: a number in (0, 100].
@@ -430,6 +456,18 @@ fn main() -> ExitCode {
             println!("{}", run_dir.display());
         }),
         Command::Plot { run_dir } => run::replot(run_dir),
+        Command::Report {
+            run_dirs,
+            reference,
+            format,
+            out,
+        } => {
+            let opts = report::Options {
+                reference: reference.clone(),
+                out: out.clone(),
+            };
+            report::run(run_dirs, &opts, *format).map(|text| print!("{text}"))
+        }
         Command::Submit {
             target,
             slurm: _,

@@ -9,7 +9,7 @@
 
 use std::path::Path;
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use super::continual_sac::{ContinualSacConfig, files};
 use super::gridworld_figures::scale_note;
@@ -22,7 +22,7 @@ use crate::error::Result;
 const BINS: usize = 50;
 
 /// One agent's curves.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct AgentCurves {
     /// Agent name.
     pub name: String,

@@ -14,7 +14,7 @@
 
 use std::path::Path;
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use super::deep_q::{self, DeepQConfig, ReportKind, RewardMeasure, ScaleMode};
 use super::gridworld_figures::scale_note;
@@ -24,7 +24,7 @@ use super::stats::{self, AcrossSeeds};
 use crate::error::Result;
 
 /// One task's per-epoch results for one agent (the epochs where the task was trained).
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct TaskSummary {
     /// Task name.
     pub task: String,
@@ -43,7 +43,7 @@ pub struct TaskSummary {
 }
 
 /// A learning curve: the trailing moving average of test returns.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Curve {
     /// Test episodes in the moving average.
     pub window: usize,
@@ -63,7 +63,7 @@ pub struct Curve {
 }
 
 /// One agent's results.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct AgentSummary {
     /// Agent name.
     pub name: String,

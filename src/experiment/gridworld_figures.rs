@@ -2,7 +2,7 @@
 
 use std::path::Path;
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use super::gridworld::{self, GridworldConfig, ValueSnapshot, files};
 use super::plot::{self, Figure, HeatMap, Panel, Series};
@@ -11,7 +11,7 @@ use super::stats::{self, AcrossSeeds};
 use crate::error::{Error, Result};
 
 /// One agent's per-epoch results across seeds.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct AgentSummary {
     /// Agent name.
     pub name: String,

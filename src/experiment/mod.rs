@@ -17,6 +17,8 @@
 //! | [`status`] | `cascade status`: each unit's progress and state, the grid's ETA |
 //! | [`slurm`] | `cascade submit --slurm`: a grid as a job array plus a plot job |
 //! | [`stats`] | mean ± s.d. over seeds |
+//! | [`cl_metrics`] | continual-learning metrics over evaluation curves, bootstrap intervals over seeds |
+//! | [`report`], [`report_kinds`] | `cascade report`: the metrics' tables (Markdown, CSV, JSON, HTML), per experiment kind |
 //! | [`plot`] | PNG + SVG figures |
 //! | [`tensorboard`] | TensorBoard scalar event files |
 
@@ -35,6 +37,8 @@ pub mod plot;
 pub mod policy_consolidation;
 pub mod policy_consolidation_figures;
 pub mod replay_ages;
+pub mod report;
+pub mod report_kinds;
 pub mod run;
 pub mod rundir;
 pub mod runloop;

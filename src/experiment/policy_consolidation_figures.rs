@@ -11,7 +11,7 @@
 
 use std::path::Path;
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use super::continual_sac_figures::{bin_centres, binned, bins_for, last_tenth};
 use super::gridworld_figures::scale_note;
@@ -22,7 +22,7 @@ use super::stats::{self, AcrossSeeds, MeanSd};
 use crate::error::Result;
 
 /// One agent's numbers.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct AgentSummary {
     /// Agent name.
     pub name: String,

@@ -5,6 +5,7 @@
 //! - `<agent>/seed_<seed>/`: one run — `episodes.csv`, `epochs.csv`, `tb/` (TensorBoard),
 //!   `checkpoint.safetensors`, and experiment-specific files;
 //! - `summary.json`: the numbers every figure plots; `fig*.png` and `fig*.svg`;
+//! - `report.{md,csv,json,html}`: the continual-learning metrics ([`super::report`]);
 //! - `timing.json`: wall time and throughput of the last invocation (not deterministic, so
 //!   kept apart from the metrics); `timing_shard_<i>_of_<n>.json` for a shard;
 //! - `.lock` files while a process works on a unit (in its directory) or draws the figures (in
@@ -37,7 +38,7 @@ use super::gridworld_figures;
 use super::rundir::{Goal, Identity, RunControl, run_dir};
 use super::{
     continual_sac, continual_sac_figures, deep_q, deep_q_figures, effective_lr, interrupt,
-    policy_consolidation, policy_consolidation_figures, replay_ages, rundir,
+    policy_consolidation, policy_consolidation_figures, replay_ages, report, report_kinds, rundir,
 };
 use crate::error::{Error, Result};
 
@@ -282,7 +283,7 @@ pub fn resume(root: &Path, opts: &RunOptions) -> Result<()> {
     execute(&cfg, root, opts)
 }
 
-/// Redraw the figures and `summary.json` of a run directory from its metrics files.
+/// Redraw the figures, `summary.json` and `report.*` of a run directory from its metrics files.
 pub fn replot(root: &Path) -> Result<()> {
     let cfg = load_run_config(root)?;
     report(&cfg, root)
@@ -297,6 +298,16 @@ fn report(cfg: &ExperimentConfig, root: &Path) -> Result<()> {
     rundir::remove_stale_temps(root, |name| {
         name == CONFIG_FILE || name.starts_with("timing")
     });
+    figures(cfg, root)?;
+    if report_kinds::supported(cfg) {
+        let metrics = report_kinds::from_summary(cfg, root)?;
+        report::write(&report::build(&[metrics], None)?, root, true)?;
+    }
+    Ok(())
+}
+
+/// The experiment kind's figures and `summary.json`.
+fn figures(cfg: &ExperimentConfig, root: &Path) -> Result<()> {
     match cfg.kind() {
         Kind::Gridworld(g) => gridworld_figures::report(g, cfg.scale, &cfg.seeds, root).map(|_| ()),
         Kind::EffectiveLr(e) => effective_lr::run(e, root),

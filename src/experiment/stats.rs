@@ -1,6 +1,6 @@
 //! Summaries over seeds: the mean ± 1 s.d. that the thesis' figures plot.
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// Mean and sample standard deviation (n − 1; 0 for a single value) of the values present,
 /// with how many were missing (e.g. "never relearnt within the epoch").
@@ -40,7 +40,7 @@ pub fn mean_sd(values: &[Option<f64>]) -> MeanSd {
 }
 
 /// Per-epoch [`MeanSd`] across seeds: `per_seed[seed][epoch]`.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct AcrossSeeds {
     /// Mean per epoch.
     pub mean: Vec<Option<f64>>,

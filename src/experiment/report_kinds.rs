@@ -1,0 +1,666 @@
+//! The continual-learning metrics of each experiment kind, from the per-seed series of a run
+//! directory's `summary.json` (what `cascade plot` extracts from the units' metrics files),
+//! as [`report::MetricValues`] for [`super::report`] to tabulate.
+//!
+//! [`read`] first refreshes `summary.json` (and the figures) from the units' metrics files
+//! exactly as `cascade plot` does, when the directory holds them; a directory without them —
+//! the committed `docs/results/*`, which keep only `summary.json` — is read from its
+//! `summary.json` alone (whose per-seed series are those the metrics files gave).
+//!
+//! What each kind reports (per seed, then mean and intervals over seeds):
+//! - **grid world** (§3.3.1, Fig 3.2): time to the first reward and to a good policy, in
+//!   environment steps, in epoch 0 (learning from scratch) and after the switches (every
+//!   later epoch starts with one), per goal and over all; the mean episode length per goal
+//!   in its last epoch (final performance) and over all its epochs (area under the curve).
+//!   Only the goal being trained is measured, so forgetting and forward transfer are not
+//!   defined (said in the report's notes). An epoch with no value (no reward) is left out of
+//!   the seed's mean, and counted in the notes.
+//! - **deep Q** (§3.3.2–3.3.3, Fig 3.4–3.11): per task, the time to (re)learn in training
+//!   episodes on the first visit and on the revisits ("never" counted as the whole epoch, a
+//!   lower bound, and counted in the notes); the mean test return of the task's last epoch
+//!   and over all its epochs. Learning-curve figures (Fig 3.5, 3.9–3.11): the final return
+//!   (mean test return over the last fifth), the area under the moving-average test curve
+//!   (its mean over training episodes) and the episodes until the curve first reaches the
+//!   task's "learnt" threshold (`deep_q.metrics.threshold`; "never" counted as the run's
+//!   length); the curve is the forward-transfer curve.
+//! - **continual SAC** (ch. 5, Fig 5.4–5.12): per evaluation gravity (and their mean) the
+//!   final evaluation return (the last evaluation), the forgetting `best so far − final`
+//!   (gravities are settings without discrete task periods: each gravity's best evaluation
+//!   stands for "the end of its training period"), and the area under the evaluation curve
+//!   (its mean over the evaluated steps); the final training return (last 10 % of the
+//!   steps). No time to relearn: a ramp has no discrete switch.
+//! - **policy consolidation** (ch. 4): the mean training return over the whole run and per
+//!   task (the thesis' average performance), the final training return (last 10 %), and with
+//!   evaluations each policy's final evaluation return; the training curve is the
+//!   forward-transfer curve. No time to relearn: the training curve is binned at 50 points
+//!   over the run, too coarse for times within a task period.
+
+use std::path::Path;
+
+use serde::de::DeserializeOwned;
+
+use super::config::{ExperimentConfig, Kind};
+use super::deep_q::{DeepQConfig, ReportKind};
+use super::gridworld::GridworldConfig;
+use super::report::{AgentValues, Better, MetricValues, RunMetrics, SettingCurves};
+use super::rundir::run_dir;
+use super::stats::AcrossSeeds;
+use super::{
+    continual_sac_figures, deep_q_figures, gridworld_figures, policy_consolidation_figures, run,
+};
+use crate::error::{Error, Result};
+
+/// Whether `cfg`'s kind has continual-learning metrics (the effective-learning-rate and
+/// replay-age experiments have none).
+pub fn supported(cfg: &ExperimentConfig) -> bool {
+    !matches!(cfg.kind(), Kind::EffectiveLr(_) | Kind::ReplayAges(_))
+}
+
+/// The metrics of the run directory `dir`, refreshing its `summary.json` from the units'
+/// metrics files first when it holds them.
+pub fn read(dir: &Path) -> Result<RunMetrics> {
+    if !dir.is_dir() {
+        return Err(Error::Invalid {
+            path: dir.to_owned(),
+            message: "no such run directory".into(),
+        });
+    }
+    let cfg = run::load_run_config(dir)?;
+    if !supported(&cfg) {
+        return Err(unsupported(&cfg, dir));
+    }
+    let has_units = run::grid(&cfg).is_some_and(|g| {
+        g.agents
+            .iter()
+            .any(|(a, _)| cfg.seeds.iter().any(|&s| run_dir(dir, a, s).is_dir()))
+    });
+    if has_units {
+        run::replot(dir)?;
+    }
+    from_summary(&cfg, dir)
+}
+
+fn unsupported(cfg: &ExperimentConfig, dir: &Path) -> Error {
+    Error::Invalid {
+        path: dir.to_owned(),
+        message: format!(
+            "'{}' is not a continual-learning experiment (no tasks or settings to report on)",
+            cfg.name
+        ),
+    }
+}
+
+/// The metrics of `dir` from its `summary.json` alone.
+pub fn from_summary(cfg: &ExperimentConfig, dir: &Path) -> Result<RunMetrics> {
+    let path = dir.join("summary.json");
+    if !path.exists() {
+        return Err(Error::Invalid {
+            path: dir.to_owned(),
+            message: "no summary.json and no units' metrics files to make it from".into(),
+        });
+    }
+    let text = std::fs::read_to_string(&path).map_err(|e| Error::io(&path, e))?;
+    let summary: serde_json::Value = serde_json::from_str(&text).map_err(|e| Error::Invalid {
+        path: path.clone(),
+        message: e.to_string(),
+    })?;
+    let mut m = RunMetrics {
+        run: dir
+            .file_name()
+            .map_or_else(|| dir.display().to_string(), |n| n.to_string_lossy().into()),
+        dir: dir.to_owned(),
+        seeds: cfg.seeds.clone(),
+        metrics: Vec::new(),
+        curves: Vec::new(),
+        notes: Vec::new(),
+    };
+    match cfg.kind() {
+        Kind::Gridworld(g) => gridworld(g, &agents(&path, &summary)?, &mut m),
+        Kind::DeepQ(d) => deep_q(d, &agents(&path, &summary)?, &mut m),
+        Kind::ContinualSac(_) => continual_sac(&agents(&path, &summary)?, &mut m),
+        Kind::PolicyConsolidation(p) => {
+            policy_consolidation(&p.tasks, &agents(&path, &summary)?, &mut m)
+        }
+        Kind::EffectiveLr(_) | Kind::ReplayAges(_) => return Err(unsupported(cfg, dir)),
+    }
+    if cfg.seeds.len() == 1 {
+        m.notes
+            .push("one seed: every interval has zero width (the numbers are that seed's)".into());
+    }
+    Ok(m)
+}
+
+/// The summary's `agents` list.
+fn agents<T: DeserializeOwned>(path: &Path, v: &serde_json::Value) -> Result<Vec<T>> {
+    let x = v.get("agents").ok_or_else(|| Error::Invalid {
+        path: path.to_owned(),
+        message: "no 'agents' field".into(),
+    })?;
+    serde_json::from_value(x.clone()).map_err(|e| Error::Invalid {
+        path: path.to_owned(),
+        message: format!("agents: {e}"),
+    })
+}
+
+/// Per seed, the mean of its values at `points` (absent ones left out and counted in
+/// `missing`); a seed with none present gives no value.
+fn seed_means(per_seed: &[Vec<Option<f64>>], points: &[usize], missing: &mut usize) -> Vec<f64> {
+    per_seed
+        .iter()
+        .filter_map(|s| {
+            let present: Vec<f64> = points
+                .iter()
+                .filter_map(|&p| s.get(p).copied().flatten())
+                .collect();
+            *missing += points.len() - present.len();
+            (!present.is_empty()).then(|| present.iter().sum::<f64>() / present.len() as f64)
+        })
+        .collect()
+}
+
+fn metric(
+    id: &str,
+    title: &str,
+    definition: &str,
+    better: Better,
+    settings: &[String],
+) -> MetricValues {
+    MetricValues {
+        metric: id.into(),
+        title: title.into(),
+        definition: definition.into(),
+        better,
+        settings: settings.to_vec(),
+        agents: Vec::new(),
+    }
+}
+
+fn row(agent: &str, values: Vec<Vec<f64>>) -> AgentValues {
+    AgentValues {
+        agent: agent.into(),
+        values,
+    }
+}
+
+fn gridworld(g: &GridworldConfig, agents: &[gridworld_figures::AgentSummary], m: &mut RunMetrics) {
+    let goals: Vec<String> = g
+        .schedule
+        .goals
+        .iter()
+        .map(|c| {
+            serde_json::to_value(c)
+                .ok()
+                .and_then(|v| v.as_str().map(String::from))
+                .unwrap_or_default()
+        })
+        .collect();
+    let epochs = g.schedule.epochs as usize;
+    let goal_of = |e: usize| e % goals.len();
+    // Each goal's first epoch (epoch 0 learns from scratch, the next ones start with a switch
+    // to a goal not seen yet), its revisits (a switch back: relearning), and all revisits.
+    let n = goals.len();
+    let mut time_settings: Vec<String> = goals
+        .iter()
+        .enumerate()
+        .map(|(k, g)| format!("first visit: {g} (epoch {k})"))
+        .collect();
+    time_settings.extend(goals.iter().map(|g| format!("revisits: {g}")));
+    time_settings.push(format!(
+        "all revisits (epochs {n}–{})",
+        epochs.saturating_sub(1)
+    ));
+    let time_points: Vec<Vec<usize>> = (0..n)
+        .map(|k| if k < epochs { vec![k] } else { vec![] })
+        .chain((0..n).map(|k| (n..epochs).filter(|&e| goal_of(e) == k).collect()))
+        .chain(std::iter::once((n..epochs).collect()))
+        .collect();
+    let mut goal_settings: Vec<String> = goals.iter().map(|k| format!("goal {k}")).collect();
+    let last_epoch: Vec<Vec<usize>> = (0..goals.len())
+        .map(|k| {
+            (0..epochs)
+                .filter(|&e| goal_of(e) == k)
+                .max()
+                .into_iter()
+                .collect()
+        })
+        .collect();
+    let mut all_epochs: Vec<Vec<usize>> = (0..goals.len())
+        .map(|k| (0..epochs).filter(|&e| goal_of(e) == k).collect())
+        .collect();
+    all_epochs.push((0..epochs).collect());
+    let final_settings = goal_settings.clone();
+    goal_settings.push("all epochs".into());
+    let mut first = metric(
+        "time_to_first_reward",
+        "Time to first reward (§3.3)",
+        "environment steps from the start of an epoch (every epoch after the first starts \
+         with a goal switch) to the first reward; per seed the mean over the column's epochs",
+        Better::Lower,
+        &time_settings,
+    );
+    let mut good = metric(
+        "time_to_good_policy",
+        "Time to a good policy (§3.3)",
+        &format!(
+            "environment steps from the start of an epoch until the {}-episode mean length \
+             drops below {}; per seed the mean over the column's epochs",
+            g.metrics.window, g.metrics.good_policy_length
+        ),
+        Better::Lower,
+        &time_settings,
+    );
+    let mut last = metric(
+        "final_episode_length",
+        "Final performance: mean episode length in the goal's last epoch",
+        "mean episode length (steps) over the last epoch of each goal",
+        Better::Lower,
+        &final_settings,
+    );
+    let mut area = metric(
+        "mean_episode_length",
+        "Area under the curve: mean episode length over the goal's epochs",
+        "per seed, the mean over the column's epochs of the epoch's mean episode length (steps)",
+        Better::Lower,
+        &goal_settings,
+    );
+    let mut missing = 0;
+    for a in agents {
+        let pick = |c: &AcrossSeeds, pts: &[Vec<usize>], missing: &mut usize| -> Vec<Vec<f64>> {
+            pts.iter()
+                .map(|p| seed_means(&c.per_seed, p, missing))
+                .collect()
+        };
+        first.agents.push(row(
+            &a.name,
+            pick(&a.time_to_first_reward, &time_points, &mut missing),
+        ));
+        good.agents.push(row(
+            &a.name,
+            pick(&a.time_to_good_policy, &time_points, &mut missing),
+        ));
+        let mut ignored = 0;
+        last.agents.push(row(
+            &a.name,
+            pick(&a.mean_length, &last_epoch, &mut ignored),
+        ));
+        area.agents.push(row(
+            &a.name,
+            pick(&a.mean_length, &all_epochs, &mut ignored),
+        ));
+    }
+    m.metrics.extend([first, good, last, area]);
+    if missing > 0 {
+        m.notes.push(format!(
+            "{missing} agent-seed-epoch times are missing (criterion never met in the epoch) \
+             and left out of their seed's mean"
+        ));
+    }
+    m.notes.push(
+        "forgetting and forward transfer are not defined for the grid world: only the goal \
+         being trained is measured"
+            .into(),
+    );
+}
+
+fn deep_q(d: &DeepQConfig, agents: &[deep_q_figures::AgentSummary], m: &mut RunMetrics) {
+    if d.report.kind == ReportKind::Curve {
+        return deep_q_curve(d, agents, m);
+    }
+    let tasks: Vec<String> = agents
+        .first()
+        .map(|a| a.tasks.iter().map(|t| t.task.clone()).collect())
+        .unwrap_or_default();
+    let time_settings: Vec<String> = tasks
+        .iter()
+        .flat_map(|t| [format!("{t}: first visit"), format!("{t}: revisits")])
+        .collect();
+    let mut ttl = metric(
+        "time_to_relearn",
+        "Time to (re)learn (§3.3.2)",
+        "training episodes from the start of the task's epoch until the moving average of \
+         test returns is above the task's threshold; \"never\" counted as the whole epoch (a \
+         lower bound); per seed the first visit, and the mean over the revisits",
+        Better::Lower,
+        &time_settings,
+    );
+    let mut fin = metric(
+        "final_test_return",
+        "Final performance: mean test return in the task's last epoch",
+        "mean test-episode return during the last epoch of the task",
+        Better::Higher,
+        &tasks,
+    );
+    let mut area = metric(
+        "mean_test_return",
+        "Area under the curve: mean test return over the task's epochs",
+        "per seed, the mean over the task's epochs of the epoch's mean test return",
+        Better::Higher,
+        &tasks,
+    );
+    let mut never = 0;
+    for a in agents {
+        let mut times = Vec::new();
+        let (mut finals, mut areas) = (Vec::new(), Vec::new());
+        for t in &a.tasks {
+            let n = t.epochs.len();
+            let censored: Vec<Vec<Option<f64>>> = t
+                .time_to_learn
+                .per_seed
+                .iter()
+                .map(|s| {
+                    s.iter()
+                        .map(|v| {
+                            Some(v.unwrap_or_else(|| {
+                                never += 1;
+                                a.episodes_per_epoch as f64
+                            }))
+                        })
+                        .collect()
+                })
+                .collect();
+            let mut ignored = 0;
+            times.push(seed_means(&censored, &[0], &mut ignored));
+            times.push(seed_means(
+                &censored,
+                &(1..n).collect::<Vec<_>>(),
+                &mut ignored,
+            ));
+            let per = &t.mean_test_return.per_seed;
+            finals.push(seed_means(per, &[n.saturating_sub(1)], &mut ignored));
+            areas.push(seed_means(per, &(0..n).collect::<Vec<_>>(), &mut ignored));
+            m.curves.push(SettingCurves {
+                setting: t.task.clone(),
+                agent: a.name.clone(),
+                curves: per
+                    .iter()
+                    .map(|s| {
+                        s.iter()
+                            .enumerate()
+                            .filter_map(|(k, v)| Some((k as f64, (*v)?)))
+                            .unzip()
+                    })
+                    .collect(),
+            });
+        }
+        ttl.agents.push(row(&a.name, times));
+        fin.agents.push(row(&a.name, finals));
+        area.agents.push(row(&a.name, areas));
+    }
+    m.metrics.extend([ttl, fin, area]);
+    if never > 0 {
+        m.notes.push(format!(
+            "{never} agent-seed-epoch times to (re)learn are \"never\", counted as the epoch's \
+             length"
+        ));
+    }
+    m.notes.push(
+        "forgetting is not defined for these runs: only the task being trained is tested".into(),
+    );
+}
+
+fn deep_q_curve(d: &DeepQConfig, agents: &[deep_q_figures::AgentSummary], m: &mut RunMetrics) {
+    let settings = vec!["test curve".to_string()];
+    let threshold = d
+        .tasks
+        .first()
+        .map_or(f64::NAN, |&t| d.metrics.threshold.get(t));
+    let mut fin = metric(
+        "final_test_return",
+        "Final performance: mean test return over the last fifth",
+        "mean test-episode return over the last fifth of the run",
+        Better::Higher,
+        &settings,
+    );
+    let mut area = metric(
+        "test_curve_auc",
+        "Area under the curve: mean of the moving-average test curve",
+        "mean over training episodes of the moving average of test returns",
+        Better::Higher,
+        &settings,
+    );
+    let mut time = metric(
+        "time_to_threshold",
+        "Time to learn: episodes until the test curve reaches the threshold",
+        &format!(
+            "training episodes until the moving average of test returns first reaches {threshold} \
+             (the first task's threshold); \"never\" counted as the run's length"
+        ),
+        Better::Lower,
+        &settings,
+    );
+    let mut never = 0;
+    for a in agents {
+        let Some(c) = &a.curve else { continue };
+        let curves: Vec<(Vec<f64>, Vec<f64>)> = c
+            .per_seed
+            .iter()
+            .map(|s| (c.episodes.clone(), s.clone()))
+            .collect();
+        let (mut areas, mut times) = (Vec::new(), Vec::new());
+        for (x, y) in &curves {
+            let Ok(curve) = super::cl_metrics::Curve::new(x, y) else {
+                continue;
+            };
+            if x.len() >= 2 {
+                areas.push(super::cl_metrics::auc(curve, x[0], x[x.len() - 1]));
+            }
+            times.push(
+                super::cl_metrics::time_to_threshold(curve, 0.0, 1, threshold).unwrap_or_else(
+                    || {
+                        never += 1;
+                        a.total_episodes as f64
+                    },
+                ),
+            );
+        }
+        fin.agents
+            .push(row(&a.name, vec![c.last_fifth_mean.clone()]));
+        area.agents.push(row(&a.name, vec![areas]));
+        time.agents.push(row(&a.name, vec![times]));
+        m.curves.push(SettingCurves {
+            setting: settings[0].clone(),
+            agent: a.name.clone(),
+            curves,
+        });
+    }
+    m.metrics.extend([fin, area, time]);
+    if never > 0 {
+        m.notes.push(format!(
+            "{never} agent-seed curves never reach the threshold, counted as the run's length"
+        ));
+    }
+}
+
+/// A seed's `(steps, values)` at the points it has.
+fn points(steps: &[f64], s: &[Option<f64>]) -> (Vec<f64>, Vec<f64>) {
+    steps
+        .iter()
+        .zip(s)
+        .filter_map(|(&x, v)| Some((x, (*v)?)))
+        .unzip()
+}
+
+fn continual_sac(agents: &[continual_sac_figures::AgentCurves], m: &mut RunMetrics) {
+    let gravities: Vec<f64> = agents
+        .first()
+        .map(|a| a.eval_by_gravity.iter().map(|g| g.0).collect())
+        .unwrap_or_default();
+    let mut settings: Vec<String> = gravities.iter().map(|g| format!("g = {g}")).collect();
+    if gravities.len() > 1 {
+        settings.push("mean over gravities".into());
+    }
+    let mut fin = metric(
+        "final_eval_return",
+        "Final performance: last evaluation return",
+        "return of the last evaluation episode at each evaluation gravity",
+        Better::Higher,
+        &settings,
+    );
+    let mut forget = metric(
+        "forgetting",
+        "Forgetting: best evaluation so far − final",
+        "per evaluation gravity, the best evaluation return of the run minus the last (no \
+         discrete tasks: the best stands for the end of the gravity's training period)",
+        Better::Lower,
+        &settings,
+    );
+    let mut area = metric(
+        "eval_auc",
+        "Area under the curve: mean evaluation return over the run",
+        "per evaluation gravity, the mean of the piecewise-linear evaluation curve over the \
+         evaluated steps",
+        Better::Higher,
+        &settings,
+    );
+    let train_setting = vec!["training (current gravity)".to_string()];
+    let mut train = metric(
+        "final_train_return",
+        "Final training return (last 10 % of the steps)",
+        "mean return of the training episodes ending in the last 10 % of the run's steps",
+        Better::Higher,
+        &train_setting,
+    );
+    for a in agents {
+        let (mut f, mut g, mut u) = (Vec::new(), Vec::new(), Vec::new());
+        for (gravity, c) in &a.eval_by_gravity {
+            let seeds: Vec<(Vec<f64>, Vec<f64>)> = c
+                .per_seed
+                .iter()
+                .map(|s| points(&a.eval_steps, s))
+                .filter(|(x, _)| !x.is_empty())
+                .collect();
+            f.push(seeds.iter().map(|(_, y)| y[y.len() - 1]).collect());
+            g.push(
+                seeds
+                    .iter()
+                    .map(|(_, y)| y.iter().copied().fold(f64::MIN, f64::max) - y[y.len() - 1])
+                    .collect(),
+            );
+            u.push(
+                seeds
+                    .iter()
+                    .filter(|(x, _)| x.len() >= 2)
+                    .filter_map(|(x, y)| {
+                        let c = super::cl_metrics::Curve::new(x, y).ok()?;
+                        Some(super::cl_metrics::auc(c, x[0], x[x.len() - 1]))
+                    })
+                    .collect(),
+            );
+            m.curves.push(SettingCurves {
+                setting: format!("g = {gravity}"),
+                agent: a.name.clone(),
+                curves: seeds,
+            });
+        }
+        if gravities.len() > 1 {
+            for v in [&mut f, &mut g, &mut u] {
+                let mean = across_columns(v);
+                v.push(mean);
+            }
+        }
+        fin.agents.push(row(&a.name, f));
+        forget.agents.push(row(&a.name, g));
+        area.agents.push(row(&a.name, u));
+        train.agents.push(row(
+            &a.name,
+            vec![a.final_train.iter().flatten().copied().collect()],
+        ));
+    }
+    m.metrics.extend([fin, forget, area, train]);
+    m.notes.push(
+        "time to relearn is not defined for continual SAC: gravity moves without discrete \
+         switches"
+            .into(),
+    );
+}
+
+/// Per seed, the mean over columns (`v[column][seed]`); only when every column has every
+/// seed (else empty: not defined).
+fn across_columns(v: &[Vec<f64>]) -> Vec<f64> {
+    let n = v.first().map_or(0, Vec::len);
+    if n == 0 || v.iter().any(|c| c.len() != n) {
+        return Vec::new();
+    }
+    (0..n)
+        .map(|s| v.iter().map(|c| c[s]).sum::<f64>() / v.len() as f64)
+        .collect()
+}
+
+fn policy_consolidation(
+    tasks: &[String],
+    agents: &[policy_consolidation_figures::AgentSummary],
+    m: &mut RunMetrics,
+) {
+    let mut settings: Vec<String> = tasks.to_vec();
+    if tasks.len() > 1 {
+        settings.push("all".into());
+    }
+    let mut avg = metric(
+        "mean_train_return",
+        "Average performance: mean training return",
+        "mean return of the training episodes over the whole run, on each task and on all",
+        Better::Higher,
+        &settings,
+    );
+    let all = vec!["all".to_string()];
+    let mut fin = metric(
+        "final_train_return",
+        "Final training return (last 10 % of the steps)",
+        "mean return of the training episodes ending in the last 10 % of the run's steps",
+        Better::Higher,
+        &all,
+    );
+    let policies: Vec<String> = agents
+        .first()
+        .map(|a| a.eval.iter().map(|e| e.0.clone()).collect())
+        .unwrap_or_default();
+    let mut ev = metric(
+        "final_eval_return",
+        "Final evaluation return per policy",
+        "the last evaluation of each policy of the cascade on the evaluation env",
+        Better::Higher,
+        &policies,
+    );
+    let present = |v: &[Option<f64>]| v.iter().flatten().copied().collect::<Vec<f64>>();
+    for a in agents {
+        let mut values: Vec<Vec<f64>> = a.mean_return_per_task.iter().map(|v| present(v)).collect();
+        if tasks.len() > 1 {
+            values.push(present(&a.mean_return));
+        }
+        avg.agents.push(row(&a.name, values));
+        fin.agents
+            .push(row(&a.name, vec![present(&a.final_return)]));
+        ev.agents.push(row(
+            &a.name,
+            a.eval
+                .iter()
+                .map(|(_, c)| {
+                    c.per_seed
+                        .iter()
+                        .filter_map(|s| points(&a.eval_steps, s).1.last().copied())
+                        .collect()
+                })
+                .collect(),
+        ));
+        m.curves.push(SettingCurves {
+            setting: "training return".into(),
+            agent: a.name.clone(),
+            curves: a
+                .train_return
+                .per_seed
+                .iter()
+                .map(|s| points(&a.steps, s))
+                .filter(|(x, _)| !x.is_empty())
+                .collect(),
+        });
+    }
+    m.metrics.extend([avg, fin]);
+    if !policies.is_empty() {
+        m.metrics.push(ev);
+    }
+    m.notes.push(
+        "time to relearn is not computed for chapter 4: the training curve is binned at 50 \
+         points over the run, too coarse for times within a task period"
+            .into(),
+    );
+}
