@@ -686,7 +686,8 @@ fn escape(s: &str) -> String {
         .replace('"', "&quot;")
 }
 
-/// The report as one self-contained HTML page: the Markdown's tables as `<table>`s and every
+/// The report as one self-contained HTML page (tables `#table-1`…, figures `#figure-1`…):
+/// the Markdown's tables as `<table>`s and every
 /// figure of the run directories inlined as SVG (no external file, style sheet, script, font
 /// or URL; the SVG namespace attribute, which HTML does not need, is dropped so that the page
 /// holds no URL at all).
@@ -721,10 +722,11 @@ pub fn html(r: &Report) -> Result<String> {
         }
         s.push_str("</ul>\n");
     }
-    for t in &r.tables {
+    for (i, t) in r.tables.iter().enumerate() {
         let _ = writeln!(
             s,
-            "<h2>{} ({})</h2>\n<p>{}</p>\n<table>\n<tr><th>agent</th>{}</tr>",
+            "<h2 id=\"table-{}\">{} ({})</h2>\n<p>{}</p>\n<table>\n<tr><th>agent</th>{}</tr>",
+            i + 1,
             escape(&t.title),
             better_text(t.better),
             escape(&t.definition),
@@ -746,13 +748,14 @@ pub fn html(r: &Report) -> Result<String> {
         }
         s.push_str("</table>\n");
     }
-    for f in &r.figures {
+    for (i, f) in r.figures.iter().enumerate() {
         let svg = std::fs::read_to_string(f).map_err(|e| Error::io(f, e))?;
         let svg = svg.replacen(" xmlns=\"http://www.w3.org/2000/svg\"", "", 1);
         let name = f.file_name().unwrap_or_default().to_string_lossy();
         let _ = writeln!(
             s,
-            "<figure>\n{}\n<figcaption>{}</figcaption></figure>",
+            "<figure id=\"figure-{}\">\n{}\n<figcaption>{}</figcaption></figure>",
+            i + 1,
             svg.trim(),
             escape(&name)
         );
@@ -773,7 +776,8 @@ pub fn write(r: &Report, dir: &Path, html_too: bool) -> Result<()> {
     Ok(())
 }
 
-/// `cascade report`: read each run directory ([`report_kinds::read`]), build the report,
+/// `cascade report`: check every run directory and the reference ([`report_kinds::check`]),
+/// then read each ([`report_kinds::read`]), build the report,
 /// write it into `opts.out` (default: the first run directory) and return the text of
 /// `format` to print (for HTML, the page's path).
 pub fn run(dirs: &[PathBuf], opts: &Options, format: Format) -> Result<String> {
@@ -784,15 +788,20 @@ pub fn run(dirs: &[PathBuf], opts: &Options, format: Format) -> Result<String> {
             "expected at least one run directory",
         )
     })?;
-    let runs = dirs
+    let checked = dirs
         .iter()
-        .map(|d| report_kinds::read(d))
+        .map(|d| report_kinds::check(d))
         .collect::<Result<Vec<_>>>()?;
     let reference = opts
         .reference
         .as_deref()
-        .map(report_kinds::read)
+        .map(report_kinds::check)
         .transpose()?;
+    let runs = checked
+        .iter()
+        .map(report_kinds::read)
+        .collect::<Result<Vec<_>>>()?;
+    let reference = reference.as_ref().map(report_kinds::read).transpose()?;
     let r = build(&runs, reference.as_ref())?;
     let out = opts.out.as_deref().unwrap_or(first);
     std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;

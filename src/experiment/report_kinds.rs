@@ -56,9 +56,19 @@ pub fn supported(cfg: &ExperimentConfig) -> bool {
     !matches!(cfg.kind(), Kind::EffectiveLr(_) | Kind::ReplayAges(_))
 }
 
-/// The metrics of the run directory `dir`, refreshing its `summary.json` from the units'
-/// metrics files first when it holds them.
-pub fn read(dir: &Path) -> Result<RunMetrics> {
+/// A run directory checked for a report: its config, and whether it holds units' metrics
+/// files (see [`check`]).
+#[derive(Debug, Clone)]
+pub struct Checked {
+    dir: std::path::PathBuf,
+    cfg: ExperimentConfig,
+    has_units: bool,
+}
+
+/// Check that `dir` is a run directory of a kind with continual-learning metrics, without
+/// changing anything (so that a bad directory among several is refused before any is
+/// refreshed).
+pub fn check(dir: &Path) -> Result<Checked> {
     if !dir.is_dir() {
         return Err(Error::Invalid {
             path: dir.to_owned(),
@@ -74,10 +84,21 @@ pub fn read(dir: &Path) -> Result<RunMetrics> {
             .iter()
             .any(|(a, _)| cfg.seeds.iter().any(|&s| run_dir(dir, a, s).is_dir()))
     });
-    if has_units {
-        run::replot(dir)?;
+    Ok(Checked {
+        dir: dir.to_owned(),
+        cfg,
+        has_units,
+    })
+}
+
+/// The metrics of a checked run directory, refreshing its `summary.json` (and figures and
+/// `report.*`) from the units' metrics files first when it holds them, as `cascade plot`
+/// does.
+pub fn read(c: &Checked) -> Result<RunMetrics> {
+    if c.has_units {
+        run::replot(&c.dir)?;
     }
-    from_summary(&cfg, dir)
+    from_summary(&c.cfg, &c.dir)
 }
 
 fn unsupported(cfg: &ExperimentConfig, dir: &Path) -> Error {
