@@ -8,10 +8,11 @@
 mod common;
 
 use std::fs;
-use std::io::ErrorKind;
+use std::io::{BufRead, BufReader};
 use std::net::TcpListener;
 use std::path::{Path, PathBuf};
 use std::process::Command;
+use std::sync::{Arc, Mutex};
 
 use common::{TINY_DEEP_Q, TINY_GRIDWORLD, TINY_PC, TINY_SAC, ok, write};
 use serde_json::Value;
@@ -118,7 +119,7 @@ fn every_kind_reports_its_tables_and_the_numbers_are_the_summarys() {
         .filter_map(Value::as_f64)
         .collect();
     let best = ys.iter().copied().fold(f64::MIN, f64::max);
-    let c = cell(t, a["name"].as_str().unwrap(), &format!("g = {g}"));
+    let c = cell(t, a["name"].as_str().unwrap(), &format!("g = {}", f(g)));
     assert!((f(&c["mean"]) - (best - ys[ys.len() - 1])).abs() < 1e-9);
     assert_eq!(
         (f(&c["ci95"][0]), f(&c["ci95"][1])),
@@ -228,10 +229,62 @@ fn copy_result(to: &Path, name: &str) -> PathBuf {
     dir
 }
 
-/// Chromium, headless, on `url`, with every request sent to a proxy on `proxy`'s port and
-/// host names unresolvable; `extra` adds `--screenshot=…` or `--dump-dom`. Its stdout.
-fn chromium(url: &str, proxy: &TcpListener, extra: &[&str], height: u32) -> String {
-    let port = proxy.local_addr().unwrap().port();
+/// A local HTTP proxy that answers nothing: it records the host of every request it gets
+/// (`GET http://host/…`, `CONNECT host:443`) and closes the connection.
+struct Proxy {
+    port: u16,
+    hosts: Arc<Mutex<Vec<String>>>,
+}
+
+impl Proxy {
+    fn start() -> Self {
+        let listener = TcpListener::bind("127.0.0.1:0").unwrap();
+        let port = listener.local_addr().unwrap().port();
+        let hosts = Arc::new(Mutex::new(Vec::new()));
+        let seen = Arc::clone(&hosts);
+        std::thread::spawn(move || {
+            for stream in listener.incoming() {
+                let Ok(stream) = stream else { continue };
+                let mut line = String::new();
+                let _ = BufReader::new(stream).read_line(&mut line);
+                let target = line.split_whitespace().nth(1).unwrap_or("").to_string();
+                let host = target
+                    .trim_start_matches("http://")
+                    .trim_start_matches("https://")
+                    .split(['/', ':'])
+                    .next()
+                    .unwrap_or("")
+                    .to_string();
+                seen.lock().unwrap().push(host);
+            }
+        });
+        Proxy { port, hosts }
+    }
+
+    /// The hosts requested since the last call, except Chromium's own services (its
+    /// component updater, clock and account checks, which no flag turns off entirely).
+    fn page_requests(&self) -> Vec<String> {
+        let browser = ["google.com", "googleapis.com", "gvt1.com", "gstatic.com"];
+        std::thread::sleep(std::time::Duration::from_millis(300));
+        let mut hosts = self.hosts.lock().unwrap();
+        let page = hosts
+            .iter()
+            .filter(|h| {
+                !browser
+                    .iter()
+                    .any(|b| *h == b || h.ends_with(&format!(".{b}")))
+            })
+            .cloned()
+            .collect();
+        hosts.clear();
+        page
+    }
+}
+
+/// Chromium, headless, on `url`, with every request sent to `proxy` and host names
+/// unresolvable; `extra` adds `--screenshot=…` or `--dump-dom`. Its stdout.
+fn chromium(url: &str, proxy: &Proxy, extra: &[&str], height: u32) -> String {
+    let port = proxy.port;
     let profile = tempfile::tempdir().unwrap();
     let out = Command::new("chromium")
         .args([
@@ -242,10 +295,11 @@ fn chromium(url: &str, proxy: &TcpListener, extra: &[&str], height: u32) -> Stri
             "--disable-background-networking",
             "--disable-component-update",
             "--disable-sync",
+            "--disable-extensions",
+            "--no-pings",
             "--hide-scrollbars",
-            "--host-resolver-rules=MAP * ~NOTFOUND",
+            "--host-resolver-rules=MAP * ~NOTFOUND, EXCLUDE 127.0.0.1",
             &format!("--proxy-server=http://127.0.0.1:{port}"),
-            "--proxy-bypass-list=<-loopback>",
             &format!("--user-data-dir={}", profile.path().display()),
             &format!("--window-size=1300,{height}"),
         ])
@@ -259,15 +313,6 @@ fn chromium(url: &str, proxy: &TcpListener, extra: &[&str], height: u32) -> Stri
         String::from_utf8_lossy(&out.stderr)
     );
     String::from_utf8_lossy(&out.stdout).into_owned()
-}
-
-/// Whether anything connected to the proxy.
-fn contacted(proxy: &TcpListener) -> bool {
-    match proxy.accept() {
-        Ok(_) => true,
-        Err(e) if e.kind() == ErrorKind::WouldBlock => false,
-        Err(e) => panic!("proxy: {e}"),
-    }
 }
 
 /// RGBA pixels of a PNG screenshot.
@@ -307,8 +352,7 @@ fn report_html_renders_offline_in_headless_chromium() {
     let tables = report["tables"].as_array().unwrap().len();
     let figures = ["eval_by_gravity.svg", "returns.svg"];
     let url = format!("file://{}", page.display());
-    let proxy = TcpListener::bind("127.0.0.1:0").unwrap();
-    proxy.set_nonblocking(true).unwrap();
+    let proxy = Proxy::start();
 
     // The check can fail: a page with a remote image contacts the proxy.
     let probe = write(
@@ -322,11 +366,15 @@ fn report_html_renders_offline_in_headless_chromium() {
         &["--dump-dom"],
         600,
     );
-    assert!(contacted(&proxy), "the network probe saw no request");
-    while contacted(&proxy) {}
+    assert_eq!(proxy.page_requests(), ["example.com"], "the network probe");
 
     // The DOM holds every table and figure.
     let dom = chromium(&url, &proxy, &["--dump-dom"], 2400);
+    assert_eq!(
+        proxy.page_requests(),
+        Vec::<String>::new(),
+        "report.html's requests"
+    );
     assert_eq!(dom.matches("<table>").count(), tables, "tables in the DOM");
     assert_eq!(
         dom.matches("<svg ").count(),
@@ -337,34 +385,79 @@ fn report_html_renders_offline_in_headless_chromium() {
         assert!(dom.contains(&format!("<figcaption>{f}</figcaption>")));
     }
 
-    // Each table and figure, scrolled to by its anchor, is drawn: the screenshot is not
-    // blank, and a figure's screenshot has its first series' colour (Tableau blue).
-    let shot = tmp.path().join("shot.png");
-    let anchors = (1..=tables)
-        .map(|i| format!("table-{i}"))
-        .chain((1..=figures.len()).map(|i| format!("figure-{i}")));
-    for anchor in anchors {
-        let arg = format!("--screenshot={}", shot.display());
-        let _ = fs::remove_file(&shot);
-        chromium(&format!("{url}#{anchor}"), &proxy, &[&arg], 2400);
-        let (w, h, px) = pixels(&shot);
-        assert_eq!((w, h), (1300, 2400));
-        let ink = px.iter().filter(|p| p.iter().any(|&c| c < 200)).count();
-        let frac = ink as f64 / px.len() as f64;
-        assert!(frac > 0.002, "{anchor}: the screenshot is blank ({frac})");
-        if anchor.starts_with("figure") {
-            let blue = px
-                .iter()
-                .filter(|p| {
-                    p[0].abs_diff(31) < 30 && p[1].abs_diff(119) < 30 && p[2].abs_diff(180) < 30
-                })
-                .count();
+    // Where each table and figure lies on the page: from an instrumented copy of the page
+    // (a script appended at the end, after every element it measures, so the layout is the
+    // same), laid out at the same width.
+    let probe_js = "<script>const r=[...document.querySelectorAll('table,figure svg')]\
+        .map(e=>{const b=e.getBoundingClientRect();return e.tagName+' '+Math.round(b.top)+' '\
+        +Math.round(b.bottom)+' '+Math.round(b.left)+' '+Math.round(b.right)});\
+        document.body.insertAdjacentHTML('beforeend','<pre id=\"lay'+'out\">'\
+        +document.documentElement.scrollHeight+';'+r.join(';')+'</pre>');</script></body>";
+    let measured = write(
+        tmp.path(),
+        "measured.html",
+        &html.replacen("</body>", probe_js, 1),
+    );
+    let dom = chromium(
+        &format!("file://{}", measured.display()),
+        &proxy,
+        &["--dump-dom"],
+        2400,
+    );
+    let layout = dom
+        .split("<pre id=\"layout\">")
+        .nth(1)
+        .and_then(|s| s.split("</pre>").next())
+        .expect("the layout probe ran");
+    let mut parts = layout.split(';');
+    let height: u32 = parts.next().unwrap().parse().unwrap();
+    let boxes: Vec<(String, [usize; 4])> = parts
+        .map(|p| {
+            let f: Vec<&str> = p.split(' ').collect();
+            let n = |i: usize| f[i].parse::<f64>().unwrap().max(0.0) as usize;
+            (f[0].to_lowercase(), [n(1), n(2), n(3), n(4)])
+        })
+        .collect();
+    assert_eq!(boxes.iter().filter(|b| b.0 == "table").count(), tables);
+    assert_eq!(boxes.iter().filter(|b| b.0 == "svg").count(), figures.len());
+
+    // The whole page in one screenshot of the original page: not blank, every table has ink
+    // (text and borders) in its box, and every figure has its first series' colour
+    // (Tableau blue) in its box.
+    assert!(height <= 16_000, "page height {height}");
+    let shot = tmp.path().join("report.png");
+    let arg = format!("--screenshot={}", shot.display());
+    chromium(&url, &proxy, &[&arg], height);
+    assert!(proxy.page_requests().is_empty(), "report.html's requests");
+    if let Some(keep) = std::env::var_os("CASCADE_CHROMIUM_KEEP") {
+        fs::copy(&shot, Path::new(&keep).join("report.png")).unwrap();
+    }
+    let (w, h, px) = pixels(&shot);
+    assert_eq!((w, h), (1300, height));
+    let ink = |p: &[u8; 3]| p.iter().any(|&c| c < 200);
+    let blue =
+        |p: &[u8; 3]| p[0].abs_diff(31) < 30 && p[1].abs_diff(119) < 30 && p[2].abs_diff(180) < 30;
+    let count = |b: &[usize; 4], pred: &dyn Fn(&[u8; 3]) -> bool| {
+        let [top, bottom, left, right] = *b;
+        (top..bottom.min(h as usize))
+            .flat_map(|y| (left..right.min(w as usize)).map(move |x| (x, y)))
+            .filter(|&(x, y)| pred(&px[y * w as usize + x]))
+            .count()
+    };
+    let all = px.iter().filter(|p| ink(p)).count() as f64 / px.len() as f64;
+    assert!(all > 0.01, "the screenshot is blank ({all})");
+    for (i, (tag, b)) in boxes.iter().enumerate() {
+        let area = ((b[1] - b[0]) * (b[3] - b[2])).max(1);
+        let inked = count(b, &ink);
+        let frac = inked as f64 / area as f64;
+        println!("{tag} {i} at {b:?}: {:.1} % ink", 100.0 * frac);
+        assert!(frac > 0.01, "{tag} {i} at {b:?} is blank ({frac})");
+        if tag == "svg" {
+            let n = count(b, &blue);
             assert!(
-                blue > 200,
-                "{anchor}: no plotted line visible ({blue} blue pixels)"
+                n > 200,
+                "{tag} {i} at {b:?}: no plotted line ({n} blue pixels)"
             );
         }
-        println!("{anchor}: {:.1} % ink", 100.0 * frac);
     }
-    assert!(!contacted(&proxy), "report.html made a network request");
 }

@@ -278,7 +278,9 @@ fn table(first: &MetricValues, rows: &[(String, &AgentValues)]) -> Result<Table>
         ranking.push(present.iter().map(|p| p.0.to_string()).collect());
         for (i, (la, a)) in rows.iter().enumerate() {
             for (lb, b) in &rows[i + 1..] {
-                let (xa, xb) = (&a.values[s], &b.values[s]);
+                let none = Vec::new();
+                let xa = a.values.get(s).unwrap_or(&none);
+                let xb = b.values.get(s).unwrap_or(&none);
                 if xa.is_empty() || xb.is_empty() {
                     continue;
                 }

@@ -612,7 +612,12 @@ fn policy_consolidation(
     agents: &[policy_consolidation_figures::AgentSummary],
     m: &mut RunMetrics,
 ) {
-    let mut settings: Vec<String> = tasks.to_vec();
+    // Numbered: the same env may be two tasks (e.g. two copies in a test).
+    let mut settings: Vec<String> = tasks
+        .iter()
+        .enumerate()
+        .map(|(k, t)| format!("task {}: {t}", k + 1))
+        .collect();
     if tasks.len() > 1 {
         settings.push("all".into());
     }
@@ -631,10 +636,13 @@ fn policy_consolidation(
         Better::Higher,
         &all,
     );
-    let policies: Vec<String> = agents
-        .first()
-        .map(|a| a.eval.iter().map(|e| e.0.clone()).collect())
-        .unwrap_or_default();
+    // Every policy any agent evaluated (a cascade has several, the baselines one).
+    let mut policies: Vec<String> = Vec::new();
+    for p in agents.iter().flat_map(|a| a.eval.iter().map(|e| &e.0)) {
+        if !policies.contains(p) {
+            policies.push(p.clone());
+        }
+    }
     let mut ev = metric(
         "final_eval_return",
         "Final evaluation return per policy",
@@ -653,13 +661,15 @@ fn policy_consolidation(
             .push(row(&a.name, vec![present(&a.final_return)]));
         ev.agents.push(row(
             &a.name,
-            a.eval
+            policies
                 .iter()
-                .map(|(_, c)| {
-                    c.per_seed
+                .map(|p| match a.eval.iter().find(|e| &e.0 == p) {
+                    None => Vec::new(),
+                    Some((_, c)) => c
+                        .per_seed
                         .iter()
                         .filter_map(|s| points(&a.eval_steps, s).1.last().copied())
-                        .collect()
+                        .collect(),
                 })
                 .collect(),
         ));
