@@ -274,6 +274,23 @@ mod tests {
     }
 
     #[test]
+    fn a_missing_evaluation_reads_the_last_one_and_areas_bridge_the_gap() {
+        // The learn-then-forget curve without its evaluations at 40, 50 and 60.
+        let (s, v) = learn_then_forget();
+        let keep: Vec<usize> = (0..s.len()).filter(|&i| !(4..=6).contains(&i)).collect();
+        let s: Vec<f64> = keep.iter().map(|&i| s[i]).collect();
+        let v: Vec<f64> = keep.iter().map(|&i| v[i]).collect();
+        let c = Curve::new(&s, &v).unwrap();
+        // At 55 the last evaluation so far is the one at 30.
+        assert_eq!(c.at(55.0), Some(0.3));
+        assert!((forgetting(c, 55.0).unwrap() - (0.3 - 0.6)).abs() < 1e-12);
+        // The ramp is linear, so bridging 30 → 70 with a line loses nothing.
+        assert!((auc(c, 0.0, 200.0) - 130.0 / 200.0).abs() < 1e-12);
+        // The threshold 0.5 is first seen at 70, the first evaluation after the gap.
+        assert_eq!(time_to_threshold(c, 0.0, 1, 0.5), Some(70.0));
+    }
+
+    #[test]
     fn forward_transfer_and_normalisation() {
         assert!((forward_transfer(0.75, 0.5) - 0.5).abs() < 1e-12);
         assert!((forward_transfer(0.25, 0.5) + 0.5).abs() < 1e-12);

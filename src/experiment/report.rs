@@ -815,3 +815,172 @@ pub fn run(dirs: &[PathBuf], opts: &Options, format: Format) -> Result<String> {
         Format::Html => format!("{}\n", out.join("report.html").display()),
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn metric(better: Better, settings: &[&str], agents: &[(&str, Vec<Vec<f64>>)]) -> MetricValues {
+        MetricValues {
+            metric: "m".into(),
+            title: "M".into(),
+            definition: "a test metric".into(),
+            better,
+            settings: settings.iter().map(|s| s.to_string()).collect(),
+            agents: agents
+                .iter()
+                .map(|(a, v)| AgentValues {
+                    agent: a.to_string(),
+                    values: v.clone(),
+                })
+                .collect(),
+        }
+    }
+
+    fn run(dir: &Path, metrics: Vec<MetricValues>, curves: Vec<SettingCurves>) -> RunMetrics {
+        RunMetrics {
+            run: "r".into(),
+            dir: dir.to_owned(),
+            seeds: vec![0, 1, 2],
+            metrics,
+            curves,
+            notes: vec![],
+        }
+    }
+
+    #[test]
+    fn cells_comparisons_and_rankings_of_hand_made_values() {
+        let tmp = tempfile::tempdir().unwrap();
+        let m = metric(
+            Better::Lower,
+            &["s", "t"],
+            &[
+                ("a", vec![vec![1.0, 2.0, 3.0], vec![5.0]]),
+                ("b", vec![vec![10.0, 11.0, 12.0], vec![]]),
+            ],
+        );
+        let r = build(&[run(tmp.path(), vec![m], vec![])], None).unwrap();
+        let t = &r.tables[0];
+        let a = t.rows[0].cells[0].unwrap();
+        assert_eq!((a.mean, a.seeds), (2.0, 3));
+        assert!(1.0 <= a.ci95[0] && a.ci95[0] <= a.ci90[0] && a.ci90[1] <= a.ci95[1]);
+        assert!(a.ci95[1] <= 3.0 && a.ci95[0] < 2.0 && 2.0 < a.ci95[1]);
+        // Not defined: no cell, no comparison.
+        assert!(t.rows[1].cells[1].is_none());
+        assert_eq!(t.comparisons.len(), 1);
+        let c = &t.comparisons[0];
+        assert_eq!((c.a.as_str(), c.b.as_str()), ("a", "b"));
+        assert_eq!(c.difference.mean, -9.0);
+        // Lower is better and the whole interval is below 0: a is better.
+        assert!(c.difference.ci95[1] < 0.0);
+        assert_eq!(c.verdict, "a better");
+        assert_eq!(t.ranking[0], ["a", "b"]);
+        let md = markdown(&r);
+        assert!(md.contains("| a | 2.000 [") && md.contains("| b | 11.00 ["));
+        assert!(md.contains("a better than b"));
+        assert!(md.contains("| 5.000 (1 seed) |") && md.contains("| – |"));
+        // Same inputs, same bytes.
+        let again = build(&[run(tmp.path(), r_metrics(), vec![])], None).unwrap();
+        assert_eq!(
+            serde_json::to_string(&again).unwrap(),
+            serde_json::to_string(&build(&[run(tmp.path(), r_metrics(), vec![])], None).unwrap())
+                .unwrap()
+        );
+    }
+
+    fn r_metrics() -> Vec<MetricValues> {
+        vec![metric(
+            Better::Higher,
+            &["s"],
+            &[
+                ("a", vec![vec![1.0, 2.0, 4.0]]),
+                ("b", vec![vec![0.5, 3.0, 3.5]]),
+            ],
+        )]
+    }
+
+    #[test]
+    fn one_seed_gives_zero_width_and_no_verdict() {
+        let tmp = tempfile::tempdir().unwrap();
+        let m = metric(
+            Better::Higher,
+            &["s"],
+            &[("a", vec![vec![4.0]]), ("b", vec![vec![1.0]])],
+        );
+        let r = build(&[run(tmp.path(), vec![m], vec![])], None).unwrap();
+        let t = &r.tables[0];
+        let a = t.rows[0].cells[0].unwrap();
+        assert_eq!((a.ci95, a.ci90, a.seeds), ([4.0, 4.0], [4.0, 4.0], 1));
+        let d = &t.comparisons[0];
+        assert_eq!(d.difference.ci95, [3.0, 3.0]);
+        assert_eq!(d.verdict, UNTESTABLE);
+        assert!(markdown(&r).contains("not testable with one seed"));
+    }
+
+    #[test]
+    fn a_nan_is_an_error_naming_the_cell() {
+        let tmp = tempfile::tempdir().unwrap();
+        let m = metric(Better::Higher, &["s"], &[("a", vec![vec![1.0, f64::NAN]])]);
+        let e = build(&[run(tmp.path(), vec![m], vec![])], None)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("M, a, s") && e.contains("NaN"), "{e}");
+    }
+
+    #[test]
+    fn forward_transfer_against_a_hand_made_reference() {
+        let tmp = tempfile::tempdir().unwrap();
+        let curve = |top: f64| (vec![0.0, 10.0], vec![0.0, top]);
+        let mine = SettingCurves {
+            setting: "s".into(),
+            agent: "a".into(),
+            curves: vec![curve(1.0), curve(1.0)],
+        };
+        let theirs = SettingCurves {
+            setting: "s".into(),
+            agent: "single".into(),
+            curves: vec![curve(0.5)],
+        };
+        let me = run(tmp.path(), vec![], vec![mine]);
+        let reference = run(tmp.path(), vec![], vec![theirs]);
+        let r = build(&[me], Some(&reference)).unwrap();
+        let t = r
+            .tables
+            .iter()
+            .find(|t| t.metric == "forward_transfer")
+            .unwrap();
+        // Bounds [0, 1]; AUC 0.5 against the reference's 0.25: (0.5 − 0.25) / 0.75.
+        let c = t.rows[0].cells[0].unwrap();
+        assert!((c.mean - 1.0 / 3.0).abs() < 1e-12, "{c:?}");
+        assert_eq!(r.reference.as_deref(), Some("r"));
+    }
+
+    #[test]
+    fn html_is_self_contained_and_escaped() {
+        let tmp = tempfile::tempdir().unwrap();
+        std::fs::write(
+            tmp.path().join("f.svg"),
+            "<svg width=\"10\" height=\"10\" xmlns=\"http://www.w3.org/2000/svg\"></svg>",
+        )
+        .unwrap();
+        let mut m = metric(Better::Higher, &["x<y"], &[("a", vec![vec![1.0, 2.0]])]);
+        m.title = "A & B".into();
+        let r = build(&[run(tmp.path(), vec![m], vec![])], None).unwrap();
+        let h = html(&r).unwrap();
+        assert!(!h.contains("http"));
+        assert!(h.contains("<th>x&lt;y</th>") && h.contains("A &amp; B"));
+        assert!(h.contains("<figure id=\"figure-1\">\n<svg width=\"10\" height=\"10\"></svg>"));
+        assert_eq!(h.matches("<table>").count(), 1);
+        assert_eq!(Format::Html, "html".parse().unwrap());
+        assert!("xml".parse::<Format>().is_err());
+    }
+
+    #[test]
+    fn numbers_keep_four_significant_digits() {
+        assert_eq!(num(4724.687), "4725");
+        assert_eq!(num(85.987), "85.99");
+        assert_eq!(num(0.012345), "0.01235");
+        assert_eq!(num(0.0), "0");
+        assert_eq!(num(-2.5), "-2.500");
+    }
+}

@@ -72,7 +72,11 @@ pub fn check(dir: &Path) -> Result<Checked> {
     if !dir.is_dir() {
         return Err(Error::Invalid {
             path: dir.to_owned(),
-            message: "no such run directory".into(),
+            message: if dir.exists() {
+                "not a run directory (not a directory)".into()
+            } else {
+                "no such run directory".into()
+            },
         });
     }
     let cfg = run::load_run_config(dir)?;
