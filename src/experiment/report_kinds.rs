@@ -102,7 +102,16 @@ pub fn read(c: &Checked) -> Result<RunMetrics> {
     if c.has_units {
         run::replot(&c.dir)?;
     }
-    from_summary(&c.cfg, &c.dir)
+    let mut m = from_summary(&c.cfg, &c.dir)?;
+    if !c.has_units {
+        m.notes.insert(
+            0,
+            "read from summary.json: the directory holds no units' metrics files (its per-seed \
+             series are those the metrics files gave when it was plotted)"
+                .into(),
+        );
+    }
+    Ok(m)
 }
 
 fn unsupported(cfg: &ExperimentConfig, dir: &Path) -> Error {
