@@ -1,6 +1,6 @@
 //! The continual-learning metrics of each experiment kind, from the per-seed series of a run
 //! directory's `summary.json` (what `cascade plot` extracts from the units' metrics files),
-//! as [`report::MetricValues`] for [`super::report`] to tabulate.
+//! as [`super::report::MetricValues`] for [`super::report`] to tabulate.
 //!
 //! [`read`] first refreshes `summary.json` (and the figures) from the units' metrics files
 //! exactly as `cascade plot` does, when the directory holds them; a directory without them —
