@@ -180,6 +180,17 @@ fn every_kind_reports_its_tables_and_the_numbers_are_the_summarys() {
         }
     }
 
+    // The config's `reference` key names a sibling run: a copy of the deep run's results
+    // that names the original gets its forward transfer without --reference.
+    let copy = deep.parent().unwrap().join("deep_copy");
+    fs::create_dir(&copy).unwrap();
+    fs::copy(deep.join("summary.json"), copy.join("summary.json")).unwrap();
+    let cfg = fs::read_to_string(deep.join("config.toml")).unwrap();
+    fs::write(copy.join("config.toml"), format!("reference = \"tiny_deep\"\n{cfg}")).unwrap();
+    let text = ok(&["report", copy.to_str().unwrap()]);
+    assert!(text.contains("Forward-transfer reference: `tiny_deep`"), "{text}");
+    assert!(text.contains("## Forward transfer against the reference"));
+
     // The same inputs give the same bytes; the CSV has a row per cell and comparison.
     let snap = |d: &Path| -> Vec<Vec<u8>> {
         ["report.md", "report.csv", "report.json", "report.html"]

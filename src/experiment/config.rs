@@ -31,6 +31,11 @@ pub struct ExperimentConfig {
     /// shortens. Figures made at a scale below 1 say so on the figure.
     #[serde(default = "one")]
     pub scale: f64,
+    /// The run that forward transfer is measured against (e.g. the single-task run), by its
+    /// name: a sibling run directory under the same `--out`. `cascade report --reference`
+    /// overrides it; not part of any unit's identity (it changes no result).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reference: Option<String>,
     /// Tabular Q(λ) in the grid world (§3.3.1, Fig 3.2–3.3).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub gridworld: Option<GridworldConfig>,
@@ -133,6 +138,15 @@ impl ExperimentConfig {
                 .all(|c| c.is_ascii_alphanumeric() || "_-.".contains(c)),
             "name",
             "must use only letters, digits, '_', '-' and '.' (it names a directory)",
+        )?;
+        check.ensure(
+            self.reference.as_deref().is_none_or(|r| {
+                !r.trim().is_empty()
+                    && r.chars()
+                        .all(|c| c.is_ascii_alphanumeric() || "_-.".contains(c))
+            }),
+            "reference",
+            "must be a run's name (letters, digits, '_', '-' and '.'): a sibling run directory",
         )?;
         check.ensure(
             !self.seeds.is_empty(),

@@ -91,7 +91,7 @@ pub struct SettingCurves {
 /// Everything one run directory contributes.
 #[derive(Debug, Clone)]
 pub struct RunMetrics {
-    /// The run's name (its directory's name).
+    /// The run's name (its config's `name`).
     pub run: String,
     /// Its directory.
     pub dir: PathBuf,
@@ -108,7 +108,8 @@ pub struct RunMetrics {
 /// What `cascade report` was asked.
 #[derive(Debug, Clone, Default)]
 pub struct Options {
-    /// The reference run of forward transfer.
+    /// The reference run of forward transfer (default: the first run's `reference` key, a
+    /// sibling run directory).
     pub reference: Option<PathBuf>,
     /// Where the report files go (default: the first run directory).
     pub out: Option<PathBuf>,
@@ -307,10 +308,15 @@ fn table(first: &MetricValues, rows: &[(String, &AgentValues)]) -> Result<Table>
     })
 }
 
-/// Forward transfer of every run's curves against the reference's, as metric values.
-fn forward_transfer(runs: &[RunMetrics], reference: &RunMetrics) -> Result<Vec<MetricValues>> {
-    let mut out: Vec<MetricValues> = Vec::new();
-    for run in runs {
+/// Forward transfer of every run's curves against the reference's, as metric values with
+/// the index of their run. A setting whose evaluations are all equal (nothing to normalise
+/// by) has none.
+fn forward_transfer(
+    runs: &[RunMetrics],
+    reference: &RunMetrics,
+) -> Result<Vec<(usize, MetricValues)>> {
+    let mut out = Vec::new();
+    for (index, run) in runs.iter().enumerate() {
         let settings: Vec<String> = dedup(run.curves.iter().map(|c| c.setting.clone()));
         let mut agents: Vec<AgentValues> = Vec::new();
         for (s, setting) in settings.iter().enumerate() {
@@ -320,7 +326,9 @@ fn forward_transfer(runs: &[RunMetrics], reference: &RunMetrics) -> Result<Vec<M
                 .filter(|c| &c.setting == setting)
                 .collect();
             let all = run.curves.iter().chain(refs.iter().copied());
-            let (lo, hi) = bounds(all.filter(|c| &c.setting == setting))?;
+            let Some((lo, hi)) = bounds(all.filter(|c| &c.setting == setting)) else {
+                continue;
+            };
             for c in run.curves.iter().filter(|c| &c.setting == setting) {
                 let r = match refs.iter().find(|r| r.agent == c.agent) {
                     Some(r) => *r,
@@ -349,20 +357,23 @@ fn forward_transfer(runs: &[RunMetrics], reference: &RunMetrics) -> Result<Vec<M
         if agents.is_empty() {
             continue;
         }
-        out.push(MetricValues {
-            metric: "forward_transfer".into(),
-            title: "Forward transfer against the reference".into(),
-            definition: format!(
-                "(AUC − AUC_ref) / (1 − AUC_ref) (Continual World), AUC the mean of the \
+        out.push((
+            index,
+            MetricValues {
+                metric: "forward_transfer".into(),
+                title: "Forward transfer against the reference".into(),
+                definition: format!(
+                    "(AUC − AUC_ref) / (1 − AUC_ref) (Continual World), AUC the mean of the \
                  evaluation curve over its steps, mapped to [0, 1] by the lowest and highest \
                  evaluation of the setting in this report and the reference '{}'; AUC_ref the \
                  reference agent's mean over its seeds",
-                reference.run
-            ),
-            better: Better::Higher,
-            settings,
-            agents,
-        });
+                    reference.run
+                ),
+                better: Better::Higher,
+                settings,
+                agents,
+            },
+        ));
     }
     Ok(out)
 }
@@ -377,21 +388,14 @@ fn dedup(it: impl Iterator<Item = String>) -> Vec<String> {
     out
 }
 
-fn bounds<'a>(curves: impl Iterator<Item = &'a SettingCurves>) -> Result<(f64, f64)> {
+/// The lowest and highest evaluation of `curves`; `None` if they are all equal.
+fn bounds<'a>(curves: impl Iterator<Item = &'a SettingCurves>) -> Option<(f64, f64)> {
     let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
     for v in curves.flat_map(|c| c.curves.iter().flat_map(|(_, v)| v.iter())) {
         lo = lo.min(*v);
         hi = hi.max(*v);
     }
-    if lo < hi {
-        Ok((lo, hi))
-    } else {
-        Err(Error::Run(
-            "forward transfer: the evaluations of a setting are all equal (no scale to \
-             normalise by)"
-                .into(),
-        ))
-    }
+    (lo < hi).then_some((lo, hi))
 }
 
 fn normalised_aucs(c: &SettingCurves, lo: f64, hi: f64) -> Result<Vec<f64>> {
@@ -417,12 +421,8 @@ pub fn build(runs: &[RunMetrics], reference: Option<&RunMetrics>) -> Result<Repo
         .flat_map(|r| r.metrics.iter().map(move |m| (r, m.clone())))
         .collect();
     if let Some(reference) = reference {
-        for m in forward_transfer(runs, reference)? {
-            let run = runs
-                .iter()
-                .find(|r| r.curves.iter().any(|c| m.settings.contains(&c.setting)))
-                .expect("transfer comes from a run's curves");
-            metrics.push((run, m));
+        for (index, m) in forward_transfer(runs, reference)? {
+            metrics.push((&runs[index], m));
         }
     }
     let several = runs.len() > 1;
@@ -796,8 +796,9 @@ pub fn run(dirs: &[PathBuf], opts: &Options, format: Format) -> Result<String> {
         .collect::<Result<Vec<_>>>()?;
     let reference = opts
         .reference
-        .as_deref()
-        .map(report_kinds::check)
+        .clone()
+        .or_else(|| report_kinds::configured_reference(checked[0].config(), first))
+        .map(|r| report_kinds::check(&r))
         .transpose()?;
     let runs = checked
         .iter()

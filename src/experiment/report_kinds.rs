@@ -65,6 +65,19 @@ pub struct Checked {
     has_units: bool,
 }
 
+impl Checked {
+    /// The run's resolved config.
+    pub fn config(&self) -> &ExperimentConfig {
+        &self.cfg
+    }
+}
+
+/// The reference run directory `cfg`'s `reference` key names, beside `dir`.
+pub fn configured_reference(cfg: &ExperimentConfig, dir: &Path) -> Option<std::path::PathBuf> {
+    let name = cfg.reference.as_deref()?;
+    Some(dir.parent().unwrap_or(Path::new("")).join(name))
+}
+
 /// Check that `dir` is a run directory of a kind with continual-learning metrics, without
 /// changing anything (so that a bad directory among several is refused before any is
 /// refreshed).
@@ -139,9 +152,8 @@ pub fn from_summary(cfg: &ExperimentConfig, dir: &Path) -> Result<RunMetrics> {
         message: e.to_string(),
     })?;
     let mut m = RunMetrics {
-        run: dir
-            .file_name()
-            .map_or_else(|| dir.display().to_string(), |n| n.to_string_lossy().into()),
+        // The config's name, not the directory's: a moved run reports the same bytes.
+        run: cfg.name.clone(),
         dir: dir.to_owned(),
         seeds: cfg.seeds.clone(),
         metrics: Vec::new(),

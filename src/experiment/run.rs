@@ -300,8 +300,21 @@ fn report(cfg: &ExperimentConfig, root: &Path) -> Result<()> {
     });
     figures(cfg, root)?;
     if report_kinds::supported(cfg) {
-        let metrics = report_kinds::from_summary(cfg, root)?;
-        report::write(&report::build(&[metrics], None)?, root, true)?;
+        let mut metrics = report_kinds::from_summary(cfg, root)?;
+        let reference = match report_kinds::configured_reference(cfg, root) {
+            Some(dir) => match report_kinds::check(&dir) {
+                // Read as it is: plotting this run does not re-plot another.
+                Ok(c) => Some(report_kinds::from_summary(c.config(), &dir)?),
+                Err(e) => {
+                    metrics
+                        .notes
+                        .push(format!("no forward transfer: reference: {e}"));
+                    None
+                }
+            },
+            None => None,
+        };
+        report::write(&report::build(&[metrics], reference.as_ref())?, root, true)?;
     }
     Ok(())
 }
@@ -456,6 +469,7 @@ fn unit_settings(cfg: &ExperimentConfig, agent: usize) -> Result<serde_json::Val
     if let Some(top) = v.as_object_mut() {
         top.remove("name");
         top.remove("seeds");
+        top.remove("reference");
         for section in top.values_mut() {
             if let Some(agents) = section.get_mut("agents").and_then(|a| a.as_array_mut()) {
                 let mine = agents.get(agent).cloned();
