@@ -186,9 +186,16 @@ fn every_kind_reports_its_tables_and_the_numbers_are_the_summarys() {
     fs::create_dir(&copy).unwrap();
     fs::copy(deep.join("summary.json"), copy.join("summary.json")).unwrap();
     let cfg = fs::read_to_string(deep.join("config.toml")).unwrap();
-    fs::write(copy.join("config.toml"), format!("reference = \"tiny_deep\"\n{cfg}")).unwrap();
+    fs::write(
+        copy.join("config.toml"),
+        format!("reference = \"tiny_deep\"\n{cfg}"),
+    )
+    .unwrap();
     let text = ok(&["report", copy.to_str().unwrap()]);
-    assert!(text.contains("Forward-transfer reference: `tiny_deep`"), "{text}");
+    assert!(
+        text.contains("Forward-transfer reference: `tiny_deep`"),
+        "{text}"
+    );
     assert!(text.contains("## Forward transfer against the reference"));
 
     // The same inputs give the same bytes; the CSV has a row per cell and comparison.

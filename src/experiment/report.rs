@@ -416,9 +416,11 @@ fn mean(xs: &[f64]) -> f64 {
 
 /// Build the report of `runs` (with forward transfer against `reference`).
 pub fn build(runs: &[RunMetrics], reference: Option<&RunMetrics>) -> Result<Report> {
+    // A metric without settings (e.g. no evaluation yet) makes no table.
     let mut metrics: Vec<(&RunMetrics, MetricValues)> = runs
         .iter()
         .flat_map(|r| r.metrics.iter().map(move |m| (r, m.clone())))
+        .filter(|(_, m)| !m.settings.is_empty())
         .collect();
     if let Some(reference) = reference {
         for (index, m) in forward_transfer(runs, reference)? {
