@@ -527,11 +527,20 @@ pub fn num(v: f64) -> String {
     format!("{v:.decimals$}")
 }
 
-fn cell_text(c: &Option<Cell>) -> String {
+/// A cell as the tables print it; `most` is the table's largest seed count, and a cell with
+/// fewer seeds (some had no value) says how many.
+fn cell_text(c: &Option<Cell>, most: usize) -> String {
     match c {
         None => "–".into(),
         Some(c) if c.seeds == 1 => format!("{} (1 seed)", num(c.mean)),
-        Some(c) => format!("{} [{}, {}]", num(c.mean), num(c.ci95[0]), num(c.ci95[1])),
+        Some(c) => {
+            let text = format!("{} [{}, {}]", num(c.mean), num(c.ci95[0]), num(c.ci95[1]));
+            if c.seeds < most {
+                format!("{text} (n = {})", c.seeds)
+            } else {
+                text
+            }
+        }
     }
 }
 
@@ -567,44 +576,62 @@ pub fn markdown(r: &Report) -> String {
         let _ = writeln!(s, "{}\n", t.definition);
         let _ = writeln!(s, "| agent | {} |", t.settings.join(" | "));
         let _ = writeln!(s, "| --- |{}", " --- |".repeat(t.settings.len()));
+        let most = most_seeds(t);
         for row in &t.rows {
-            let cells: Vec<String> = row.cells.iter().map(cell_text).collect();
+            let cells: Vec<String> = row.cells.iter().map(|c| cell_text(c, most)).collect();
             let _ = writeln!(s, "| {} | {} |", row.agent, cells.join(" | "));
         }
         let _ = writeln!(s);
-        for (setting, order) in t.settings.iter().zip(&t.ranking) {
-            if order.len() < 2 {
-                continue;
-            }
-            let here = || t.comparisons.iter().filter(|c| &c.setting == setting);
-            let untestable = here().any(|c| c.verdict == UNTESTABLE);
-            let clear: Vec<String> = here()
-                .filter(|c| c.verdict == "a better" || c.verdict == "a worse")
-                .map(|c| {
-                    let (w, l) = if c.verdict == "a better" {
-                        (&c.a, &c.b)
-                    } else {
-                        (&c.b, &c.a)
-                    };
-                    format!("{w} better than {l}")
-                })
-                .collect();
-            let clear = if untestable {
-                "not testable with one seed".into()
-            } else if clear.is_empty() {
-                "none".into()
-            } else {
-                clear.join(", ")
-            };
-            let _ = writeln!(
-                s,
-                "- {setting}: best to worst {}; clear differences (95 % interval of the \
-                 difference excludes 0): {clear}",
-                ranking_text(t, setting, order)
-            );
+        for line in verdict_lines(t) {
+            let _ = writeln!(s, "- {line}");
         }
     }
     s
+}
+
+/// The most seeds behind any cell of `t` (cells with fewer say how many).
+fn most_seeds(t: &Table) -> usize {
+    t.rows
+        .iter()
+        .flat_map(|r| r.cells.iter().flatten().map(|c| c.seeds))
+        .max()
+        .unwrap_or(0)
+}
+
+/// Per setting with two agents or more: the ranking and the clear differences.
+fn verdict_lines(t: &Table) -> Vec<String> {
+    let mut lines = Vec::new();
+    for (setting, order) in t.settings.iter().zip(&t.ranking) {
+        if order.len() < 2 {
+            continue;
+        }
+        let here = || t.comparisons.iter().filter(|c| &c.setting == setting);
+        let untestable = here().any(|c| c.verdict == UNTESTABLE);
+        let clear: Vec<String> = here()
+            .filter(|c| c.verdict == "a better" || c.verdict == "a worse")
+            .map(|c| {
+                let (w, l) = if c.verdict == "a better" {
+                    (&c.a, &c.b)
+                } else {
+                    (&c.b, &c.a)
+                };
+                format!("{w} better than {l}")
+            })
+            .collect();
+        let clear = if untestable {
+            "not testable with one seed".into()
+        } else if clear.is_empty() {
+            "none".into()
+        } else {
+            clear.join(", ")
+        };
+        lines.push(format!(
+            "{setting}: best to worst {}; clear differences (95 % interval of the difference \
+             excludes 0): {clear}",
+            ranking_text(t, setting, order)
+        ));
+    }
+    lines
 }
 
 /// `order` joined by "≻", or "=" between agents of equal means.
@@ -739,6 +766,7 @@ pub fn html(r: &Report) -> Result<String> {
                 .map(|x| format!("<th>{}</th>", escape(x)))
                 .collect::<String>()
         );
+        let most = most_seeds(t);
         for row in &t.rows {
             let _ = writeln!(
                 s,
@@ -746,11 +774,15 @@ pub fn html(r: &Report) -> Result<String> {
                 escape(&row.agent),
                 row.cells
                     .iter()
-                    .map(|c| format!("<td>{}</td>", escape(&cell_text(c))))
+                    .map(|c| format!("<td>{}</td>", escape(&cell_text(c, most))))
                     .collect::<String>()
             );
         }
-        s.push_str("</table>\n");
+        s.push_str("</table>\n<ul>\n");
+        for line in verdict_lines(t) {
+            let _ = writeln!(s, "<li>{}</li>", escape(&line));
+        }
+        s.push_str("</ul>\n");
     }
     for (i, f) in r.figures.iter().enumerate() {
         let svg = std::fs::read_to_string(f).map_err(|e| Error::io(f, e))?;
