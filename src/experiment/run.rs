@@ -5,6 +5,7 @@
 //! - `<agent>/seed_<seed>/`: one run — `episodes.csv`, `epochs.csv`, `tb/` (TensorBoard),
 //!   `checkpoint.safetensors`, and experiment-specific files;
 //! - `summary.json`: the numbers every figure plots; `fig*.png` and `fig*.svg`;
+//! - `report.{md,csv,json,html}`: the continual-learning metrics ([`super::report`]);
 //! - `timing.json`: wall time and throughput of the last invocation (not deterministic, so
 //!   kept apart from the metrics); `timing_shard_<i>_of_<n>.json` for a shard;
 //! - `.lock` files while a process works on a unit (in its directory) or draws the figures (in
@@ -37,7 +38,8 @@ use super::gridworld_figures;
 use super::rundir::{Goal, Identity, RunControl, run_dir};
 use super::{
     continual_sac, continual_sac_figures, deep_q, deep_q_figures, effective_lr, interrupt,
-    policy_consolidation, policy_consolidation_figures, replay_ages, rundir, self_play,
+    policy_consolidation, policy_consolidation_figures, replay_ages, report, report_kinds, rundir,
+    self_play,
 };
 use crate::error::{Error, Result};
 
@@ -290,7 +292,7 @@ pub fn resume(root: &Path, opts: &RunOptions) -> Result<()> {
     execute(&cfg, root, opts)
 }
 
-/// Redraw the figures and `summary.json` of a run directory from its metrics files.
+/// Redraw the figures, `summary.json` and `report.*` of a run directory from its metrics files.
 pub fn replot(root: &Path) -> Result<()> {
     let cfg = load_run_config(root)?;
     report(&cfg, root)
@@ -305,6 +307,29 @@ fn report(cfg: &ExperimentConfig, root: &Path) -> Result<()> {
     rundir::remove_stale_temps(root, |name| {
         name == CONFIG_FILE || name.starts_with("timing")
     });
+    figures(cfg, root)?;
+    if report_kinds::supported(cfg) {
+        let mut metrics = report_kinds::from_summary(cfg, root)?;
+        let reference = match report_kinds::configured_reference(cfg, root) {
+            Some(dir) => match report_kinds::check(&dir) {
+                // Read as it is: plotting this run does not re-plot another.
+                Ok(c) => Some(report_kinds::from_summary(c.config(), &dir)?),
+                Err(e) => {
+                    metrics
+                        .notes
+                        .push(format!("no forward transfer: reference: {e}"));
+                    None
+                }
+            },
+            None => None,
+        };
+        report::write(&report::build(&[metrics], reference.as_ref())?, root, true)?;
+    }
+    Ok(())
+}
+
+/// The experiment kind's figures and `summary.json`.
+fn figures(cfg: &ExperimentConfig, root: &Path) -> Result<()> {
     match cfg.kind() {
         Kind::Gridworld(g) => gridworld_figures::report(g, cfg.scale, &cfg.seeds, root).map(|_| ()),
         Kind::EffectiveLr(e) => effective_lr::run(e, root),
@@ -455,6 +480,7 @@ fn unit_settings(cfg: &ExperimentConfig, agent: usize) -> Result<serde_json::Val
     if let Some(top) = v.as_object_mut() {
         top.remove("name");
         top.remove("seeds");
+        top.remove("reference");
         for section in top.values_mut() {
             if let Some(agents) = section.get_mut("agents").and_then(|a| a.as_array_mut()) {
                 let mine = agents.get(agent).cloned();
