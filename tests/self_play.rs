@@ -102,7 +102,7 @@ fn self_play_trains_snapshots_and_resumes_bit_identically() {
         assert!([0.0, 0.5, 1.0].contains(&score), "{r:?}");
         assert!((1.0..=40.0).contains(&len), "{r:?}");
         let expect = (1.0 - (step - 1.0).max(0.0) / (0.6 * 256.0)).max(0.0);
-        assert!(alpha <= 1.0 && alpha >= 0.0);
+        assert!((0.0..=1.0).contains(&alpha));
         // α is that of the episode's last step (collected at step − 1 of the 1-based count);
         // rings step in order, so the last step's count is within 2 of the row's.
         assert!(

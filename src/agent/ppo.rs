@@ -705,9 +705,9 @@ impl Ppo {
         debug_assert_eq!(obs.len(), self.obs_dim);
         self.forward_one(obs);
         let ls = &self.nets[0].log_std;
-        for i in 0..self.act_dim {
+        for (i, &l) in ls.iter().enumerate() {
             let e: f64 = StandardNormal.sample(&mut self.rng);
-            let x = f64::from(self.action[i]) + f64::from(ls[i]).exp() * e;
+            let x = f64::from(self.action[i]) + f64::from(l).exp() * e;
             self.env_action[i] = if self.params.clip_actions {
                 x.clamp(self.low[i], self.high[i])
             } else {

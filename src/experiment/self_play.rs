@@ -1,10 +1,10 @@
 //! Chapter 4's competitive self-play (§4.2.2, §4.4.2, §4.7.2; Table 4.1's "Self-play"
 //! column): one PPO / policy-consolidation agent controls both Ants of
-//! [`crate::env::robosumo`] and trains only against its current self.
+//! `env::robosumo` (MuJoCo build) and trains only against its current self.
 //!
 //! - **Envs**: `ppo.num_envs` rings (Table 4.1: 16) stepped side by side (in parallel over
 //!   the unit's threads; results do not depend on their number), each episode at most
-//!   [`TRAIN_STEPS`](crate::env::robosumo::TRAIN_STEPS) steps. In every ring both players
+//!   `robosumo::TRAIN_STEPS` steps. In every ring both players
 //!   act with the current π1 (sampled); only player 0's experience enters the rollout
 //!   ("Only the experiences from one of the players in each environment was used to update
 //!   the agent", §4.7.2). Player 1's action is drawn from the same random stream and not

@@ -83,13 +83,16 @@ pub struct Curve {
     pub points: Vec<Point>,
 }
 
+/// A snapshot: the updates before it and its file.
+type Snapshot = (u64, std::path::PathBuf);
+
 /// Snapshots of every unit of `cfg` under `root` that has any: `(agent index, seed,
 /// snapshots)`.
 fn units(
     cfg: &SelfPlayConfig,
     seeds: &[u64],
     root: &Path,
-) -> Result<Vec<(usize, u64, Vec<(u64, std::path::PathBuf)>)>> {
+) -> Result<Vec<(usize, u64, Vec<Snapshot>)>> {
     let mut out = Vec::new();
     for (a, spec) in cfg.agents.iter().enumerate() {
         for &seed in seeds {
@@ -187,7 +190,7 @@ pub fn run(root: &Path, opts: &Options) -> Result<(Vec<Curve>, Vec<Curve>)> {
     let mut versus = Vec::new();
     for (a, seed, snaps) in units.iter().filter(|u| is_pc(u.0)) {
         for (b, bseed, bsnaps) in units.iter().filter(|u| !is_pc(u.0)) {
-            let common: Vec<(&(u64, std::path::PathBuf), &(u64, std::path::PathBuf))> = snaps
+            let common: Vec<(&Snapshot, &Snapshot)> = snaps
                 .iter()
                 .filter_map(|s| bsnaps.iter().find(|t| t.0 == s.0).map(|t| (s, t)))
                 .collect();
