@@ -409,8 +409,8 @@ mod imp {
         (vec![-1.0; ACT_DIM], vec![1.0; ACT_DIM])
     }
 
-    /// A fresh agent of `params` for the ring.
-    pub(in super::super) fn new_agent(params: PpoParams, rng: Rng) -> Ppo {
+    /// A fresh agent of `params` for a RoboSumo player (actions in [−1, 1]).
+    fn new_agent(params: PpoParams, rng: Rng) -> Ppo {
         let (low, high) = bounds();
         Ppo::new(OBS_DIM, &low, &high, params, rng)
     }
