@@ -365,23 +365,7 @@ const LAYOUT: Layout<4> = Layout {
             files::EPISODES,
             &["episode", "step", "task", "return", "length"],
         ),
-        (
-            files::UPDATES,
-            &[
-                "update",
-                "step",
-                "task",
-                "policy_loss",
-                "value_loss",
-                "kl_loss",
-                "entropy",
-                "approx_kl",
-                "clip_fraction",
-                "explained_variance",
-                "beta",
-                "grad_norm",
-            ],
-        ),
+        (files::UPDATES, &UPDATES_HEADER),
         (files::EVALS, &["step", "policy", "return"]),
         (files::CASCADE_KL, &["update", "step", "k", "kl"]),
     ],
@@ -719,8 +703,7 @@ pub(super) fn log_update<const N: usize>(
 }
 
 /// The diagnostic columns [`log_update`] writes after the ids.
-#[cfg_attr(not(feature = "mujoco"), allow(dead_code))] // self-play's header, a MuJoCo run
-pub(super) const UPDATE_COLUMNS: [&str; 9] = [
+const UPDATE_COLUMNS: [&str; 9] = [
     "policy_loss",
     "value_loss",
     "kl_loss",
@@ -731,6 +714,26 @@ pub(super) const UPDATE_COLUMNS: [&str; 9] = [
     "beta",
     "grad_norm",
 ];
+
+/// An update log's header: `ids`, then the diagnostic columns [`log_update`] writes after
+/// them (`N` must be their total: checked when the constant is built).
+pub(super) const fn update_header<const N: usize>(ids: &[&'static str]) -> [&'static str; N] {
+    assert!(N == ids.len() + UPDATE_COLUMNS.len());
+    let mut h = [""; N];
+    let mut i = 0;
+    while i < N {
+        h[i] = if i < ids.len() {
+            ids[i]
+        } else {
+            UPDATE_COLUMNS[i - ids.len()]
+        };
+        i += 1;
+    }
+    h
+}
+
+/// The update log's header here: the update, its step and task, then the diagnostics.
+const UPDATES_HEADER: [&str; 12] = update_header(&["update", "step", "task"]);
 
 /// One deterministic episode of policy `k0` on `env` (reseeded from `rng`); its return.
 fn evaluate(

@@ -322,7 +322,7 @@ mod imp {
     use serde::{Deserialize, Serialize};
 
     use super::super::policy_consolidation::{
-        Owned, PpoAgentSpec, UPDATE_COLUMNS, agent_tensors, log_update, restore_agent,
+        Owned, PpoAgentSpec, agent_tensors, log_update, restore_agent, update_header,
     };
     use super::super::rundir::{self, RunControl, Tensor};
     use super::super::runloop::{self, Layout, Marks, Resumable, Start, Unit};
@@ -332,18 +332,8 @@ mod imp {
     use crate::error::{Error, Result};
     use crate::rng::{self, Rng};
 
-    const fn update_header() -> [&'static str; 11] {
-        let mut h = [""; 11];
-        h[0] = "update";
-        h[1] = "step";
-        let mut i = 0;
-        while i < UPDATE_COLUMNS.len() {
-            h[2 + i] = UPDATE_COLUMNS[i];
-            i += 1;
-        }
-        h
-    }
-    const UPDATE_HEADER: [&str; 11] = update_header();
+    /// The update log's header: the update and its step, then the diagnostics.
+    const UPDATE_HEADER: [&str; 11] = update_header(&["update", "step"]);
 
     const LAYOUT: Layout<3> = Layout {
         logs: [
