@@ -218,10 +218,16 @@ pub fn run(root: &Path, opts: &Options) -> Result<(Vec<Curve>, Vec<Curve>)> {
         }
     }
 
+    let finished: Vec<String> = history
+        .iter()
+        .filter(|c| c.points.iter().any(|p| p.step >= sp.total_steps(cfg.scale)))
+        .map(|c| c.who.clone())
+        .collect();
     rundir::write_json_atomic(
         &root.join("tournament.json"),
         &serde_json::json!({
             "options": opts,
+            "units_finished": finished,
             "scale": cfg.scale,
             "definitions": "score: mean over the pairing's matches of 1 (win), 0.5 (draw or both out), 0 (loss) for the first player; history: each unit's final snapshot (first player) against its own snapshots; versus: each policy-consolidation unit (first player) against each baseline unit, snapshots after the same number of updates",
             "history": history,
@@ -249,16 +255,28 @@ fn figure(
             err: None,
         }
     };
+    let how = format!(
+        "{} matches a point, ≤ {} steps, moving average of {}",
+        opts.matches, opts.max_steps, opts.smooth
+    );
+    // A unit still training is played at its latest snapshot: the figure says how far.
+    let total = sp.total_steps(scale);
+    let reached = history
+        .iter()
+        .filter_map(|c| c.points.iter().map(|p| p.step).max())
+        .min()
+        .filter(|&s| s < total)
+        .map(|s| {
+            format!(
+                "IN PROGRESS: latest snapshots at {} of {} steps",
+                plot::thousands(s),
+                plot::thousands(total)
+            )
+        });
     let note = [
         sp.figure_note.clone(),
-        scale_note(
-            scale,
-            &format!("{} steps per run", plot::thousands(sp.total_steps(scale))),
-        ),
-        Some(format!(
-            "{} matches per point, ≤ {} steps each, moving average over {} points",
-            opts.matches, opts.max_steps, opts.smooth
-        )),
+        scale_note(scale, &format!("{} steps per run", plot::thousands(total))),
+        reached,
     ]
     .into_iter()
     .flatten()
@@ -272,7 +290,7 @@ fn figure(
             cols: 1,
             panels: vec![
                 Panel {
-                    title: "(a) final agent against its past selves".into(),
+                    title: format!("(a) final agent against its past selves · {how}"),
                     x_label: "opponent's environment steps".into(),
                     y_label: "score".into(),
                     series: history.iter().map(|c| series(c.who.clone(), c)).collect(),
@@ -280,7 +298,10 @@ fn figure(
                     log_y: false,
                 },
                 Panel {
-                    title: "(b) policy consolidation against the baselines at equal history".into(),
+                    title: format!(
+                        "(b) policy consolidation against the baselines at equal history \
+                         (mean ± s.d. over PC runs) · {how}"
+                    ),
                     x_label: "environment steps of both".into(),
                     y_label: "score".into(),
                     series: versus_by_baseline(versus, opts.smooth),
