@@ -531,11 +531,13 @@ mod imp {
                     .par_iter_mut()
                     .zip(&actions)
                     .map(|(r, [a0, a1])| {
-                        let step = r.env.step([a0, a1]);
+                        let mut step = r.env.step([a0, a1]);
+                        // The ring keeps the observations (moved, not copied: below only the
+                        // step's rewards and outcome are read).
                         r.obs = if step.done() {
                             r.env.reset(None)
                         } else {
-                            step.obs.clone()
+                            std::mem::take(&mut step.obs)
                         };
                         step
                     })
