@@ -79,6 +79,11 @@ fn update(c: &mut Criterion) {
         ("benna_fusi_400-200", bf(0.001625)),
     ] {
         let mut agent = filled_agent(cons);
+        // Past Adam's first ~17,000 steps (bias correction of the second moment = 1 in f32),
+        // where a long run spends nearly all of its updates.
+        for _ in 0..(20_000 / 64) {
+            agent.train().expect("finite");
+        }
         g.bench_function(name, |b| {
             b.iter(|| black_box(agent.train().expect("finite")))
         });

@@ -426,6 +426,8 @@ struct Scratch {
     ws_t: Workspace,
     x: Vec<f32>,
     x_next: Vec<f32>,
+    /// The target network's input rows, `s′` then `s`.
+    x_target: Vec<f32>,
     d_out: Vec<f32>,
     targets: Vec<f32>,
     probs: Vec<f32>,
@@ -765,23 +767,31 @@ impl SoftQ {
             &r.obs[slot * d..(slot + 1) * d],
             &r.next_obs[slot * d..(slot + 1) * d],
         );
+        // The target network at s' (and at s, for the other actions' targets), both rows in
+        // one pass over its weights.
+        let ignore_others = self.params.other_actions == OtherActions::Ignore;
+        let x = &mut self.s.x_target;
+        x.clear();
+        x.extend_from_slice(s_next);
+        if !ignore_others {
+            x.extend_from_slice(s_obs);
+        }
+        let rows = x.len() / d;
+        let q_target = self
+            .target
+            .forward_rows(x, rows, self.task, &mut self.s.ws_t);
+        let (q_next, q_target_s) = q_target.split_at(self.n_actions);
         // Soft value of s' under the target network (eq. 3.11).
-        let q_next = self.target.forward(s_next, 1, self.task, &mut self.s.ws_t);
         let v_next = soft_value(q_next, self.params.alpha);
         let y = r.reward[slot] + self.gamma * (1.0 - r.done[slot]) * v_next;
         // Targets: y for the action taken, Q⁻(s, a') (or nothing) for the others.
         let targets = &mut self.s.targets;
         targets.clear();
-        match self.params.other_actions {
-            OtherActions::TargetNetwork => targets.extend_from_slice(self.target.forward(
-                s_obs,
-                1,
-                self.task,
-                &mut self.s.ws_t,
-            )),
-            OtherActions::Ignore => targets.resize(self.n_actions, 0.0),
+        if ignore_others {
+            targets.resize(self.n_actions, 0.0);
+        } else {
+            targets.extend_from_slice(q_target_s);
         }
-        let ignore_others = self.params.other_actions == OtherActions::Ignore;
         targets[a] = y;
         let q = self.q.forward(s_obs, 1, self.task, &mut self.s.ws_q);
         let q_sa = q[a];
@@ -801,9 +811,8 @@ impl SoftQ {
             loss += l;
             self.s.d_out.push(g);
         }
-        self.q.zero_grad();
         let d_out = std::mem::take(&mut self.s.d_out);
-        self.q.backward(&d_out, self.task, &mut self.s.ws_q);
+        self.q.backward_fresh(&d_out, self.task, &mut self.s.ws_q);
         self.s.d_out = d_out;
         (loss, q_sa, y)
     }
@@ -817,28 +826,39 @@ impl SoftQ {
                 updates: self.updates,
             });
         }
+        let tau = self.params.tau;
+        let chain_due = match &self.chain {
+            Some(chains) => {
+                self.since_chain_step += 1;
+                self.since_chain_step >= chains.spec.step_every(&self.params)
+            }
+            None => false,
+        };
+        // Adam, and the soft target update of the shared weights in the same pass unless the
+        // chain moves them in between.
         let (p, g) = self.q.params_and_grads();
-        self.adam.step(p, g);
+        if chain_due {
+            self.adam.step(p, g);
+        } else {
+            self.adam
+                .step_with_target(p, g, self.target.params_mut(), tau);
+        }
         let block = self.task_adam[self.task].m.len();
         let range = self.task * block..(self.task + 1) * block;
         let (tp, tg) = self.q.task_params_and_grads();
         self.task_adam[self.task].step(&mut tp[range.clone()], &tg[range]);
         self.updates += 1;
-        if let Some(chains) = &mut self.chain {
-            self.since_chain_step += 1;
-            if self.since_chain_step >= chains.spec.step_every(&self.params) {
-                self.since_chain_step = 0;
-                if chains.spec.gate_backflow {
-                    chains.open_backflow_at(self.updates as f64);
-                }
-                chains.weights.step(self.q.params_mut());
-                if let Some(t) = &mut chains.task {
-                    t.step(self.q.task_params_mut());
-                }
+        if let (true, Some(chains)) = (chain_due, &mut self.chain) {
+            self.since_chain_step = 0;
+            if chains.spec.gate_backflow {
+                chains.open_backflow_at(self.updates as f64);
             }
+            chains.weights.step(self.q.params_mut());
+            if let Some(t) = &mut chains.task {
+                t.step(self.q.task_params_mut());
+            }
+            soft_update(self.target.params_mut(), self.q.params(), tau);
         }
-        let tau = self.params.tau;
-        soft_update(self.target.params_mut(), self.q.params(), tau);
         soft_update(self.target.task_params_mut(), self.q.task_params(), tau);
         Ok(TrainStats {
             updates: 1,

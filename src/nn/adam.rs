@@ -54,13 +54,29 @@ impl Adam {
 
     /// One update of `w` with gradient `g`.
     pub fn step(&mut self, w: &mut [f32], g: &[f32]) {
+        self.step_tracked(w, g, None);
+    }
+
+    /// [`Self::step`], then [`soft_update`]`(target, w, tau)`, in one pass over memory: each
+    /// weight is tracked by its target right after its own step (the same numbers as the two
+    /// calls; a single-sample update reads the network's weights once instead of twice).
+    pub fn step_with_target(&mut self, w: &mut [f32], g: &[f32], target: &mut [f32], tau: f32) {
+        assert_eq!(
+            target.len(),
+            w.len(),
+            "target and parameters differ in length"
+        );
+        self.step_tracked(w, g, Some((target, tau)));
+    }
+
+    fn step_tracked(&mut self, w: &mut [f32], g: &[f32], target: Option<(&mut [f32], f32)>) {
         #[cfg(target_arch = "x86_64")]
         if std::arch::is_x86_feature_detected!("avx2") {
             // SAFETY: the CPU supports AVX2 (checked just above).
-            unsafe { self.step_avx2(w, g) };
+            unsafe { self.step_avx2(w, g, target) };
             return;
         }
-        self.step_impl(w, g);
+        self.step_impl(w, g, target);
     }
 
     /// [`Self::step_impl`] compiled for AVX2: the same operations (no fused multiply-adds),
@@ -68,12 +84,12 @@ impl Adam {
     /// element (PyTorch's order) dominate the step; SSE2 does them 4 at a time.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
-    unsafe fn step_avx2(&mut self, w: &mut [f32], g: &[f32]) {
-        self.step_impl(w, g);
+    unsafe fn step_avx2(&mut self, w: &mut [f32], g: &[f32], target: Option<(&mut [f32], f32)>) {
+        self.step_impl(w, g, target);
     }
 
     #[inline(always)]
-    fn step_impl(&mut self, w: &mut [f32], g: &[f32]) {
+    fn step_impl(&mut self, w: &mut [f32], g: &[f32], target: Option<(&mut [f32], f32)>) {
         assert_eq!(
             w.len(),
             self.m.len(),
@@ -90,10 +106,60 @@ impl Adam {
         let bc1 = 1.0 - beta1.powi(self.t.min(i32::MAX as u64) as i32);
         let bc2_sqrt = (1.0 - beta2.powi(self.t.min(i32::MAX as u64) as i32)).sqrt();
         let step = lr / bc1;
-        for (((w, &g), m), v) in w.iter_mut().zip(g).zip(&mut self.m).zip(&mut self.v) {
-            *m = flush(beta1 * *m + (1.0 - beta1) * g);
-            *v = flush(beta2 * *v + (1.0 - beta2) * g * g);
-            *w -= step * *m / (v.sqrt() / bc2_sqrt + eps);
+        let c = Coefficients {
+            beta1,
+            beta2,
+            eps,
+            step,
+            bc2_sqrt,
+        };
+        // Once β2^t underflows 1 in f32 (t ≳ 17,000 for β2 = 0.999) the division by
+        // √(1 − β2^t) = 1 is exact and is skipped: the same numbers, one division fewer per
+        // weight (the step is bound by its divisions).
+        if bc2_sqrt == 1.0 {
+            update::<false>(w, g, &mut self.m, &mut self.v, target, &c);
+        } else {
+            update::<true>(w, g, &mut self.m, &mut self.v, target, &c);
+        }
+    }
+}
+
+/// One step's constants.
+struct Coefficients {
+    beta1: f32,
+    beta2: f32,
+    eps: f32,
+    /// `lr / (1 − β1^t)`.
+    step: f32,
+    /// `√(1 − β2^t)`.
+    bc2_sqrt: f32,
+}
+
+/// The element-wise step (PyTorch's order of operations), optionally tracked by a target.
+/// `BC2`: divide by `bc2_sqrt` (it is 1 otherwise).
+#[inline(always)]
+fn update<const BC2: bool>(
+    w: &mut [f32],
+    g: &[f32],
+    m: &mut [f32],
+    v: &mut [f32],
+    target: Option<(&mut [f32], f32)>,
+    c: &Coefficients,
+) {
+    let adam = |w: &mut f32, g: f32, m: &mut f32, v: &mut f32| {
+        *m = flush(c.beta1 * *m + (1.0 - c.beta1) * g);
+        *v = flush(c.beta2 * *v + (1.0 - c.beta2) * g * g);
+        let root = if BC2 { v.sqrt() / c.bc2_sqrt } else { v.sqrt() };
+        *w -= c.step * *m / (root + c.eps);
+    };
+    let params = w.iter_mut().zip(g).zip(m.iter_mut().zip(v));
+    match target {
+        None => params.for_each(|((w, &g), (m, v))| adam(w, g, m, v)),
+        Some((target, tau)) => {
+            for (((w, &g), (m, v)), t) in params.zip(target) {
+                adam(w, g, m, v);
+                *t += tau * (*w - *t);
+            }
         }
     }
 }
@@ -169,6 +235,46 @@ mod tests {
             adam.step(&mut w, &g);
         }
         assert!((w[0] - 2.0).abs() < 1e-2, "{}", w[0]);
+    }
+
+    #[test]
+    fn step_with_target_equals_step_then_soft_update() {
+        let g: Vec<f32> = (0..37).map(|i| (i as f32 * 0.7).sin()).collect();
+        let mut w: Vec<f32> = (0..37).map(|i| (i as f32 * 0.3).cos()).collect();
+        let mut t: Vec<f32> = w.iter().map(|v| v * 0.5).collect();
+        let (mut w2, mut t2) = (w.clone(), t.clone());
+        let (mut a, mut a2) = (
+            Adam::new(37, AdamParams::default()),
+            Adam::new(37, AdamParams::default()),
+        );
+        for _ in 0..3 {
+            a.step(&mut w, &g);
+            soft_update(&mut t, &w, 0.01);
+            a2.step_with_target(&mut w2, &g, &mut t2, 0.01);
+        }
+        assert_eq!((w, t, a), (w2, t2, a2));
+    }
+
+    #[test]
+    fn late_steps_skip_only_an_exact_division() {
+        // Past the step where 1 − β2^t rounds to 1, the fast path must equal the full formula.
+        let mut adam = Adam::new(3, AdamParams::default());
+        adam.t = 20_000;
+        adam.m = vec![0.3, -1e-3, 2.0];
+        adam.v = vec![0.5, 1e-6, 4.0];
+        let mut w = [1.0f32, -2.0, 0.5];
+        let g = [0.1f32, -0.2, 3.0];
+        let mut expected = w;
+        let b2 = 0.999f32.powi(20_001);
+        assert_eq!((1.0 - b2).sqrt(), 1.0);
+        for i in 0..3 {
+            let m = 0.9 * adam.m[i] + (1.0 - 0.9) * g[i];
+            let v = 0.999 * adam.v[i] + (1.0 - 0.999) * g[i] * g[i];
+            let step = 1e-3 / (1.0 - 0.9f32.powi(20_001));
+            expected[i] -= step * m / (v.sqrt() / (1.0 - b2).sqrt() + 1e-8);
+        }
+        adam.step(&mut w, &g);
+        assert_eq!(w, expected);
     }
 
     #[test]

@@ -12,7 +12,8 @@
 //! Initialisation follows PyTorch's `nn.Linear` (`W`, `b` ~ U(−1/√in, 1/√in)), so results
 //! compare with PyTorch code. Batches are row-major `batch × width` slices. Forward passes
 //! write into a [`Workspace`] (reused, so steady-state training and acting allocate nothing);
-//! a batch of one uses plain matrix-vector loops, larger batches the `gemm` crate.
+//! a batch of one uses plain matrix-vector loops (as do the rows of [`Mlp::forward_rows`]),
+//! larger batches the `gemm` crate.
 
 use rand::Rng as _;
 
@@ -76,6 +77,14 @@ impl Workspace {
         );
         &self.delta
     }
+}
+
+/// The gradient buffers a backward pass writes into.
+struct Grads<'a> {
+    params: &'a mut Vec<f32>,
+    task: &'a mut Vec<f32>,
+    /// Overwrite instead of accumulate ([`Mlp::backward_fresh`]).
+    fresh: bool,
 }
 
 impl Mlp {
@@ -227,13 +236,39 @@ impl Mlp {
         task: usize,
         ws: &'w mut Workspace,
     ) -> &'w [f32] {
+        self.forward_with(x, batch, task, ws, batch == 1)
+    }
+
+    /// [`Mlp::forward`] with each row of `x` computed as a batch of one, so the output is
+    /// bit-identical to `batch` separate forwards; rows go through the matrix-vector loops
+    /// two at a time, reading each weight once per pair. For a few rows (a single-sample
+    /// update's two target-network inputs, `s′` and `s`) this is cheaper than gemm and than
+    /// two passes over the weights.
+    pub fn forward_rows<'w>(
+        &self,
+        x: &[f32],
+        batch: usize,
+        task: usize,
+        ws: &'w mut Workspace,
+    ) -> &'w [f32] {
+        self.forward_with(x, batch, task, ws, true)
+    }
+
+    fn forward_with<'w>(
+        &self,
+        x: &[f32],
+        batch: usize,
+        task: usize,
+        ws: &'w mut Workspace,
+        rowwise: bool,
+    ) -> &'w [f32] {
         #[cfg(target_arch = "x86_64")]
         if std::arch::is_x86_feature_detected!("avx2") {
             // SAFETY: the CPU supports AVX2 (checked just above).
-            unsafe { self.forward_avx2(x, batch, task, ws) };
+            unsafe { self.forward_avx2(x, batch, task, ws, rowwise) };
             return ws.output();
         }
-        self.forward_impl(x, batch, task, ws);
+        self.forward_impl(x, batch, task, ws, rowwise);
         ws.output()
     }
 
@@ -242,12 +277,26 @@ impl Mlp {
     /// batch-1 loops of acting and single-sample training are vectorised loops, not gemm.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
-    unsafe fn forward_avx2(&self, x: &[f32], batch: usize, task: usize, ws: &mut Workspace) {
-        self.forward_impl(x, batch, task, ws);
+    unsafe fn forward_avx2(
+        &self,
+        x: &[f32],
+        batch: usize,
+        task: usize,
+        ws: &mut Workspace,
+        rowwise: bool,
+    ) {
+        self.forward_impl(x, batch, task, ws, rowwise);
     }
 
     #[inline(always)]
-    fn forward_impl(&self, x: &[f32], batch: usize, task: usize, ws: &mut Workspace) {
+    fn forward_impl(
+        &self,
+        x: &[f32],
+        batch: usize,
+        task: usize,
+        ws: &mut Workspace,
+        rowwise: bool,
+    ) {
         assert_eq!(x.len(), batch * self.n_in(), "input must be batch × in");
         assert!(
             self.n_tasks == 0 || task < self.n_tasks,
@@ -265,10 +314,12 @@ impl Mlp {
                 // y = relu(b + W x): the bias first, the product accumulated onto it, the
                 // ReLU in place (no z is kept: the backward pass needs only y).
                 let b = &self.params[l.b..l.b + l.n_out];
-                if batch == 1 {
-                    matvec(w, input, out, l.n_out, l.n_in);
-                    for (v, bi) in out.iter_mut().zip(b) {
-                        *v += bi;
+                if rowwise {
+                    matvec_rows(w, input, out, l.n_out, l.n_in);
+                    for row in out.chunks_exact_mut(l.n_out) {
+                        for (v, bi) in row.iter_mut().zip(b) {
+                            *v += bi;
+                        }
                     }
                 } else {
                     for row in out.chunks_exact_mut(l.n_out) {
@@ -284,8 +335,8 @@ impl Mlp {
             } else {
                 // z = W x; y = g (z + b), ReLU'd (z is kept for the gain gradient).
                 let z = &mut ws.z[li];
-                if batch == 1 {
-                    matvec(w, input, z, l.n_out, l.n_in);
+                if rowwise {
+                    matvec_rows(w, input, z, l.n_out, l.n_in);
                 } else {
                     gemm_xwt(input, w, z, batch, l.n_in, l.n_out, false);
                 }
@@ -311,9 +362,29 @@ impl Mlp {
     /// gradients. The gradient with respect to the input is not computed (the first layer's
     /// `δ W` is skipped); [`Mlp::input_grad`] gives it.
     pub fn backward(&mut self, d_out: &[f32], task: usize, ws: &mut Workspace) {
+        self.backward_into(d_out, task, ws, false);
+    }
+
+    /// [`Mlp::zero_grad`] then [`Mlp::backward`] in one pass over the gradients: each is
+    /// written instead of accumulated onto a zero (the same numbers, up to the sign of a zero
+    /// gradient, which no optimiser step sees). A single-sample update's gradient is as large
+    /// as the network, so this saves two of its passes over memory.
+    pub fn backward_fresh(&mut self, d_out: &[f32], task: usize, ws: &mut Workspace) {
+        self.backward_into(d_out, task, ws, true);
+    }
+
+    fn backward_into(&mut self, d_out: &[f32], task: usize, ws: &mut Workspace, fresh: bool) {
         let mut grads = std::mem::take(&mut self.grads);
         let mut task_grads = std::mem::take(&mut self.task_grads);
-        self.backward_impl(d_out, task, ws, Some((&mut grads, &mut task_grads)));
+        if fresh {
+            task_grads.fill(0.0);
+        }
+        let g = Grads {
+            params: &mut grads,
+            task: &mut task_grads,
+            fresh,
+        };
+        self.backward_impl(d_out, task, ws, Some(g));
         self.grads = grads;
         self.task_grads = task_grads;
     }
@@ -329,7 +400,7 @@ impl Mlp {
         d_out: &[f32],
         task: usize,
         ws: &mut Workspace,
-        grads: Option<(&mut Vec<f32>, &mut Vec<f32>)>,
+        grads: Option<Grads<'_>>,
     ) {
         #[cfg(target_arch = "x86_64")]
         if std::arch::is_x86_feature_detected!("avx2") {
@@ -348,7 +419,7 @@ impl Mlp {
         d_out: &[f32],
         task: usize,
         ws: &mut Workspace,
-        grads: Option<(&mut Vec<f32>, &mut Vec<f32>)>,
+        grads: Option<Grads<'_>>,
     ) {
         self.backward_body(d_out, task, ws, grads);
     }
@@ -359,7 +430,7 @@ impl Mlp {
         d_out: &[f32],
         task: usize,
         ws: &mut Workspace,
-        mut grads: Option<(&mut Vec<f32>, &mut Vec<f32>)>,
+        mut grads: Option<Grads<'_>>,
     ) {
         let batch = ws.batch;
         assert_eq!(
@@ -389,7 +460,7 @@ impl Mlp {
             if self.n_tasks > 0 {
                 let base = task * self.task_block + l.task;
                 let g = &self.task_params[base..base + l.n_out];
-                if let Some((_, tg)) = grads.as_mut() {
+                if let Some(Grads { task: tg, .. }) = grads.as_mut() {
                     for (drow, zrow) in delta.chunks_exact(l.n_out).zip(z.chunks_exact(l.n_out)) {
                         for i in 0..l.n_out {
                             tg[base + i] += drow[i] * zrow[i];
@@ -403,30 +474,42 @@ impl Mlp {
                     }
                 }
             }
-            if let Some((pg, _)) = grads.as_mut() {
+            if let Some(Grads {
+                params: pg, fresh, ..
+            }) = grads.as_mut()
+            {
+                let fresh = *fresh;
                 if self.n_tasks == 0 {
                     let gb = &mut pg[l.b..l.b + l.n_out];
+                    if fresh {
+                        gb.fill(0.0);
+                    }
                     for drow in delta.chunks_exact(l.n_out) {
                         for (g, d) in gb.iter_mut().zip(drow) {
                             *g += d;
                         }
                     }
                 }
-                // ∂L/∂W += δᵀ x
+                // ∂L/∂W += δᵀ x (`fresh`: ∂L/∂W = δᵀ x)
                 let gw = &mut pg[l.w..l.w + l.n_in * l.n_out];
                 if batch == 1 {
-                    for (o, &d) in delta.iter().enumerate() {
-                        if d != 0.0 {
-                            for (g, &xi) in gw[o * l.n_in..(o + 1) * l.n_in]
-                                .iter_mut()
-                                .zip(input.iter())
-                            {
+                    for (&d, grow) in delta.iter().zip(gw.chunks_exact_mut(l.n_in)) {
+                        if d == 0.0 {
+                            if fresh {
+                                grow.fill(0.0);
+                            }
+                        } else if fresh {
+                            for (g, &xi) in grow.iter_mut().zip(input.iter()) {
+                                *g = d * xi;
+                            }
+                        } else {
+                            for (g, &xi) in grow.iter_mut().zip(input.iter()) {
                                 *g += d * xi;
                             }
                         }
                     }
                 } else {
-                    gemm_dtx(delta, input, gw, batch, l.n_out, l.n_in);
+                    gemm_dtx(delta, input, gw, batch, l.n_out, l.n_in, !fresh);
                 }
             }
             if li == 0 && !ws.has_input_grad {
@@ -471,25 +554,77 @@ impl Mlp {
     }
 }
 
+/// `Y = X Wᵀ` row by row for row-major `W` (`rows × cols`), `X` (`batch × cols`) and `Y`
+/// (`batch × rows`): pairs of rows by [`matvec2`], an odd last row by [`matvec`], so every
+/// row is summed exactly as a batch of one.
+#[inline(always)]
+fn matvec_rows(w: &[f32], x: &[f32], y: &mut [f32], rows: usize, cols: usize) {
+    let mut xs = x.chunks_exact(2 * cols);
+    let mut ys = y.chunks_exact_mut(2 * rows);
+    for (xp, yp) in (&mut xs).zip(&mut ys) {
+        let (x0, x1) = xp.split_at(cols);
+        let (y0, y1) = yp.split_at_mut(rows);
+        matvec2(w, [x0, x1], [y0, y1], rows, cols);
+    }
+    let (x_last, y_last) = (xs.remainder(), ys.into_remainder());
+    if !x_last.is_empty() {
+        matvec(w, x_last, y_last, rows, cols);
+    }
+}
+
 /// `y = W x` for row-major `W` (`rows × cols`).
 #[inline(always)]
 fn matvec(w: &[f32], x: &[f32], y: &mut [f32], rows: usize, cols: usize) {
     debug_assert_eq!(w.len(), rows * cols);
     for (yo, row) in y.iter_mut().zip(w.chunks_exact(cols)) {
-        // Sixteen partial sums over fixed-size chunks, so the reduction vectorises.
-        let mut acc = [0.0f32; 16];
-        for (rc, xc) in row.chunks_exact(16).zip(x.chunks_exact(16)) {
+        *yo = dot(row, x);
+    }
+}
+
+/// [`matvec`] for two vectors at once: each row of `W` is read once for both, and each
+/// product is summed in [`dot`]'s order, so the results equal two [`matvec`] calls bit for bit.
+#[inline(always)]
+fn matvec2(w: &[f32], x: [&[f32]; 2], y: [&mut [f32]; 2], rows: usize, cols: usize) {
+    debug_assert_eq!(w.len(), rows * cols);
+    let [y0, y1] = y;
+    for ((o0, o1), row) in y0.iter_mut().zip(y1.iter_mut()).zip(w.chunks_exact(cols)) {
+        let mut acc = [[0.0f32; 16]; 2];
+        for ((rc, xc0), xc1) in row
+            .chunks_exact(16)
+            .zip(x[0].chunks_exact(16))
+            .zip(x[1].chunks_exact(16))
+        {
             for k in 0..16 {
-                acc[k] += rc[k] * xc[k];
+                acc[0][k] += rc[k] * xc0[k];
+                acc[1][k] += rc[k] * xc1[k];
             }
         }
-        let tail = cols - cols % 16;
-        let mut s: f32 = acc.iter().sum();
-        for (r, xi) in row[tail..].iter().zip(&x[tail..]) {
-            s += r * xi;
-        }
-        *yo = s;
+        *o0 = dot_finish(&acc[0], row, x[0]);
+        *o1 = dot_finish(&acc[1], row, x[1]);
     }
+}
+
+/// `row · x` with sixteen partial sums over fixed-size chunks, so the reduction vectorises.
+#[inline(always)]
+fn dot(row: &[f32], x: &[f32]) -> f32 {
+    let mut acc = [0.0f32; 16];
+    for (rc, xc) in row.chunks_exact(16).zip(x.chunks_exact(16)) {
+        for k in 0..16 {
+            acc[k] += rc[k] * xc[k];
+        }
+    }
+    dot_finish(&acc, row, x)
+}
+
+/// The end of [`dot`]: the partial sums added up, then the tail past the last full chunk.
+#[inline(always)]
+fn dot_finish(acc: &[f32; 16], row: &[f32], x: &[f32]) -> f32 {
+    let tail = row.len() - row.len() % 16;
+    let mut s: f32 = acc.iter().sum();
+    for (r, xi) in row[tail..].iter().zip(&x[tail..]) {
+        s += r * xi;
+    }
+    s
 }
 
 /// `C = A B` (`accumulate`: `C += A B`) for an `m × k` matrix `A` and a `k × n` matrix `B`
@@ -559,9 +694,9 @@ pub fn gemm_xwt(
     sgemm(m, k, n, x, (k, 1), w, (1, k), accumulate, z);
 }
 
-/// `G += Dᵀ X` with `D` (`b × n`), `X` (`b × k`), `G` (`n × k`).
-fn gemm_dtx(d: &[f32], x: &[f32], g: &mut [f32], b: usize, n: usize, k: usize) {
-    sgemm(n, b, k, d, (1, n), x, (k, 1), true, g);
+/// `G = Dᵀ X` (`accumulate`: `G += Dᵀ X`) with `D` (`b × n`), `X` (`b × k`), `G` (`n × k`).
+fn gemm_dtx(d: &[f32], x: &[f32], g: &mut [f32], b: usize, n: usize, k: usize, accumulate: bool) {
+    sgemm(n, b, k, d, (1, n), x, (k, 1), accumulate, g);
 }
 
 /// `DX = D W` with `D` (`b × n`), `W` (`n × k`), `DX` (`b × k`).
@@ -653,6 +788,62 @@ mod tests {
             for (a, c) in one.iter().zip(&batched[b * 4..(b + 1) * 4]) {
                 assert!((a - c).abs() < 1e-5);
             }
+        }
+    }
+
+    #[test]
+    fn forward_rows_equals_batches_of_one_bit_for_bit() {
+        for (tasks, sizes) in [(0, [21, 37, 3]), (2, [4, 40, 2])] {
+            let mut rng = crate::rng::stream(4, "rows");
+            let net = Mlp::new(&sizes, tasks, &mut rng);
+            let n_in = sizes[0];
+            for rows in 1..=3 {
+                let x: Vec<f32> = (0..rows * n_in).map(|i| (i as f32 * 0.61).sin()).collect();
+                let mut ws = Workspace::default();
+                let together = net.forward_rows(&x, rows, tasks.saturating_sub(1), &mut ws);
+                let together = together.to_vec();
+                let mut one = Workspace::default();
+                for (b, row) in x.chunks_exact(n_in).enumerate() {
+                    let y = net.forward(row, 1, tasks.saturating_sub(1), &mut one);
+                    assert_eq!(y, &together[b * sizes[2]..(b + 1) * sizes[2]]);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn backward_fresh_equals_zero_grad_then_backward() {
+        for (tasks, batch) in [(0, 1), (0, 3), (2, 1), (2, 4)] {
+            let mut rng = crate::rng::stream(6, "fresh");
+            let mut net = Mlp::new(&[5, 16, 3], tasks, &mut rng);
+            let task = tasks.saturating_sub(1);
+            let x: Vec<f32> = (0..batch * 5).map(|i| (i as f32 * 0.9).cos()).collect();
+            // Dead units (zero deltas) and stale gradients to be overwritten.
+            net.params_mut()[..16]
+                .iter_mut()
+                .for_each(|w| *w = -w.abs());
+            net.grads_mut().iter_mut().for_each(|g| *g = 7.0);
+            net.task_grads.iter_mut().for_each(|g| *g = 7.0);
+            let mut ws = Workspace::default();
+            let d: Vec<f32> = net
+                .forward(&x, batch, task, &mut ws)
+                .iter()
+                .map(|y| y - 0.25)
+                .collect();
+            let mut fresh = net.clone();
+            net.zero_grad();
+            net.backward(&d, task, &mut ws);
+            fresh.backward_fresh(&d, task, &mut ws);
+            let same = |a: &[f32], b: &[f32]| a.iter().zip(b).all(|(p, q)| p == q);
+            assert!(
+                same(net.grads(), fresh.grads()),
+                "tasks {tasks}, batch {batch}"
+            );
+            assert!(
+                same(net.task_grads(), fresh.task_grads()),
+                "tasks {tasks}, batch {batch}"
+            );
+            assert!(net.grads().iter().any(|&g| g == 0.0) && net.grads().iter().any(|&g| g != 0.0));
         }
     }
 
