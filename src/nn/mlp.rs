@@ -843,7 +843,7 @@ mod tests {
                 same(net.task_grads(), fresh.task_grads()),
                 "tasks {tasks}, batch {batch}"
             );
-            assert!(net.grads().iter().any(|&g| g == 0.0) && net.grads().iter().any(|&g| g != 0.0));
+            assert!(net.grads().contains(&0.0) && net.grads().iter().any(|&g| g != 0.0));
         }
     }
 
