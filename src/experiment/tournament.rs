@@ -83,6 +83,14 @@ pub struct Curve {
     pub points: Vec<Point>,
 }
 
+impl Curve {
+    /// The step of the latest snapshot played (none for an empty curve): for (a), how far
+    /// the unit had trained.
+    fn latest_step(&self) -> Option<u64> {
+        self.points.iter().map(|p| p.step).max()
+    }
+}
+
 /// A snapshot: the updates before it and its file.
 type Snapshot = (u64, std::path::PathBuf);
 
@@ -220,7 +228,7 @@ pub fn run(root: &Path, opts: &Options) -> Result<(Vec<Curve>, Vec<Curve>)> {
 
     let finished: Vec<String> = history
         .iter()
-        .filter(|c| c.points.iter().any(|p| p.step >= sp.total_steps(cfg.scale)))
+        .filter(|c| c.latest_step() >= Some(sp.total_steps(cfg.scale)))
         .map(|c| c.who.clone())
         .collect();
     rundir::write_json_atomic(
@@ -263,7 +271,7 @@ fn figure(
     let total = sp.total_steps(scale);
     let reached = history
         .iter()
-        .filter_map(|c| c.points.iter().map(|p| p.step).max())
+        .filter_map(Curve::latest_step)
         .min()
         .filter(|&s| s < total)
         .map(|s| {
