@@ -276,6 +276,22 @@ def main():
     torch.manual_seed(0)
     rust = {} if args.skip_rust else rust_results(args.seconds)
     pt = torch_results(args.seconds)
+    # The Fig 3.4 loop, derived from the measured times above (not timed on its own): one
+    # 500-step Cart-Pole episode of acting, then the 64 single-sample updates that end it,
+    # for Benna-Fusi with the chain's one Euler step (Rust's update_bf includes it per 64).
+    def episode(res, bf):
+        if not all(k in res for k in ("act", "update", "chain_step_400_200")):
+            return None
+        if bf:
+            upd = 64 * res["update_bf"] if "update_bf" in res else 64 * res["update"] + res["chain_step_400_200"]
+        else:
+            upd = 64 * res["update"]
+        return 500 * res["act"] + upd
+    for res in (rust, pt):
+        for key, bf in (("episode_control", False), ("episode_bf", True)):
+            t = episode(res, bf)
+            if t is not None:
+                res[key] = t
     rows = [
         ("act", "acting loop, CartPole, 400-200, batch-1 forward", "env steps/s"),
         ("update", "single-sample update, 400-200", "updates/s"),
@@ -283,6 +299,8 @@ def main():
         ("chain_step_100_50", "BF chain step, 30 vars x 5,500 weights", "steps/s"),
         ("online_control", "online agent step (act+env+update), 100-50", "steps/s"),
         ("online_bf", "online BF agent step (+ chain step), 100-50", "steps/s"),
+        ("episode_control", "Fig 3.4 episode, 500 steps + 64 updates (derived)", "episodes/s"),
+        ("episode_bf", "  the same, Benna-Fusi (+ 1 chain step) (derived)", "episodes/s"),
     ]
     print(f"torch {torch.__version__}, {torch.get_num_threads()} thread(s); "
           f"python {sys.version.split()[0]}")
@@ -294,8 +312,8 @@ def main():
         table.append({"loop": key, "what": what, "unit": unit,
                       "rust_per_s": 1 / r if r else None, "pytorch_per_s": 1 / p if p else None,
                       "ratio": ratio})
-        print(f"{what:<48} {1 / r if r else float('nan'):>12.0f} {1 / p:>12.0f} "
-              f"{ratio if ratio else float('nan'):>7.1f}x")
+        rate = lambda t: f"{1 / t:>12.0f}" if t and 1 / t >= 100 else f"{1 / t if t else float('nan'):>12.2f}"
+        print(f"{what:<48} {rate(r)} {rate(p)} {ratio if ratio else float('nan'):>7.1f}x")
     if "update_bf" in rust:
         print(f"(Rust BF update incl. one chain step per 64 updates: {1 / rust['update_bf']:.0f} updates/s)")
     if args.json:

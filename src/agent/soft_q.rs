@@ -758,8 +758,20 @@ impl SoftQ {
     }
 
     /// The loss of replay slot `slot` and its gradient in the online network's gradient
-    /// buffers (zeroed first). Returns `(loss, Q(s, a), y)`.
+    /// buffers (zeroed first). Returns `(loss, Q(s, a), y)`. (Training fuses the backward
+    /// pass into its Adam step instead, [`Mlp::backward_adam`].)
+    #[cfg(test)]
     fn loss_and_grad(&mut self, slot: usize) -> (f32, f32, f32) {
+        let out = self.loss_head(slot);
+        let d_out = std::mem::take(&mut self.s.d_out);
+        self.q.backward_fresh(&d_out, self.task, &mut self.s.ws_q);
+        self.s.d_out = d_out;
+        out
+    }
+
+    /// The forward passes and the loss of replay slot `slot`: returns `(loss, Q(s, a), y)`
+    /// and leaves `∂loss/∂Q(s, ·)` in `s.d_out` (the online network's forward in `s.ws_q`).
+    fn loss_head(&mut self, slot: usize) -> (f32, f32, f32) {
         let d = self.obs_dim;
         let r = &self.replay;
         let a = r.action[slot] as usize;
@@ -811,15 +823,12 @@ impl SoftQ {
             loss += l;
             self.s.d_out.push(g);
         }
-        let d_out = std::mem::take(&mut self.s.d_out);
-        self.q.backward_fresh(&d_out, self.task, &mut self.s.ws_q);
-        self.s.d_out = d_out;
         (loss, q_sa, y)
     }
 
     /// One single-sample update on replay slot `slot`.
     fn update_one(&mut self, slot: usize) -> Result<TrainStats, Diverged> {
-        let (loss, q, y) = self.loss_and_grad(slot);
+        let (loss, q, y) = self.loss_head(slot);
         if !loss.is_finite() {
             return Err(Diverged {
                 what: format!("the loss ({loss})"),
@@ -834,15 +843,13 @@ impl SoftQ {
             }
             None => false,
         };
-        // Adam, and the soft target update of the shared weights in the same pass unless the
-        // chain moves them in between.
-        let (p, g) = self.q.params_and_grads();
-        if chain_due {
-            self.adam.step(p, g);
-        } else {
-            self.adam
-                .step_with_target(p, g, self.target.params_mut(), tau);
-        }
+        // Backward pass and Adam in one pass over the shared weights, with the soft target
+        // update too unless the chain moves the weights in between.
+        let d_out = std::mem::take(&mut self.s.d_out);
+        let target = (!chain_due).then(|| (self.target.params_mut(), tau));
+        self.q
+            .backward_adam(&d_out, self.task, &mut self.s.ws_q, &mut self.adam, target);
+        self.s.d_out = d_out;
         let block = self.task_adam[self.task].m.len();
         let range = self.task * block..(self.task + 1) * block;
         let (tp, tg) = self.q.task_params_and_grads();

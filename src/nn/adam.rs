@@ -54,29 +54,13 @@ impl Adam {
 
     /// One update of `w` with gradient `g`.
     pub fn step(&mut self, w: &mut [f32], g: &[f32]) {
-        self.step_tracked(w, g, None);
-    }
-
-    /// [`Self::step`], then [`soft_update`]`(target, w, tau)`, in one pass over memory: each
-    /// weight is tracked by its target right after its own step (the same numbers as the two
-    /// calls; a single-sample update reads the network's weights once instead of twice).
-    pub fn step_with_target(&mut self, w: &mut [f32], g: &[f32], target: &mut [f32], tau: f32) {
-        assert_eq!(
-            target.len(),
-            w.len(),
-            "target and parameters differ in length"
-        );
-        self.step_tracked(w, g, Some((target, tau)));
-    }
-
-    fn step_tracked(&mut self, w: &mut [f32], g: &[f32], target: Option<(&mut [f32], f32)>) {
         #[cfg(target_arch = "x86_64")]
         if std::arch::is_x86_feature_detected!("avx2") {
             // SAFETY: the CPU supports AVX2 (checked just above).
-            unsafe { self.step_avx2(w, g, target) };
+            unsafe { self.step_avx2(w, g) };
             return;
         }
-        self.step_impl(w, g, target);
+        self.step_impl(w, g);
     }
 
     /// [`Self::step_impl`] compiled for AVX2: the same operations (no fused multiply-adds),
@@ -84,18 +68,26 @@ impl Adam {
     /// element (PyTorch's order) dominate the step; SSE2 does them 4 at a time.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
-    unsafe fn step_avx2(&mut self, w: &mut [f32], g: &[f32], target: Option<(&mut [f32], f32)>) {
-        self.step_impl(w, g, target);
+    unsafe fn step_avx2(&mut self, w: &mut [f32], g: &[f32]) {
+        self.step_impl(w, g);
     }
 
     #[inline(always)]
-    fn step_impl(&mut self, w: &mut [f32], g: &[f32], target: Option<(&mut [f32], f32)>) {
+    fn step_impl(&mut self, w: &mut [f32], g: &[f32]) {
         assert_eq!(
             w.len(),
             self.m.len(),
             "Adam state and parameters differ in length"
         );
         assert_eq!(g.len(), w.len(), "gradient and parameters differ in length");
+        self.begin_step().dense(0, w, g, None);
+    }
+
+    /// Begins one step (`t` advances now) whose element-wise updates are then applied piece
+    /// by piece with [`AdamStep`] — for a caller that produces the gradient piecewise and
+    /// need not store it ([`crate::nn::Mlp::backward_adam`]). Pieces must cover every
+    /// parameter exactly once for the step to equal [`Self::step`].
+    pub fn begin_step(&mut self) -> AdamStep<'_> {
         self.t += 1;
         let AdamParams {
             lr,
@@ -105,21 +97,79 @@ impl Adam {
         } = self.params;
         let bc1 = 1.0 - beta1.powi(self.t.min(i32::MAX as u64) as i32);
         let bc2_sqrt = (1.0 - beta2.powi(self.t.min(i32::MAX as u64) as i32)).sqrt();
-        let step = lr / bc1;
-        let c = Coefficients {
-            beta1,
-            beta2,
-            eps,
-            step,
-            bc2_sqrt,
-        };
+        AdamStep {
+            m: &mut self.m,
+            v: &mut self.v,
+            c: Coefficients {
+                beta1,
+                beta2,
+                eps,
+                step: lr / bc1,
+                bc2_sqrt,
+            },
+        }
+    }
+}
+
+/// One Adam step in progress ([`Adam::begin_step`]): each call updates the parameters
+/// `offset..offset + w.len()` of the vector the optimiser owns, given their gradient.
+pub struct AdamStep<'a> {
+    m: &'a mut [f32],
+    v: &'a mut [f32],
+    c: Coefficients,
+}
+
+impl AdamStep<'_> {
+    /// Steps `w` (parameters `offset..`) with gradient `g`, then tracks them by `target`
+    /// (`target ← target + τ (w − target)`) if given.
+    #[inline(always)]
+    pub fn dense(
+        &mut self,
+        offset: usize,
+        w: &mut [f32],
+        g: &[f32],
+        target: Option<(&mut [f32], f32)>,
+    ) {
+        assert_eq!(g.len(), w.len(), "gradient and parameters differ in length");
+        self.apply(offset, w, g.iter().copied(), target);
+    }
+
+    /// Steps `w` (parameters `offset..`) with the gradient `d · x` — one row of a single
+    /// sample's weight gradient `δ xᵀ`, computed here and never stored — then tracks `w` by
+    /// `target` if given. The same numbers as [`Self::dense`] on the stored products.
+    #[inline(always)]
+    pub fn outer_row(
+        &mut self,
+        offset: usize,
+        w: &mut [f32],
+        d: f32,
+        x: &[f32],
+        target: Option<(&mut [f32], f32)>,
+    ) {
+        assert_eq!(x.len(), w.len(), "input and parameter row differ in length");
+        self.apply(offset, w, x.iter().map(|&xi| d * xi), target);
+    }
+
+    #[inline(always)]
+    fn apply(
+        &mut self,
+        offset: usize,
+        w: &mut [f32],
+        g: impl Iterator<Item = f32>,
+        target: Option<(&mut [f32], f32)>,
+    ) {
+        if let Some((t, _)) = &target {
+            assert_eq!(t.len(), w.len(), "target and parameters differ in length");
+        }
+        let range = offset..offset + w.len();
+        let (m, v) = (&mut self.m[range.clone()], &mut self.v[range]);
         // Once β2^t underflows 1 in f32 (t ≳ 17,000 for β2 = 0.999) the division by
         // √(1 − β2^t) = 1 is exact and is skipped: the same numbers, one division fewer per
         // weight (the step is bound by its divisions).
-        if bc2_sqrt == 1.0 {
-            update::<false>(w, g, &mut self.m, &mut self.v, target, &c);
+        if self.c.bc2_sqrt == 1.0 {
+            update::<false>(w, g, m, v, target, &self.c);
         } else {
-            update::<true>(w, g, &mut self.m, &mut self.v, target, &c);
+            update::<true>(w, g, m, v, target, &self.c);
         }
     }
 }
@@ -140,7 +190,7 @@ struct Coefficients {
 #[inline(always)]
 fn update<const BC2: bool>(
     w: &mut [f32],
-    g: &[f32],
+    g: impl Iterator<Item = f32>,
     m: &mut [f32],
     v: &mut [f32],
     target: Option<(&mut [f32], f32)>,
@@ -154,9 +204,9 @@ fn update<const BC2: bool>(
     };
     let params = w.iter_mut().zip(g).zip(m.iter_mut().zip(v));
     match target {
-        None => params.for_each(|((w, &g), (m, v))| adam(w, g, m, v)),
+        None => params.for_each(|((w, g), (m, v))| adam(w, g, m, v)),
         Some((target, tau)) => {
-            for (((w, &g), (m, v)), t) in params.zip(target) {
+            for (((w, g), (m, v)), t) in params.zip(target) {
                 adam(w, g, m, v);
                 *t += tau * (*w - *t);
             }
@@ -238,7 +288,7 @@ mod tests {
     }
 
     #[test]
-    fn step_with_target_equals_step_then_soft_update() {
+    fn a_step_in_tracked_pieces_equals_step_then_soft_update() {
         let g: Vec<f32> = (0..37).map(|i| (i as f32 * 0.7).sin()).collect();
         let mut w: Vec<f32> = (0..37).map(|i| (i as f32 * 0.3).cos()).collect();
         let mut t: Vec<f32> = w.iter().map(|v| v * 0.5).collect();
@@ -250,7 +300,12 @@ mod tests {
         for _ in 0..3 {
             a.step(&mut w, &g);
             soft_update(&mut t, &w, 0.01);
-            a2.step_with_target(&mut w2, &g, &mut t2, 0.01);
+            let mut step = a2.begin_step();
+            let (wa, wb) = w2.split_at_mut(20);
+            let (ta, tb) = t2.split_at_mut(20);
+            step.dense(0, wa, &g[..20], Some((ta, 0.01)));
+            // The second piece as an outer-product row: g = d · x with d = 1.
+            step.outer_row(20, wb, 1.0, &g[20..], Some((tb, 0.01)));
         }
         assert_eq!((w, t, a), (w2, t2, a2));
     }

@@ -389,6 +389,141 @@ impl Mlp {
         self.task_grads = task_grads;
     }
 
+    /// A single sample's [`Mlp::backward_fresh`] and an Adam step of the shared parameters
+    /// on that gradient, tracked by `target` (the target network's shared parameters, rate
+    /// `τ`) if given — fused into one pass over the weights: each weight's gradient `δ_o x_i`
+    /// is computed inside the Adam update and never stored, and each row of `W` is read once
+    /// for both its step and the backward product `δ W` (taken before the row moves). The
+    /// same numbers as `backward_fresh`, [`Adam::step`](crate::nn::Adam::step) and
+    /// [`soft_update`](crate::nn::soft_update); [`Mlp::grads`] is left stale (it holds the
+    /// gradients of layers narrower than [`FUSED_ROW_MIN`] inputs, stepped as stored blocks). The task gains'
+    /// and biases' gradients are written to [`Mlp::task_grads`] as by `backward_fresh`, for
+    /// their own optimiser. Needs the last forward in `ws` to be a batch of one.
+    pub fn backward_adam(
+        &mut self,
+        d_out: &[f32],
+        task: usize,
+        ws: &mut Workspace,
+        adam: &mut crate::nn::Adam,
+        target: Option<(&mut [f32], f32)>,
+    ) {
+        assert_eq!(ws.batch, 1, "backward_adam needs a batch of one");
+        assert_eq!(d_out.len(), self.n_out(), "d_out must be 1 × out");
+        assert_eq!(
+            adam.m.len(),
+            self.params.len(),
+            "Adam state and parameters differ in length"
+        );
+        if let Some((t, _)) = &target {
+            assert_eq!(
+                t.len(),
+                self.params.len(),
+                "target and parameters differ in length"
+            );
+        }
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2 (checked just above).
+            unsafe { self.backward_adam_avx2(d_out, task, ws, adam, target) };
+            return;
+        }
+        self.backward_adam_body(d_out, task, ws, adam, target);
+    }
+
+    /// [`Self::backward_adam_body`] compiled for AVX2 (same operations, same results).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn backward_adam_avx2(
+        &mut self,
+        d_out: &[f32],
+        task: usize,
+        ws: &mut Workspace,
+        adam: &mut crate::nn::Adam,
+        target: Option<(&mut [f32], f32)>,
+    ) {
+        self.backward_adam_body(d_out, task, ws, adam, target);
+    }
+
+    #[inline(always)]
+    fn backward_adam_body(
+        &mut self,
+        d_out: &[f32],
+        task: usize,
+        ws: &mut Workspace,
+        adam: &mut crate::nn::Adam,
+        mut target: Option<(&mut [f32], f32)>,
+    ) {
+        ws.delta.clear();
+        ws.delta.extend_from_slice(d_out);
+        ws.has_input_grad = false;
+        let mut task_grads = std::mem::take(&mut self.task_grads);
+        task_grads.fill(0.0);
+        let mut step = adam.begin_step();
+        for li in (0..self.layers.len()).rev() {
+            let l = self.layers[li];
+            self.through_activation(
+                li,
+                task,
+                &mut ws.delta,
+                &ws.acts[li + 1],
+                &ws.z[li],
+                Some(&mut task_grads),
+            );
+            let (delta, input) = (&ws.delta, &ws.acts[li]);
+            if self.n_tasks == 0 {
+                let r = l.b..l.b + l.n_out;
+                step.dense(
+                    r.start,
+                    &mut self.params[r.clone()],
+                    delta,
+                    piece(&mut target, r),
+                );
+            }
+            // ∂L/∂x = δ W, from each row before its step (the first layer's is not needed).
+            let back = li > 0;
+            if back {
+                ws.delta_next.clear();
+                ws.delta_next.resize(l.n_in, 0.0);
+            }
+            let back_through = |dx: &mut [f32], d: f32, row: &[f32]| {
+                if back && d != 0.0 {
+                    for (dx, &wi) in dx.iter_mut().zip(row) {
+                        *dx += d * wi;
+                    }
+                }
+            };
+            let rows = l.w..l.w + l.n_in * l.n_out;
+            if l.n_in >= FUSED_ROW_MIN {
+                for (o, &d) in delta.iter().enumerate() {
+                    let r = l.w + o * l.n_in..l.w + (o + 1) * l.n_in;
+                    let row = &mut self.params[r.clone()];
+                    back_through(&mut ws.delta_next, d, row);
+                    step.outer_row(r.start, row, d, input, piece(&mut target, r));
+                }
+            } else {
+                // Rows too short for a step each to pay (e.g. a 4-wide input layer): the
+                // gradient is stored, and stepped as one block.
+                let (w, gw) = (&self.params[rows.clone()], &mut self.grads[rows.clone()]);
+                for ((&d, row), grow) in delta
+                    .iter()
+                    .zip(w.chunks_exact(l.n_in))
+                    .zip(gw.chunks_exact_mut(l.n_in))
+                {
+                    back_through(&mut ws.delta_next, d, row);
+                    for (g, &xi) in grow.iter_mut().zip(input.iter()) {
+                        *g = d * xi;
+                    }
+                }
+                let (w, gw) = (&mut self.params[rows.clone()], &self.grads[rows.clone()]);
+                step.dense(rows.start, w, gw, piece(&mut target, rows));
+            }
+            if back {
+                std::mem::swap(&mut ws.delta, &mut ws.delta_next);
+            }
+        }
+        self.task_grads = task_grads;
+    }
+
     /// `∂L/∂input` only, for the last forward in `ws` (parameter gradients untouched) — e.g.
     /// `∂Q/∂a` for an actor's loss. The result is in [`Workspace::input_grad`].
     pub fn input_grad(&self, d_out: &[f32], task: usize, ws: &mut Workspace) {
@@ -441,39 +576,13 @@ impl Mlp {
         ws.delta.clear();
         ws.delta.extend_from_slice(d_out);
         ws.has_input_grad = grads.is_none();
-        let last = self.layers.len() - 1;
         for li in (0..self.layers.len()).rev() {
             let l = self.layers[li];
             let input = &ws.acts[li];
             let output = &ws.acts[li + 1];
-            let z = &ws.z[li];
             let delta = &mut ws.delta;
-            // Through the ReLU: zero where the output was clipped.
-            if li < last {
-                for (d, &y) in delta.iter_mut().zip(output.iter()) {
-                    if y <= 0.0 {
-                        *d = 0.0;
-                    }
-                }
-            }
-            // Through the gain: ∂L/∂g = Σ δ z, ∂L/∂z = δ g.
-            if self.n_tasks > 0 {
-                let base = task * self.task_block + l.task;
-                let g = &self.task_params[base..base + l.n_out];
-                if let Some(Grads { task: tg, .. }) = grads.as_mut() {
-                    for (drow, zrow) in delta.chunks_exact(l.n_out).zip(z.chunks_exact(l.n_out)) {
-                        for i in 0..l.n_out {
-                            tg[base + i] += drow[i] * zrow[i];
-                            tg[base + l.n_out + i] += drow[i] * g[i];
-                        }
-                    }
-                }
-                for drow in delta.chunks_exact_mut(l.n_out) {
-                    for (d, gi) in drow.iter_mut().zip(g) {
-                        *d *= gi;
-                    }
-                }
-            }
+            let tg = grads.as_mut().map(|g| g.task.as_mut_slice());
+            self.through_activation(li, task, delta, output, &ws.z[li], tg);
             if let Some(Grads {
                 params: pg, fresh, ..
             }) = grads.as_mut()
@@ -538,6 +647,46 @@ impl Mlp {
         }
     }
 
+    /// Turns `δ = ∂L/∂y` of layer `li` (`output` its `y`, `z` its pre-gain value) into
+    /// `∂L/∂(W x + b)`: zero where the ReLU clipped, then times the task gain, accumulating the
+    /// gain's and bias' gradients into `tg` (`∂L/∂g = Σ δ z`, `∂L/∂b = Σ δ g`) if given.
+    #[inline(always)]
+    fn through_activation(
+        &self,
+        li: usize,
+        task: usize,
+        delta: &mut [f32],
+        output: &[f32],
+        z: &[f32],
+        tg: Option<&mut [f32]>,
+    ) {
+        let l = self.layers[li];
+        if li + 1 < self.layers.len() {
+            for (d, &y) in delta.iter_mut().zip(output.iter()) {
+                if y <= 0.0 {
+                    *d = 0.0;
+                }
+            }
+        }
+        if self.n_tasks > 0 {
+            let base = task * self.task_block + l.task;
+            let g = &self.task_params[base..base + l.n_out];
+            if let Some(tg) = tg {
+                for (drow, zrow) in delta.chunks_exact(l.n_out).zip(z.chunks_exact(l.n_out)) {
+                    for i in 0..l.n_out {
+                        tg[base + i] += drow[i] * zrow[i];
+                        tg[base + l.n_out + i] += drow[i] * g[i];
+                    }
+                }
+            }
+            for drow in delta.chunks_exact_mut(l.n_out) {
+                for (d, gi) in drow.iter_mut().zip(g) {
+                    *d *= gi;
+                }
+            }
+        }
+    }
+
     fn prepare(&self, ws: &mut Workspace, batch: usize) {
         ws.batch = batch;
         ws.has_input_grad = false;
@@ -552,6 +701,21 @@ impl Mlp {
             }
         }
     }
+}
+
+/// The narrowest layer input for which [`Mlp::backward_adam`] steps each weight row as its
+/// gradient is formed; narrower layers store their gradient and step it as one block, as the
+/// per-row overhead would exceed the saved pass (measured: fusing the online agents' 4- and
+/// 100-wide rows made their update ≈ 3 % slower; the 400-200 network's 400- and 200-wide rows
+/// gain).
+const FUSED_ROW_MIN: usize = 128;
+
+/// The parameters `r` of an optional tracking target (see [`Mlp::backward_adam`]).
+fn piece<'a>(
+    target: &'a mut Option<(&mut [f32], f32)>,
+    r: std::ops::Range<usize>,
+) -> Option<(&'a mut [f32], f32)> {
+    target.as_mut().map(|(t, tau)| (&mut t[r], *tau))
 }
 
 /// `Y = X Wᵀ` row by row for row-major `W` (`rows × cols`), `X` (`batch × cols`) and `Y`
@@ -844,6 +1008,61 @@ mod tests {
                 "tasks {tasks}, batch {batch}"
             );
             assert!(net.grads().contains(&0.0) && net.grads().iter().any(|&g| g != 0.0));
+        }
+    }
+
+    #[test]
+    fn backward_adam_equals_backward_then_adam_then_soft_update_bit_for_bit() {
+        use crate::nn::{Adam, AdamParams, soft_update};
+        // Without and with tasks, tracked by a target or not, early steps (bias-corrected
+        // second moment) and late ones (t past 17,000, the division skipped), with dead units;
+        // the 130-wide layer's rows are fused (a tail past the last 16-lane chunk), the others
+        // stepped as stored blocks.
+        for (tasks, tracked, t0) in [
+            (0, true, 0),
+            (2, true, 0),
+            (2, false, 20_000),
+            (0, false, 3),
+        ] {
+            let mut rng = crate::rng::stream(7, "fused");
+            let mut net = Mlp::new(&[5, FUSED_ROW_MIN + 2, 19, 3], tasks, &mut rng);
+            let task = tasks.saturating_sub(1);
+            net.params_mut()[..37]
+                .iter_mut()
+                .for_each(|w| *w = -w.abs());
+            let mut target = net.params().iter().map(|w| w * 0.5).collect::<Vec<_>>();
+            let mut adam = Adam::new(net.params().len(), AdamParams::default());
+            adam.t = t0;
+            let (mut net2, mut target2, mut adam2) = (net.clone(), target.clone(), adam.clone());
+            let mut ws = Workspace::default();
+            for step in 0..4 {
+                let x: Vec<f32> = (0..5).map(|i| ((i + step) as f32 * 0.9).cos()).collect();
+                let d: Vec<f32> = net
+                    .forward(&x, 1, task, &mut ws)
+                    .iter()
+                    .map(|y| y - 0.25)
+                    .collect();
+                net.backward_fresh(&d, task, &mut ws);
+                let (p, g) = net.params_and_grads();
+                adam.step(p, g);
+                if tracked {
+                    soft_update(&mut target, net.params(), 0.01);
+                }
+                let d2: Vec<f32> = net2
+                    .forward(&x, 1, task, &mut ws)
+                    .iter()
+                    .map(|y| y - 0.25)
+                    .collect();
+                assert_eq!(d, d2);
+                let t = tracked.then_some((target2.as_mut_slice(), 0.01));
+                net2.backward_adam(&d2, task, &mut ws, &mut adam2, t);
+                let case = format!("tasks {tasks}, tracked {tracked}, t {}", adam.t);
+                assert_eq!(net.params(), net2.params(), "{case}");
+                assert_eq!(net.task_grads(), net2.task_grads(), "{case}");
+                assert_eq!(adam, adam2, "{case}");
+                assert_eq!(target, target2, "{case}");
+            }
+            assert!(net.grads().contains(&0.0), "no dead unit exercised");
         }
     }
 
