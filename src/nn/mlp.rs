@@ -395,10 +395,11 @@ impl Mlp {
     /// is computed inside the Adam update and never stored, and each row of `W` is read once
     /// for both its step and the backward product `δ W` (taken before the row moves). The
     /// same numbers as `backward_fresh`, [`Adam::step`](crate::nn::Adam::step) and
-    /// [`soft_update`](crate::nn::soft_update); [`Mlp::grads`] is left stale (it holds the
-    /// gradients of layers narrower than [`FUSED_ROW_MIN`] inputs, stepped as stored blocks). The task gains'
-    /// and biases' gradients are written to [`Mlp::task_grads`] as by `backward_fresh`, for
-    /// their own optimiser. Needs the last forward in `ws` to be a batch of one.
+    /// [`soft_update`](crate::nn::soft_update). [`Mlp::grads`] is left stale, except for
+    /// layers narrower than `FUSED_ROW_MIN` (128) inputs, whose gradients are stored and
+    /// stepped as blocks. The task gains' and biases' gradients are written to
+    /// [`Mlp::task_grads`] as by `backward_fresh`, for their own optimiser. Needs the last
+    /// forward in `ws` to be a batch of one.
     pub fn backward_adam(
         &mut self,
         d_out: &[f32],
@@ -492,7 +493,6 @@ impl Mlp {
                     }
                 }
             };
-            let rows = l.w..l.w + l.n_in * l.n_out;
             if l.n_in >= FUSED_ROW_MIN {
                 for (o, &d) in delta.iter().enumerate() {
                     let r = l.w + o * l.n_in..l.w + (o + 1) * l.n_in;
@@ -503,6 +503,7 @@ impl Mlp {
             } else {
                 // Rows too short for a step each to pay (e.g. a 4-wide input layer): the
                 // gradient is stored, and stepped as one block.
+                let rows = l.w..l.w + l.n_in * l.n_out;
                 let (w, gw) = (&self.params[rows.clone()], &mut self.grads[rows.clone()]);
                 for ((&d, row), grow) in delta
                     .iter()
