@@ -306,13 +306,13 @@ def main():
           f"python {sys.version.split()[0]}")
     print(f"{'loop':<48} {'Rust /s':>12} {'PyTorch /s':>12} {'ratio':>8}")
     table = []
+    rate = lambda t: f"{1 / t:>12.0f}" if t and 1 / t >= 100 else f"{1 / t if t else float('nan'):>12.2f}"
     for key, what, unit in rows:
         r, p = rust.get(key), pt.get(key)
         ratio = (p / r) if r and p else None
         table.append({"loop": key, "what": what, "unit": unit,
                       "rust_per_s": 1 / r if r else None, "pytorch_per_s": 1 / p if p else None,
                       "ratio": ratio})
-        rate = lambda t: f"{1 / t:>12.0f}" if t and 1 / t >= 100 else f"{1 / t if t else float('nan'):>12.2f}"
         print(f"{what:<48} {rate(r)} {rate(p)} {ratio if ratio else float('nan'):>7.1f}x")
     if "update_bf" in rust:
         print(f"(Rust BF update incl. one chain step per 64 updates: {1 / rust['update_bf']:.0f} updates/s)")

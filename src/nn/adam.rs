@@ -79,7 +79,6 @@ impl Adam {
             self.m.len(),
             "Adam state and parameters differ in length"
         );
-        assert_eq!(g.len(), w.len(), "gradient and parameters differ in length");
         self.begin_step().dense(0, w, g, None);
     }
 
