@@ -5,7 +5,9 @@
 //! - **Network** (§3.3.2): a ReLU MLP `Q(s, ·)` (400-200 for the multi-task experiments,
 //!   100-50 online) whose every layer has task-specific gains and biases (eq. 3.13,
 //!   `nn::mlp`); the weights are shared between tasks. A target copy `Q⁻` follows by soft
-//!   updates `θ⁻ ← τ θ + (1 − τ) θ⁻` (τ = 0.01) after every gradient update.
+//!   updates `θ⁻ ← τ θ + (1 − τ) θ⁻` (τ = 0.01) after every gradient update, or once per
+//!   episode as the thesis author's code does ([`TargetUpdate`]). The network starts as
+//!   PyTorch's `nn.Linear` or as the author's code ([`WeightInit`]).
 //! - **Soft value** (eq. 3.11): `V(s') = α log Σ_a' exp(Q⁻(s', a') / α)`, α = 0.01, computed
 //!   with the max subtracted so it never overflows.
 //! - **Loss** of one experience `(s, a, r, s', d)`: `y = r + γ (1 − d) V(s')`, and a
@@ -42,7 +44,8 @@
 //!   zero-mean normals with variance decaying linearly with depth, `v · (N − k) / N` for
 //!   `u_k` (`v`: the initial variance of the layer's weights, times `init_sd_scale²`), and
 //!   the backflow from `u_(k+1)` into `u_k` is enabled only after `2^k / g12` gradient
-//!   updates (one-way gates, `memory::synapse`).
+//!   updates (one-way gates, `memory::synapse`; [`BackflowSchedule::EulerSteps`] counts
+//!   as the thesis author's code).
 //!
 //! # Divergence
 //! Every update checks its loss; a non-finite loss stops training with [`Diverged`] before
@@ -114,6 +117,36 @@ pub enum TestPolicy {
     Soft,
 }
 
+/// When the target network follows the online one (`θ⁻ ← τ θ + (1 − τ) θ⁻`). The thesis
+/// says only "'soft' target network updates … as in \[LHP+15\]" (DDPG, which updates after
+/// every training step).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TargetUpdate {
+    /// After every single-sample gradient update (the default; DDPG's rule applied per
+    /// update).
+    Update,
+    /// Once per episode (at its end), and a hard copy `θ⁻ ← θ` at every epoch start, as the
+    /// thesis author's public TensorFlow script does: with τ = 0.01 the target then lags the
+    /// network by ≈ 100 episodes rather than ≈ 1.5.
+    Episode,
+}
+
+/// How the network's parameters start.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum WeightInit {
+    /// PyTorch's `nn.Linear`: weights and task biases `U(−1/√in, 1/√in)` (variance
+    /// `1 / (3 in)`), gains 1 (the default; the thesis is silent).
+    Uniform,
+    /// The thesis author's public TensorFlow code: weights `N(0, 1/in)`, task biases 0,
+    /// gains 1 ([`Mlp::init_normal`]). Benna-Fusi hidden variables scale with it: `1/in` for
+    /// the weights and, with `chain_task_params`, `1/n_tasks` for the task gains and biases
+    /// (the author draws them with s.d. `1/√(first dimension)` of a `[n_tasks, width]`
+    /// tensor).
+    Normal,
+}
+
 /// Soft Q-learning hyperparameters; defaults are Table 3.2's multi-task column.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -123,8 +156,12 @@ pub struct SoftQParams {
     pub gamma: f32,
     /// Entropy temperature α (eq. 3.11–3.12; Table 3.2: 0.01).
     pub alpha: f32,
-    /// Soft target update coefficient τ, applied after every update (Table 3.2: 0.01).
+    /// Soft target update coefficient τ (Table 3.2: 0.01).
     pub tau: f32,
+    /// When τ is applied.
+    pub target_update: TargetUpdate,
+    /// The network's initial parameters.
+    pub weight_init: WeightInit,
     /// Adam learning rate η (Table 3.2: 1e-3 … 1e-6).
     pub learning_rate: f32,
     /// Adam β1 (Table 3.2: 0.9).
@@ -166,6 +203,8 @@ impl Default for SoftQParams {
             gamma: 0.95,
             alpha: 0.01,
             tau: 0.01,
+            target_update: TargetUpdate::Update,
+            weight_init: WeightInit::Uniform,
             learning_rate: 1e-3,
             adam_beta1: 0.9,
             adam_beta2: 0.999,
@@ -240,8 +279,11 @@ pub struct ChainSpec {
     /// With `init = "normal"`: the standard deviation of `u_2` relative to that of the
     /// weight's own initialisation (1: the same variance scale as the weights).
     pub init_sd_scale: f64,
-    /// Enable the backflow from `u_(k+1)` into `u_k` only after `2^k / g12` updates.
+    /// Enable the backflow from `u_(k+1)` into `u_k` only after `2^k / g12` updates (or
+    /// per `backflow_schedule`).
     pub gate_backflow: bool,
+    /// What the gates' schedule counts.
+    pub backflow_schedule: BackflowSchedule,
     /// Leak `u_(N+1) = 0` at the end of the chain.
     pub leak: bool,
     /// Chain the task gains and biases too ("each network parameter", §3.3.2).
@@ -260,6 +302,7 @@ impl Default for ChainSpec {
             init: HiddenInit::Normal,
             init_sd_scale: 1.0,
             gate_backflow: true,
+            backflow_schedule: BackflowSchedule::Updates,
             leak: true,
             chain_task_params: true,
             centre_gains: true,
@@ -283,6 +326,18 @@ impl ChainSpec {
             1.0,
         )
     }
+}
+
+/// What the backflow gates' schedule counts (`gate_backflow`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum BackflowSchedule {
+    /// Gate k opens after `2^k / g12` gradient updates (§3.3.2's text; the default).
+    Updates,
+    /// Gate k opens after `(2^k − 1) / (Δt · g12)` Euler steps, as the thesis author's
+    /// public code counts it (with Δt = 64: after 10, 30, 70, … episodes, against ≈ 19, 38,
+    /// 77, … under `updates`).
+    EulerSteps,
 }
 
 /// Whether the shared parameters are plain (control) or Benna-Fusi synapses.
@@ -445,10 +500,18 @@ struct Chains {
 }
 
 impl Chains {
-    fn open_backflow_at(&mut self, updates: f64) {
-        self.weights.open_backflow_at(updates);
-        if let Some(t) = &mut self.task {
-            t.open_backflow_at(updates);
+    /// Set the backflow gates (if `gate_backflow`) for the chain step due after `updates`
+    /// gradient updates, one step every `step_every`.
+    fn set_gates(&mut self, updates: u64, step_every: u64) {
+        if !self.spec.gate_backflow {
+            return;
+        }
+        let steps_before = (updates / step_every).saturating_sub(1) as f64;
+        for chain in std::iter::once(&mut self.weights).chain(self.task.as_mut()) {
+            match self.spec.backflow_schedule {
+                BackflowSchedule::Updates => chain.open_backflow_at(updates as f64),
+                BackflowSchedule::EulerSteps => chain.open_backflow_after_steps(steps_before),
+            };
         }
     }
 }
@@ -515,7 +578,10 @@ impl SoftQ {
         let mut sizes = vec![obs_dim];
         sizes.extend(&params.hidden);
         sizes.push(n_actions);
-        let q = Mlp::new(&sizes, n_tasks, &mut rng);
+        let mut q = Mlp::new(&sizes, n_tasks, &mut rng);
+        if params.weight_init == WeightInit::Normal {
+            q.init_normal(&mut rng);
+        }
         let target = q.clone();
         let adam = Adam::new(q.params().len(), params.adam());
         let block = q.task_params().len() / n_tasks;
@@ -532,10 +598,10 @@ impl SoftQ {
                     .then(|| BennaFusiChain::zeros(cp, q.task_params().len()));
                 if spec.init == HiddenInit::Normal {
                     let s2 = spec.init_sd_scale * spec.init_sd_scale;
-                    let var = weight_variances(&sizes);
+                    let var = weight_variances(&sizes, params.weight_init);
                     weights.init_normal(&mut rng, |i| var[i] * s2);
                     if let Some(t) = &mut task {
-                        let var = task_param_variances(&sizes, n_tasks);
+                        let var = task_param_variances(&sizes, n_tasks, params.weight_init);
                         t.init_normal(&mut rng, |i| var[i] * s2);
                     }
                 }
@@ -548,9 +614,7 @@ impl SoftQ {
                     weights,
                     task,
                 };
-                if spec.gate_backflow {
-                    chains.open_backflow_at(0.0);
-                }
+                chains.set_gates(0, 1);
                 Some(chains)
             }
         };
@@ -621,10 +685,14 @@ impl SoftQ {
         self.gamma = gamma;
     }
 
-    /// Start an epoch: clear the replay and reset ε to `epsilon_start` (§3.3.2).
+    /// Start an epoch: clear the replay and reset ε to `epsilon_start` (§3.3.2); with
+    /// [`TargetUpdate::Episode`], copy the network into the target.
     pub fn begin_epoch(&mut self) {
         self.replay.clear();
         self.epsilon = self.params.epsilon_start;
+        if self.params.target_update == TargetUpdate::Episode {
+            self.target.clone_from(&self.q);
+        }
     }
 
     /// `Q(s, ·)` of the online network for the current task (batch 1).
@@ -705,13 +773,19 @@ impl SoftQ {
         }
     }
 
-    /// End a training episode: in `episode` mode, train; then decay ε.
+    /// End a training episode: in `episode` mode, train; with [`TargetUpdate::Episode`],
+    /// move the target network once; then decay ε.
     pub fn end_episode(&mut self) -> Result<Option<TrainStats>, Diverged> {
         let stats = if self.params.train_every == TrainEvery::Episode {
             self.train()?
         } else {
             None
         };
+        if self.params.target_update == TargetUpdate::Episode {
+            let tau = self.params.tau;
+            soft_update(self.target.params_mut(), self.q.params(), tau);
+            soft_update(self.target.task_params_mut(), self.q.task_params(), tau);
+        }
         self.epsilon = (self.epsilon * self.params.epsilon_decay).max(self.params.epsilon_min);
         Ok(stats)
     }
@@ -846,7 +920,8 @@ impl SoftQ {
         // Backward pass and Adam in one pass over the shared weights, with the soft target
         // update too unless the chain moves the weights in between.
         let d_out = std::mem::take(&mut self.s.d_out);
-        let target = (!chain_due).then(|| (self.target.params_mut(), tau));
+        let per_update = self.params.target_update == TargetUpdate::Update;
+        let target = (per_update && !chain_due).then(|| (self.target.params_mut(), tau));
         self.q
             .backward_adam(&d_out, self.task, &mut self.s.ws_q, &mut self.adam, target);
         self.s.d_out = d_out;
@@ -857,16 +932,18 @@ impl SoftQ {
         self.updates += 1;
         if let (true, Some(chains)) = (chain_due, &mut self.chain) {
             self.since_chain_step = 0;
-            if chains.spec.gate_backflow {
-                chains.open_backflow_at(self.updates as f64);
-            }
+            chains.set_gates(self.updates, chains.spec.step_every(&self.params));
             chains.weights.step(self.q.params_mut());
             if let Some(t) = &mut chains.task {
                 t.step(self.q.task_params_mut());
             }
-            soft_update(self.target.params_mut(), self.q.params(), tau);
+            if per_update {
+                soft_update(self.target.params_mut(), self.q.params(), tau);
+            }
         }
-        soft_update(self.target.task_params_mut(), self.q.task_params(), tau);
+        if per_update {
+            soft_update(self.target.task_params_mut(), self.q.task_params(), tau);
+        }
         Ok(TrainStats {
             updates: 1,
             loss: loss as f64,
@@ -989,9 +1066,7 @@ impl SoftQ {
             if let Some(t) = &mut chains.task {
                 checkpoint::restore_into(tensors, "chain.task_hidden", t.hidden_all_mut())?;
             }
-            if chains.spec.gate_backflow {
-                chains.open_backflow_at(state.updates as f64);
-            }
+            chains.set_gates(state.updates, chains.spec.step_every(&self.params));
         }
         let r = &mut self.replay;
         checkpoint::restore_into(tensors, "replay.obs", &mut r.obs)?;
@@ -1058,12 +1133,18 @@ fn is_gain(sizes: &[usize], i: usize) -> bool {
     unreachable!("index within the block")
 }
 
-/// The initial variance of every task gain and bias (`task_params` layout: per task, per
-/// layer, `n_out` gains then `n_out` biases): that of the layer's weights, `1 / (3 in)`.
-fn task_param_variances(sizes: &[usize], n_tasks: usize) -> Vec<f64> {
+/// The variance scale of every task gain and bias's hidden variables (`task_params` layout:
+/// per task, per layer, `n_out` gains then `n_out` biases): that of the layer's weights,
+/// `1 / (3 in)`, under [`WeightInit::Uniform`]; `1 / n_tasks` under [`WeightInit::Normal`]
+/// (the thesis author's code).
+fn task_param_variances(sizes: &[usize], n_tasks: usize, init: WeightInit) -> Vec<f64> {
     let mut block = Vec::new();
     for w in sizes.windows(2) {
-        block.extend(std::iter::repeat_n(1.0 / (3.0 * w[0] as f64), 2 * w[1]));
+        let v = match init {
+            WeightInit::Uniform => 1.0 / (3.0 * w[0] as f64),
+            WeightInit::Normal => 1.0 / n_tasks as f64,
+        };
+        block.extend(std::iter::repeat_n(v, 2 * w[1]));
     }
     let mut v = Vec::with_capacity(block.len() * n_tasks);
     for _ in 0..n_tasks {
@@ -1073,11 +1154,17 @@ fn task_param_variances(sizes: &[usize], n_tasks: usize) -> Vec<f64> {
 }
 
 /// The initial variance of every shared parameter of an MLP with layer widths `sizes` and
-/// task gains and biases: PyTorch's `U(−1/√in, 1/√in)` has variance `1 / (3 in)`.
-fn weight_variances(sizes: &[usize]) -> Vec<f64> {
+/// task gains and biases: PyTorch's `U(−1/√in, 1/√in)` has variance `1 / (3 in)`,
+/// `N(0, 1/in)` variance `1 / in`.
+fn weight_variances(sizes: &[usize], init: WeightInit) -> Vec<f64> {
     let mut v = Vec::new();
     for w in sizes.windows(2) {
-        v.extend(std::iter::repeat_n(1.0 / (3.0 * w[0] as f64), w[0] * w[1]));
+        let fan_in = w[0] as f64;
+        let var = match init {
+            WeightInit::Uniform => 1.0 / (3.0 * fan_in),
+            WeightInit::Normal => 1.0 / fan_in,
+        };
+        v.extend(std::iter::repeat_n(var, w[0] * w[1]));
     }
     v
 }
@@ -1477,6 +1564,100 @@ mod tests {
         // …while the chains did follow: u_2 moved towards the weights, gains and biases.
         assert!(b.chain().unwrap().hidden(2).iter().any(|&v| v != 0.0));
         assert!(b.task_chain().unwrap().hidden(2).iter().any(|&v| v != 0.0));
+    }
+
+    #[test]
+    fn episode_target_update_moves_the_target_once_per_episode_and_copies_it_per_epoch() {
+        let params = SoftQParams {
+            hidden: vec![12, 6],
+            replay_size: 64,
+            batch_size: 8,
+            target_update: TargetUpdate::Episode,
+            ..SoftQParams::default()
+        };
+        let mut a = agent(params, Consolidation::None, 5);
+        let target0 = a.target.clone();
+        fill(&mut a, 20, 1);
+        a.train().unwrap();
+        // Training alone leaves the target where it was …
+        assert!(a.updates() > 0);
+        assert_eq!(a.target, target0);
+        // … the episode's end (which trains first) moves it by τ once, towards the network
+        // after that training …
+        a.end_episode().unwrap();
+        let mut expect = target0;
+        soft_update(expect.params_mut(), a.q.params(), 0.01);
+        soft_update(expect.task_params_mut(), a.q.task_params(), 0.01);
+        assert_eq!(a.target.params(), expect.params());
+        assert_eq!(a.target.task_params(), expect.task_params());
+        // … and an epoch start copies the network.
+        a.begin_epoch();
+        assert_eq!(a.target.params(), a.q.params());
+        assert_eq!(a.target.task_params(), a.q.task_params());
+    }
+
+    #[test]
+    fn normal_weight_init_scales_the_hidden_variables_with_it() {
+        let spec = ChainSpec {
+            n_variables: 4,
+            ..ChainSpec::default()
+        };
+        let params = |weight_init| SoftQParams {
+            hidden: vec![400],
+            replay_size: 64,
+            batch_size: 8,
+            weight_init,
+            ..SoftQParams::default()
+        };
+        let mean_sq = |v: &[f32]| v.iter().map(|x| (x * x) as f64).sum::<f64>() / v.len() as f64;
+        let u = agent(
+            params(WeightInit::Uniform),
+            Consolidation::BennaFusi(spec),
+            2,
+        );
+        let n = agent(
+            params(WeightInit::Normal),
+            Consolidation::BennaFusi(spec),
+            2,
+        );
+        let first = 4 * 400;
+        // Weights: variance 1/(3·4) uniform, 1/4 normal; u_2's is (N − 2)/N of it.
+        assert!((mean_sq(&u.q.params()[..first]) - 1.0 / 12.0).abs() < 0.01);
+        assert!((mean_sq(&n.q.params()[..first]) - 0.25).abs() < 0.03);
+        let h = |a: &SoftQ| mean_sq(&a.chain().unwrap().hidden(2)[..first]);
+        assert!((h(&u) - 0.5 / 12.0).abs() < 0.006, "{}", h(&u));
+        assert!((h(&n) - 0.5 / 4.0).abs() < 0.02, "{}", h(&n));
+        // Normal: every task bias starts at 0, gains at 1.
+        let block = n.q.task_params().len() / 2;
+        let t = &n.q.task_params()[..block];
+        assert!(t[..400].iter().all(|&g| g == 1.0));
+        assert!(t[400..800].iter().all(|&b| b == 0.0));
+    }
+
+    #[test]
+    fn euler_step_backflow_schedule_opens_gate_1_after_10_steps_of_flow_0_1() {
+        // Δt = batch = 8 and g12 = 0.1 / 8: Δt · g12 = 0.1, gate 1 opens for the 11th step.
+        let params = SoftQParams {
+            hidden: vec![6],
+            replay_size: 64,
+            batch_size: 8,
+            ..SoftQParams::default()
+        };
+        let spec = ChainSpec {
+            n_variables: 4,
+            g12: 0.1 / 8.0,
+            backflow_schedule: BackflowSchedule::EulerSteps,
+            ..ChainSpec::default()
+        };
+        let mut a = agent(params, Consolidation::BennaFusi(spec), 3);
+        fill(&mut a, 20, 1);
+        for _ in 0..10 {
+            a.train().unwrap();
+        }
+        assert!(!a.chain().unwrap().backflow(1));
+        a.train().unwrap();
+        assert!(a.chain().unwrap().backflow(1) && !a.chain().unwrap().backflow(2));
+        assert!(a.task_chain().unwrap().backflow(1));
     }
 
     #[test]

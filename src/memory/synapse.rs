@@ -34,8 +34,10 @@
 //!   deeper variable that has not yet adapted, while `u_(k+1)` keeps receiving
 //!   `g_(k,k+1) (u_k − u_(k+1))` and so adapts to the agent's experience (mass is not
 //!   conserved while a gate is closed). All gates start open; [`BennaFusiChain::set_backflow`]
-//!   sets one, [`BennaFusiChain::open_backflow_at`] applies the thesis' schedule. The leak of
-//!   `u_N` is never gated.
+//!   sets one, [`BennaFusiChain::open_backflow_at`] applies the thesis' schedule,
+//!   [`BennaFusiChain::open_backflow_after_steps`] the thesis author's public code's (gate k
+//!   opens after `(2^k − 1) / (Δt · g12)` Euler steps: `⌊log2(1 + steps · Δt · g12)⌋` gates
+//!   open). The leak of `u_N` is never gated.
 //!
 //! # Scaled flows (the modified agent of §3.3.1)
 //! [`BennaFusiChain::step_scaled`] multiplies flows of parameter i by a per-parameter scale
@@ -282,9 +284,21 @@ impl<T: Float> BennaFusiChain<T> {
     /// number of gradient updates so far. Returns the number of open gates.
     pub fn open_backflow_at(&mut self, updates: f64) -> usize {
         let g12 = self.params.conductance(1);
+        self.open_gates(|k| updates >= 2f64.powi(k as i32) / g12)
+    }
+
+    /// The thesis author's schedule, counted in Euler steps: gate k is open iff
+    /// `1 + steps · Δt · g12 ≥ 2^k` (after `(2^k − 1) / (Δt · g12)` steps), with `steps` the
+    /// number of Euler steps taken before this one. Returns the number of open gates.
+    pub fn open_backflow_after_steps(&mut self, steps: f64) -> usize {
+        let flow = self.params.dt() * self.params.conductance(1);
+        self.open_gates(|k| 1.0 + steps * flow >= 2f64.powi(k as i32))
+    }
+
+    fn open_gates(&mut self, open_k: impl Fn(usize) -> bool) -> usize {
         let mut open = 0;
         for k in 1..self.params.n_variables() {
-            let enabled = updates >= 2f64.powi(k as i32) / g12;
+            let enabled = open_k(k);
             self.set_backflow(k, enabled);
             open += enabled as usize;
         }
@@ -734,6 +748,21 @@ mod tests {
         // 40 epochs × 20,000 episodes × 64 updates open gates 1..=16 only.
         assert_eq!(chain.open_backflow_at(40.0 * 20_000.0 * 64.0), 16);
         assert!((chain.backflow_opens_at(3) - 8.0 / 0.001625).abs() < 1e-9);
+    }
+
+    #[test]
+    fn euler_step_schedule_opens_gate_k_after_2_pow_k_minus_1_over_dt_g12_steps() {
+        // Δt · g12 = 64 · 0.1 / 64 = 0.1 (the author's multi-task flow).
+        let p = ChainParams::new(30, 0.1 / 64.0, 64.0, true, 1.0).unwrap();
+        let mut chain = BennaFusiChain::<f32>::zeros(p, 2);
+        assert_eq!(chain.open_backflow_after_steps(0.0), 0);
+        assert_eq!(chain.open_backflow_after_steps(9.0), 0);
+        assert_eq!(chain.open_backflow_after_steps(10.0), 1);
+        assert_eq!(chain.open_backflow_after_steps(29.0), 1);
+        assert_eq!(chain.open_backflow_after_steps(30.0), 2);
+        assert!(chain.backflow(2) && !chain.backflow(3));
+        // 40 epochs × 20,000 episodes: gates 1..=16.
+        assert_eq!(chain.open_backflow_after_steps(800_000.0), 16);
     }
 
     #[test]

@@ -10,12 +10,13 @@
 //!   [`Mlp::task_params`] (eq. 3.13: `y_i = g_i^c (b_i^c + Σ_j W_ij x_j)`), gains starting at 1.
 //!
 //! Initialisation follows PyTorch's `nn.Linear` (`W`, `b` ~ U(−1/√in, 1/√in)), so results
-//! compare with PyTorch code. Batches are row-major `batch × width` slices. Forward passes
+//! compare with PyTorch code; [`Mlp::init_normal`] is the thesis author's alternative. Batches are row-major `batch × width` slices. Forward passes
 //! write into a [`Workspace`] (reused, so steady-state training and acting allocate nothing);
 //! a batch of one uses plain matrix-vector loops (as do the rows of [`Mlp::forward_rows`]),
 //! larger batches the `gemm` crate.
 
 use rand::Rng as _;
+use rand_distr::{Distribution, StandardNormal};
 
 use crate::rng::Rng;
 
@@ -144,6 +145,26 @@ impl Mlp {
             }
         }
         net
+    }
+
+    /// Re-initialise as the thesis author's TensorFlow code does: every weight
+    /// `N(0, 1/in)` (s.d. `1/√in`), every bias 0 (shared or task-specific), every task gain 1.
+    pub fn init_normal(&mut self, rng: &mut Rng) {
+        for l in self.layers.clone() {
+            let sd = 1.0 / (l.n_in as f32).sqrt();
+            for v in &mut self.params[l.w..l.w + l.n_in * l.n_out] {
+                let z: f32 = StandardNormal.sample(rng);
+                *v = sd * z;
+            }
+            if self.n_tasks == 0 {
+                self.params[l.b..l.b + l.n_out].fill(0.0);
+            }
+            for c in 0..self.n_tasks {
+                let base = c * self.task_block + l.task;
+                self.task_params[base..base + l.n_out].fill(1.0);
+                self.task_params[base + l.n_out..base + 2 * l.n_out].fill(0.0);
+            }
+        }
     }
 
     /// Layer widths `[in, hidden.., out]`.
@@ -1081,6 +1102,26 @@ mod tests {
         assert_ne!(a, b);
         // Shared parameters exclude the task-specific gains and biases.
         assert_eq!(net.params().len(), 2 * 4 + 4);
+    }
+
+    #[test]
+    fn normal_initialisation_has_fan_in_variance_and_zero_biases() {
+        let mut rng = crate::rng::stream(3, "t");
+        let mut net = Mlp::new(&[400, 200, 3], 2, &mut rng);
+        net.init_normal(&mut rng);
+        let w = &net.params()[..400 * 200];
+        let mean_sq: f32 = w.iter().map(|v| v * v).sum::<f32>() / w.len() as f32;
+        assert!((mean_sq - 1.0 / 400.0).abs() < 1e-4, "{mean_sq}");
+        let w = &net.params()[400 * 200..];
+        let mean_sq: f32 = w.iter().map(|v| v * v).sum::<f32>() / w.len() as f32;
+        assert!((mean_sq - 1.0 / 200.0).abs() < 5e-4, "{mean_sq}");
+        // Per task and layer: gains 1 then biases 0.
+        let mut expect = Vec::new();
+        for n in [200, 3] {
+            expect.extend(std::iter::repeat_n(1.0, n));
+            expect.extend(std::iter::repeat_n(0.0, n));
+        }
+        assert_eq!(net.task_params(), [expect.clone(), expect].concat());
     }
 
     #[test]
