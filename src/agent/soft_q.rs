@@ -261,6 +261,10 @@ pub enum HiddenInit {
     Zeros,
     /// Zero-mean normals, variance decaying linearly with depth (§3.3.2).
     Normal,
+    /// Each equal to its parameter's initial value, the chain at rest (the `equilibrium`
+    /// option of the thesis author's public code): no pull towards values the agent never
+    /// had, only a resistance to moving away from the initial network.
+    Visible,
 }
 
 /// The Benna-Fusi chains of the deep agent (§3.3.2; defaults are Table 3.2's multi-task).
@@ -605,7 +609,12 @@ impl SoftQ {
                         t.init_normal(&mut rng, |i| var[i] * s2);
                     }
                 }
-                if let (Some(t), true) = (&mut task, spec.centre_gains) {
+                if spec.init == HiddenInit::Visible {
+                    weights.init_at_rest(q.params());
+                    if let Some(t) = &mut task {
+                        t.init_at_rest(q.task_params());
+                    }
+                } else if let (Some(t), true) = (&mut task, spec.centre_gains) {
                     // Centred on the gains' initial value, 1.
                     t.shift_hidden(|i| if is_gain(&sizes, i) { 1.0 } else { 0.0 });
                 }
@@ -1632,6 +1641,26 @@ mod tests {
         let t = &n.q.task_params()[..block];
         assert!(t[..400].iter().all(|&g| g == 1.0));
         assert!(t[400..800].iter().all(|&b| b == 0.0));
+    }
+
+    #[test]
+    fn visible_hidden_init_starts_the_chain_at_rest() {
+        let spec = ChainSpec {
+            n_variables: 4,
+            init: HiddenInit::Visible,
+            ..ChainSpec::default()
+        };
+        let params = SoftQParams {
+            hidden: vec![6],
+            replay_size: 64,
+            batch_size: 8,
+            ..SoftQParams::default()
+        };
+        let a = agent(params, Consolidation::BennaFusi(spec), 4);
+        for k in 2..=4 {
+            assert_eq!(a.chain().unwrap().hidden(k), a.q.params());
+            assert_eq!(a.task_chain().unwrap().hidden(k), a.q.task_params());
+        }
     }
 
     #[test]

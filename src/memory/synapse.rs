@@ -325,6 +325,15 @@ impl<T: Float> BennaFusiChain<T> {
         self.len == 0
     }
 
+    /// Set every hidden variable to its parameter's visible value `u1`: the chain at rest
+    /// (no flow until `u1` moves, leak aside).
+    pub fn init_at_rest(&mut self, u1: &[T]) {
+        assert_eq!(u1.len(), self.len, "one visible value per parameter");
+        for k in 2..=self.params.n_variables() {
+            self.hidden_mut(k).copy_from_slice(u1);
+        }
+    }
+
     /// `u_k` of every parameter, for 1-based `k` in `2..=N`.
     pub fn hidden(&self, k: usize) -> &[T] {
         assert!(
