@@ -32,7 +32,9 @@
 //! `scale_mode = "epochs"` (multi-task figures): every epoch has `scale ·
 //! episodes_per_epoch` episodes (rounded, at least 1), the number of epochs is kept, and ε's
 //! decay per episode becomes `decay^(1/scale)` so that ε follows the thesis' curve as a
-//! fraction of the epoch. `scale_mode = "truncate"` (single-task figures): the run is the
+//! fraction of the epoch, and so does a target network moved once per episode
+//! (`agent.target_update = "episode"`: `1 − τ` becomes `(1 − τ)^(1/scale)`; per-update τ and
+//! the chains are not rescaled). `scale_mode = "truncate"` (single-task figures): the run is the
 //! first `scale` fraction of the thesis' run — the same episodes, ε schedule and curve
 //! window, stopped early — so a reduced figure is the beginning of the full one.
 //!
@@ -74,7 +76,8 @@ use super::rundir::{self, RunControl, Tensor};
 use super::runloop::{self, Layout, Marks, Resumable, Start, Unit};
 use super::tensorboard::EventWriter;
 use crate::agent::soft_q::{
-    ChainSpec, Consolidation, Diverged, SoftQ, SoftQParams, SoftQState, TrainEvery, TrainStats,
+    ChainSpec, Consolidation, Diverged, SoftQ, SoftQParams, SoftQState, TargetUpdate, TrainEvery,
+    TrainStats,
 };
 use crate::env::{CartPole, Catcher, Env, Step, TimeLimit, cart_pole};
 use crate::error::{Error, Result};
@@ -452,6 +455,9 @@ pub struct Schedule {
     pub total_episodes: u64,
     /// ε decay per episode.
     pub epsilon_decay: f64,
+    /// τ of the soft target update (rescaled like ε's decay when it applies once per
+    /// episode, `agent.target_update = "episode"`).
+    pub tau: f32,
 }
 
 impl DeepQConfig {
@@ -666,14 +672,24 @@ impl DeepQConfig {
         let epe = spec.episodes_per_epoch.unwrap_or(self.episodes_per_epoch);
         let epochs = spec.epochs.unwrap_or(self.epochs);
         let decay = self.agent.epsilon_decay;
+        let tau = self.agent.tau;
         match self.scale_mode {
             ScaleMode::Epochs => {
                 let scaled = ((epe as f64 * scale).round() as u64).max(1);
+                let per_episode = self.agent.target_update == TargetUpdate::Episode;
+                let ratio = epe as f64 / scaled as f64;
                 Schedule {
                     episodes_per_epoch: scaled,
                     epochs,
                     total_episodes: scaled.saturating_mul(epochs),
-                    epsilon_decay: decay.powf(epe as f64 / scaled as f64),
+                    epsilon_decay: decay.powf(ratio),
+                    // The target keeps ≈ 1/τ episodes of lag as the same fraction of an
+                    // epoch: 1 − τ' = (1 − τ)^(1/scale).
+                    tau: if per_episode && scaled != epe {
+                        (1.0 - (1.0 - tau as f64).powf(ratio)) as f32
+                    } else {
+                        tau
+                    },
                 }
             }
             ScaleMode::Truncate => {
@@ -683,6 +699,7 @@ impl DeepQConfig {
                     epochs: total.div_ceil(epe),
                     total_episodes: total,
                     epsilon_decay: decay,
+                    tau,
                 }
             }
         }
@@ -909,6 +926,7 @@ pub fn build_agent(
 ) -> Result<SoftQ> {
     let mut params = cfg.agent_params(spec);
     params.epsilon_decay = sched.epsilon_decay;
+    params.tau = sched.tau;
     SoftQ::new(
         OBS_DIM,
         N_ACTIONS,
@@ -1263,5 +1281,42 @@ mod tests {
             (d.cart_pole_obs, d.catcher_obs),
             (ObsNorm::IDENTITY, ObsNorm::CATCHER_SCREEN)
         );
+    }
+
+    #[test]
+    fn scaled_epochs_rescale_a_per_episode_tau_like_epsilon_decay() {
+        let text = |target: &str| {
+            format!(
+                r#"tasks = ["cart_pole"]
+episodes_per_epoch = 20000
+[agent]
+target_update = "{target}"
+tau = 0.01
+epsilon_decay = 0.9995
+[[agents]]
+name = "c"
+consolidation = "none"
+[report]
+kind = "relearn"
+figures = ["f"]
+"#
+            )
+        };
+        let cfg = |t: &str| -> DeepQConfig { toml::from_str(&text(t)).unwrap() };
+        let (ep, up) = (cfg("episode"), cfg("update"));
+        let spec = &ep.agents[0];
+        // Scale 1: τ untouched (bit for bit).
+        assert_eq!(ep.schedule(spec, 1.0).tau, 0.01);
+        // Scale 1/8: 8 per-episode moves of 0.01 become one, as ε's 8 decays do.
+        let s = ep.schedule(spec, 0.125);
+        assert_eq!(s.episodes_per_epoch, 2500);
+        assert!((s.epsilon_decay - 0.9995f64.powi(8)).abs() < 1e-12);
+        assert!(
+            (s.tau as f64 - (1.0 - 0.99f64.powi(8))).abs() < 1e-7,
+            "{}",
+            s.tau
+        );
+        // Per-update τ is not rescaled.
+        assert_eq!(up.schedule(&up.agents[0], 0.125).tau, 0.01);
     }
 }
