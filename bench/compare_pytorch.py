@@ -86,7 +86,7 @@ class QNet(nn.Module):
 
 class Agent:
     def __init__(self, sizes, n_tasks=2, lr=1e-3, alpha=0.01, gamma=0.95, tau=0.01,
-                 chain=None, replay=2000):
+                 chain=None, replay=2000, target_per_episode=False):
         self.q = QNet(sizes, n_tasks)
         self.target = QNet(sizes, n_tasks)
         self.target.load_state_dict(self.q.state_dict())
@@ -95,6 +95,8 @@ class Agent:
         # The fastest of PyTorch's CPU Adam implementations here (fused > foreach > for-loop).
         self.opt = torch.optim.Adam(self.q.parameters(), lr=lr, betas=(0.9, 0.999), fused=True)
         self.alpha, self.gamma, self.tau, self.task = alpha, gamma, tau, 0
+        # The thesis author's schedule: the target moves once per episode, not per update.
+        self.target_per_episode = target_per_episode
         self.replay, self.capacity = [], replay
         self.q_params = list(self.q.parameters())
         self.t_params = list(self.target.parameters())
@@ -136,13 +138,19 @@ class Agent:
         self.opt.zero_grad(set_to_none=True)
         loss.backward()
         self.opt.step()
+        if not self.target_per_episode:
+            self.move_target()
+        return loss.item()
+
+    def move_target(self):
         with torch.no_grad():
             torch._foreach_lerp_(self.t_params, self.q_params, self.tau)
-        return loss.item()
 
     def train_batch(self, k=64):
         for sample in random.sample(self.replay, k):
             self.update(sample)
+        if self.target_per_episode:
+            self.move_target()
 
 
 class BennaFusiChain:
@@ -215,6 +223,8 @@ def torch_results(seconds):
 
     res["act"] = timeit(act_step, seconds)
     res["update"] = timeit(lambda: agent.train_batch(64), seconds) / 64
+    per_episode = filled(Agent([4, 400, 200, 2], target_per_episode=True))
+    res["update_target_per_episode"] = timeit(lambda: per_episode.train_batch(64), seconds) / 64
     chain = BennaFusiChain(82000, 30, 0.001625, 64.0)
     u1 = torch.zeros(82000)
     res["chain_step_400_200"] = timeit(lambda: chain.step(u1), seconds)
@@ -243,6 +253,8 @@ RUST_NAMES = {
     "soft_q_act/cartpole_400-200": ("act", 1),
     "soft_q_update/control_400-200": ("update", 64),
     "soft_q_update/benna_fusi_400-200": ("update_bf", 64),
+    "soft_q_update/control_400-200_target_per_episode": ("update_target_per_episode", 64),
+    "soft_q_update/benna_fusi_400-200_target_per_episode": ("update_bf_target_per_episode", 64),
     "bf_chain_step/30var_400-200_82000params": ("chain_step_400_200", 1),
     "bf_chain_step/30var_100-50_5500params": ("chain_step_100_50", 1),
     "soft_q_online_step/control_100-50": ("online_control", 1),
@@ -279,17 +291,22 @@ def main():
     # The Fig 3.4 loop, derived from the measured times above (not timed on its own): one
     # 500-step Cart-Pole episode of acting, then the 64 single-sample updates that end it,
     # for Benna-Fusi with the chain's one Euler step (Rust's update_bf includes it per 64).
-    def episode(res, bf):
-        if not all(k in res for k in ("act", "update", "chain_step_400_200")):
+    # `suffix` "_target_per_episode": the thesis author's target schedule (the multi-task
+    # figure configs), one soft target update per episode instead of per update.
+    def episode(res, bf, suffix=""):
+        if not all(k in res for k in ("act", "update" + suffix, "chain_step_400_200")):
             return None
         if bf:
-            upd = 64 * res["update_bf"] if "update_bf" in res else 64 * res["update"] + res["chain_step_400_200"]
+            own = "update_bf" + suffix
+            upd = 64 * res[own] if own in res else 64 * res["update" + suffix] + res["chain_step_400_200"]
         else:
-            upd = 64 * res["update"]
+            upd = 64 * res["update" + suffix]
         return 500 * res["act"] + upd
     for res in (rust, pt):
-        for key, bf in (("episode_control", False), ("episode_bf", True)):
-            t = episode(res, bf)
+        for key, bf, suffix in (("episode_control", False, ""), ("episode_bf", True, ""),
+                                ("episode_control_tpe", False, "_target_per_episode"),
+                                ("episode_bf_tpe", True, "_target_per_episode")):
+            t = episode(res, bf, suffix)
             if t is not None:
                 res[key] = t
     rows = [
@@ -301,6 +318,9 @@ def main():
         ("online_bf", "online BF agent step (+ chain step), 100-50", "steps/s"),
         ("episode_control", "Fig 3.4 episode, 500 steps + 64 updates (derived)", "episodes/s"),
         ("episode_bf", "  the same, Benna-Fusi (+ 1 chain step) (derived)", "episodes/s"),
+        ("update_target_per_episode", "single-sample update, target moved per episode", "updates/s"),
+        ("episode_control_tpe", "Fig 3.4 episode, target per episode (derived)", "episodes/s"),
+        ("episode_bf_tpe", "  the same, Benna-Fusi (derived)", "episodes/s"),
     ]
     print(f"torch {torch.__version__}, {torch.get_num_threads()} thread(s); "
           f"python {sys.version.split()[0]}")

@@ -15,7 +15,7 @@
 
 use std::hint::black_box;
 
-use cascade_rl::agent::soft_q::{ChainSpec, Consolidation, SoftQ, SoftQParams};
+use cascade_rl::agent::soft_q::{ChainSpec, Consolidation, SoftQ, SoftQParams, TargetUpdate};
 use cascade_rl::env::{CartPole, Env};
 use cascade_rl::memory::{BennaFusiChain, ChainParams};
 use cascade_rl::rng;
@@ -23,11 +23,19 @@ use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 
 /// The thesis' multi-task agent (400-200) with its replay filled from a random policy.
 fn filled_agent(consolidation: Consolidation) -> SoftQ {
+    filled_agent_with(consolidation, TargetUpdate::Update)
+}
+
+/// [`filled_agent`] with the target network moved per `target_update`.
+fn filled_agent_with(consolidation: Consolidation, target_update: TargetUpdate) -> SoftQ {
     let mut agent = SoftQ::new(
         4,
         2,
         2,
-        SoftQParams::default(),
+        SoftQParams {
+            target_update,
+            ..SoftQParams::default()
+        },
         consolidation,
         rng::stream(0, "bench"),
     )
@@ -86,6 +94,20 @@ fn update(c: &mut Criterion) {
         }
         g.bench_function(name, |b| {
             b.iter(|| black_box(agent.train().expect("finite")))
+        });
+    }
+    // The thesis author's schedule (the multi-task figure configs): the target moves once per
+    // episode, so an episode's end is 64 updates and one soft update.
+    for (name, cons) in [
+        ("control_400-200_target_per_episode", Consolidation::None),
+        ("benna_fusi_400-200_target_per_episode", bf(0.001625)),
+    ] {
+        let mut agent = filled_agent_with(cons, TargetUpdate::Episode);
+        for _ in 0..(20_000 / 64) {
+            agent.end_episode().expect("finite");
+        }
+        g.bench_function(name, |b| {
+            b.iter(|| black_box(agent.end_episode().expect("finite")))
         });
     }
     g.finish();
