@@ -21,6 +21,7 @@ use super::gridworld_figures::scale_note;
 use super::plot::{self, Figure, Panel, Series};
 use super::rundir;
 use super::stats::{self, AcrossSeeds};
+use crate::agent::soft_q::TargetUpdate;
 use crate::error::Result;
 
 /// One task's per-epoch results for one agent (the epochs where the task was trained).
@@ -288,12 +289,17 @@ fn title(cfg: &DeepQConfig, stem: &str, what: &str) -> String {
 fn note(cfg: &DeepQConfig, s: &DeepQSummary) -> Option<String> {
     let what = match cfg.scale_mode {
         ScaleMode::Epochs => format!(
-            "{} episodes/epoch instead of {} (ε decay rescaled per epoch)",
+            "{} episodes/epoch instead of {} ({} rescaled per epoch)",
             s.agents
                 .first()
                 .map(|a| a.episodes_per_epoch)
                 .unwrap_or_default(),
-            cfg.episodes_per_epoch
+            cfg.episodes_per_epoch,
+            if cfg.agent.target_update == TargetUpdate::Episode {
+                "ε decay and per-episode τ"
+            } else {
+                "ε decay"
+            }
         ),
         ScaleMode::Truncate => format!(
             "first {} of {} episodes of the thesis' run",
