@@ -57,6 +57,12 @@
 //!   Gymnasium's semantics) or is terminal (`"terminal"`, as the thesis author's code stores
 //!   it — gym's CartPole-v1 reports `done` at the limit and the script sets `done` at step 500
 //!   of Catcher); the reproduction configs follow the author.
+//! - The target network's schedule (`agent.target_update`: after every update, the default,
+//!   or once per episode with a copy at every epoch start, as the author's script), the
+//!   initial weights (`agent.weight_init`) and the backflow gates' count
+//!   (`chain.backflow_schedule`): the multi-task configs (`fig3_4`, `fig3_6`, `fig3_8`) follow
+//!   the author, whose once-per-episode target decides Fig 3.4
+//!   (`docs/results/fig3_4_e2500/ablations/`); the online configs keep the defaults.
 //! - Each task's environment keeps one random stream across its epochs; the test copies have
 //!   their own.
 //! - Several tasks share the network with one set of task gains and biases per distinct task;
