@@ -682,19 +682,19 @@ impl DeepQConfig {
         match self.scale_mode {
             ScaleMode::Epochs => {
                 let scaled = ((epe as f64 * scale).round() as u64).max(1);
-                let per_episode = self.agent.target_update == TargetUpdate::Episode;
-                let ratio = epe as f64 / scaled as f64;
+                // A factor kept per episode, so that `1/scale` thesis episodes' worth is kept
+                // per shortened one (exact at scale 1: `powf(1.0)`).
+                let per_episode = |keep: f64| keep.powf(epe as f64 / scaled as f64);
                 Schedule {
                     episodes_per_epoch: scaled,
                     epochs,
                     total_episodes: scaled.saturating_mul(epochs),
-                    epsilon_decay: decay.powf(ratio),
-                    // The target keeps ≈ 1/τ episodes of lag as the same fraction of an
-                    // epoch: 1 − τ' = (1 − τ)^(1/scale).
-                    tau: if per_episode && scaled != epe {
-                        (1.0 - (1.0 - tau as f64).powf(ratio)) as f32
-                    } else {
-                        tau
+                    epsilon_decay: per_episode(decay),
+                    // A target moved once per episode keeps its ≈ 1/τ episodes of lag as the
+                    // same fraction of an epoch: 1 − τ' = (1 − τ)^(1/scale).
+                    tau: match self.agent.target_update {
+                        TargetUpdate::Episode => (1.0 - per_episode(1.0 - tau as f64)) as f32,
+                        TargetUpdate::Update => tau,
                     },
                 }
             }
