@@ -46,6 +46,22 @@ enum Command {
         #[command(flatten)]
         exec: Exec,
     },
+    /// Lengthen a deep Q-learning run directory (a larger --scale under `scale_mode =
+    /// "truncate"`, more --epochs) and continue it, finished units too: the result equals a
+    /// run of the longer config from the start. E.g. `cascade extend runs/fig3_10_online_catcher
+    /// --scale 1.0` after `cascade reproduce fig3.10 --scale 0.5`.
+    Extend {
+        /// The run directory (`<out>/<name>`).
+        run_dir: PathBuf,
+        /// The new scale (at least the run's).
+        #[arg(long)]
+        scale: Option<f64>,
+        /// The new number of epochs (at least the run's).
+        #[arg(long, value_parser = count)]
+        epochs: Option<u64>,
+        #[command(flatten)]
+        exec: Exec,
+    },
     /// Redraw the figures, summary.json and report.{md,csv,json,html} of a run directory.
     Plot {
         /// The run directory (`<out>/<name>`).
@@ -488,7 +504,10 @@ fn main() -> ExitCode {
     };
     if matches!(
         cli.command,
-        Command::Run { .. } | Command::Reproduce { .. } | Command::Resume { .. }
+        Command::Run { .. }
+            | Command::Reproduce { .. }
+            | Command::Resume { .. }
+            | Command::Extend { .. }
     ) {
         interrupt::install();
     }
@@ -504,6 +523,14 @@ fn main() -> ExitCode {
             exec,
         } => catalog::configs_for(figure).and_then(|c| start(c, overrides, exec)),
         Command::Resume { run_dir, exec } => run::resume(run_dir, &exec.options()).map(|()| {
+            println!("{}", run_dir.display());
+        }),
+        Command::Extend {
+            run_dir,
+            scale,
+            epochs,
+            exec,
+        } => run::extend(run_dir, *scale, *epochs, &exec.options()).map(|()| {
             println!("{}", run_dir.display());
         }),
         Command::Plot { run_dir } => run::replot(run_dir),

@@ -144,6 +144,104 @@ fn stopped_and_killed_deep_runs_resume_to_identical_metrics() {
     assert_eq!(whole, metrics_files(&root));
 }
 
+/// `cascade extend` lengthens a finished run and equals a run of the longer config from the
+/// start, file for file (config.toml too): more epochs, and a larger scale under `scale_mode
+/// = "truncate"` where the shorter run stopped mid-epoch (its partial epoch's row is
+/// replaced by the whole epoch's).
+#[test]
+fn extended_deep_runs_equal_longer_runs_from_the_start() {
+    let tmp = tempfile::tempdir().unwrap();
+    let truncated = |scale: &str| {
+        TINY.replace(
+            "seeds = [5, 6]",
+            &format!("seeds = [5, 6]\nscale = {scale}"),
+        )
+        .replace(
+            "test_every = 5",
+            "test_every = 5\nscale_mode = \"truncate\"",
+        )
+    };
+    let cases = [
+        // 4 epochs, then 6.
+        (
+            TINY.to_string(),
+            TINY.replace("epochs = 4", "epochs = 6"),
+            ["--epochs", "6"],
+        ),
+        // 48 of 120 episodes (18 into epoch 2 of 30), then 108 (18 into epoch 4).
+        (truncated("0.4"), truncated("0.9"), ["--scale", "0.9"]),
+    ];
+    for (k, (short, long, args)) in cases.iter().enumerate() {
+        let whole = tmp.path().join(format!("whole{k}"));
+        let cfg = write(tmp.path(), &format!("long{k}.toml"), long);
+        ok(&[
+            "run",
+            cfg.to_str().unwrap(),
+            "--out",
+            whole.to_str().unwrap(),
+            "-q",
+        ]);
+        let parts = tmp.path().join(format!("parts{k}"));
+        let cfg = write(tmp.path(), &format!("short{k}.toml"), short);
+        ok(&[
+            "run",
+            cfg.to_str().unwrap(),
+            "--out",
+            parts.to_str().unwrap(),
+            "-q",
+        ]);
+        let root = parts.join("tiny_deep");
+        let before = metrics_files(&root);
+        ok(&[&["extend", root.to_str().unwrap(), "-q"], &args[..]].concat());
+        let (whole, after) = (whole.join("tiny_deep"), metrics_files(&root));
+        assert_ne!(before, after, "case {k}: nothing was run");
+        assert_eq!(metrics_files(&whole), after, "case {k}");
+        assert_eq!(
+            fs::read_to_string(whole.join("config.toml")).unwrap(),
+            fs::read_to_string(root.join("config.toml")).unwrap()
+        );
+    }
+}
+
+/// What cannot be extended gets one clear line, and leaves the run as it was.
+#[test]
+fn extending_a_run_it_would_change_is_refused() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = write(
+        tmp.path(),
+        "tiny.toml",
+        &TINY.replace("epochs = 4", "epochs = 1"),
+    );
+    ok(&[
+        "run",
+        cfg.to_str().unwrap(),
+        "--out",
+        tmp.path().to_str().unwrap(),
+        "-q",
+    ]);
+    let root = tmp.path().join("tiny_deep");
+    let before = metrics_files(&root);
+    let refused = |args: &[&str], expect: &[&str]| {
+        let out = cascade(&[&["extend", root.to_str().unwrap(), "-q"], args].concat());
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success() && !err.contains("panicked"), "{err}");
+        assert_eq!(err.trim_end().lines().count(), 1, "{err}");
+        for e in expect {
+            assert!(err.contains(e), "{err:?} should mention {e:?}");
+        }
+    };
+    refused(&[], &["--scale or --epochs"]);
+    refused(
+        &["--epochs", "0"],
+        &["--epochs", "at least the run's 1 epochs"],
+    );
+    refused(
+        &["--scale", "2"],
+        &["--scale", "scale_mode = \"epochs\"", "--epochs"],
+    );
+    assert_eq!(before, metrics_files(&root));
+}
+
 /// ε decaying by 0.9004 per episode puts f64 values in the checkpoints' JSON state that a
 /// parser without exact float round-trip reads back 1 ulp off (ε after 14 and 21 episodes of
 /// an epoch, both resumed from here); stops at several points between checkpoints (every 7

@@ -11,7 +11,7 @@ use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 
 use super::continual_sac::ContinualSacConfig;
-use super::deep_q::DeepQConfig;
+use super::deep_q::{DeepQConfig, ScaleMode};
 use super::effective_lr::EffectiveLrConfig;
 use super::gridworld::GridworldConfig;
 use super::policy_consolidation::PolicyConsolidationConfig;
@@ -193,6 +193,131 @@ impl ExperimentConfig {
             Kind::PolicyConsolidation(p) => p.validate(&check),
             Kind::SelfPlay(p) => p.validate(&check),
         }
+    }
+
+    /// Every setting the numbers of unit `agent` (an index into the section's agents)
+    /// depend on ([`super::rundir::Identity::settings`]): the config as JSON without the
+    /// run's name, its seed list, its reference run, the other agents' entries and its
+    /// figures' title (`report.title`, which may be edited, e.g. to state a new length after
+    /// `cascade extend`).
+    pub fn unit_settings(&self, agent: usize) -> Result<serde_json::Value> {
+        let mut v = serde_json::to_value(self)
+            .map_err(|e| Error::Run(format!("cannot write config: {e}")))?;
+        if let Some(top) = v.as_object_mut() {
+            top.remove("name");
+            top.remove("seeds");
+            top.remove("reference");
+            for section in top.values_mut() {
+                if let Some(report) = section.get_mut("report").and_then(|r| r.as_object_mut()) {
+                    report.remove("title");
+                }
+                if let Some(agents) = section.get_mut("agents").and_then(|a| a.as_array_mut()) {
+                    let mine = agents.get(agent).cloned();
+                    agents.clear();
+                    agents.extend(mine);
+                }
+            }
+        }
+        Ok(v)
+    }
+
+    /// A checkpoint's [`Self::unit_settings`] as this version writes them: read back as a
+    /// config and written again, so that a field added since the checkpoint was taken holds
+    /// its default (the crate's rule: a new field's default keeps the old behaviour) instead
+    /// of counting as an edit. Settings that do not read as a config are returned unchanged.
+    pub fn upgrade_unit_settings(settings: &serde_json::Value) -> serde_json::Value {
+        let mut named = settings.clone();
+        let Some(top) = named.as_object_mut() else {
+            return named;
+        };
+        top.insert("name".into(), "unit".into());
+        serde_json::from_value::<Self>(named)
+            .ok()
+            .and_then(|cfg| cfg.unit_settings(0).ok())
+            .unwrap_or_else(|| settings.clone())
+    }
+
+    /// The settings of a unit (JSON pointers into [`Self::unit_settings`]) that only say how
+    /// long it runs, where a longer run begins exactly as the shorter one: a unit
+    /// checkpointed with a smaller value is the beginning of this one and resumes (`cascade
+    /// extend`). Deep Q-learning: the epochs, and the scale under `scale_mode = "truncate"`
+    /// (under `"epochs"` the scale sets every epoch's length and ε's decay). Other
+    /// experiments: none (their schedules, e.g. learning-rate annealing, depend on the total).
+    pub fn growable_lengths(&self) -> Vec<String> {
+        let Kind::DeepQ(d) = self.kind() else {
+            return Vec::new();
+        };
+        let mut paths = vec![
+            "/deep_q/epochs".to_string(),
+            "/deep_q/agents/0/epochs".into(),
+        ];
+        if d.scale_mode == ScaleMode::Truncate {
+            paths.push("/scale".into());
+        }
+        paths
+    }
+
+    /// This config run longer (`cascade extend`): `scale` (deep Q-learning under `scale_mode =
+    /// "truncate"` only) and `epochs` (deep Q-learning: the experiment's and every agent's
+    /// override), each at least its present value, so that every unit's run so far is the
+    /// beginning of the longer one ([`Self::growable_lengths`]). Anything else is an error
+    /// naming the option.
+    pub fn extended(&self, scale: Option<f64>, epochs: Option<u64>) -> Result<Self> {
+        let bad = |message: String| Error::Invalid {
+            path: "config.toml".into(),
+            message,
+        };
+        let Kind::DeepQ(d) = self.kind() else {
+            return Err(bad(
+                "only deep Q-learning runs (Fig 3.4–3.11) can be extended: the other \
+                 experiments' schedules depend on their total length"
+                    .into(),
+            ));
+        };
+        if scale.is_none() && epochs.is_none() {
+            return Err(bad("nothing to extend: give --scale or --epochs".into()));
+        }
+        let mut out = self.clone();
+        if let Some(s) = scale {
+            if d.scale_mode != ScaleMode::Truncate {
+                return Err(bad(format!(
+                    "--scale: under deep_q.scale_mode = \"epochs\" the scale sets every \
+                     epoch's length and ε's decay, so a run at another scale begins \
+                     differently; lengthen this one with --epochs (the scale stays {})",
+                    self.scale
+                )));
+            }
+            if s.is_nan() || s < self.scale {
+                return Err(bad(format!(
+                    "--scale: must be at least the run's scale {} (a run is lengthened, \
+                     never shortened), got {s}",
+                    self.scale
+                )));
+            }
+            out.scale = s;
+        }
+        if let Some(n) = epochs {
+            let dq = out.deep_q.as_mut().expect("a deep_q config");
+            let most = dq
+                .agents
+                .iter()
+                .filter_map(|a| a.epochs)
+                .fold(dq.epochs, u64::max);
+            if n < most {
+                return Err(bad(format!(
+                    "--epochs: must be at least the run's {most} epochs (a run is lengthened, \
+                     never shortened), got {n}"
+                )));
+            }
+            dq.epochs = n;
+            for a in &mut dq.agents {
+                if a.epochs.is_some() {
+                    a.epochs = Some(n);
+                }
+            }
+        }
+        out.validate("config.toml")?;
+        Ok(out)
     }
 
     /// The config as TOML (the resolved config stored in a run directory).

@@ -993,6 +993,13 @@ pub fn run_one(
             for (e, r) in test_envs.iter_mut().zip(&st.test_env_rngs) {
                 e.set_rng(r.clone());
             }
+            if ck.state.finished && !ck.state.episode.is_multiple_of(epe) {
+                // Lengthened (`cascade extend`) after stopping mid-epoch: that epoch goes on,
+                // so the row its early end wrote is dropped.
+                let path = dir.join(files::EPOCHS);
+                ck.state.epochs_csv_len =
+                    rundir::len_before_last_row(&path, ck.state.epochs_csv_len)?;
+            }
             let unit = Unit::resume(dir, &LAYOUT, ctl, &mut ck.state)?;
             (ck.state, unit)
         }

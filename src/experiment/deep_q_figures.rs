@@ -16,7 +16,7 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use super::deep_q::{self, DeepQConfig, ReportKind, RewardMeasure, ScaleMode};
+use super::deep_q::{self, DeepQConfig, ReportKind, RewardMeasure, ScaleMode, TaskKind};
 use super::gridworld_figures::scale_note;
 use super::plot::{self, Figure, Panel, Series};
 use super::rundir;
@@ -328,17 +328,23 @@ fn relearn_series(label: &str, t: &TaskSummary, n_tasks: usize) -> Series {
     }
 }
 
+/// Fig 3.4's two rows of panels (time to relearn, mean reward per epoch), a column per task
+/// trained so far: a run shorter than one rotation of its tasks draws only those it reached,
+/// and each panel only the agents that trained on its task.
 fn plot_relearn(cfg: &DeepQConfig, s: &DeepQSummary, root: &Path) -> Result<()> {
-    let distinct = cfg.distinct_tasks();
+    let trained = |a: &&AgentSummary, ti: usize| !a.tasks[ti].epochs.is_empty();
+    let distinct: Vec<(usize, TaskKind)> = (cfg.distinct_tasks().into_iter().enumerate())
+        .filter(|&(ti, _)| s.agents.iter().any(|a| trained(&a, ti)))
+        .collect();
     let n_rot = cfg.tasks.len();
     let mut panels = Vec::new();
-    for (ti, t) in distinct.iter().enumerate() {
+    for &(ti, t) in &distinct {
         panels.push(Panel {
             title: format!(
                 "{}: time to (re)learn (median of {} runs; > {} over {} tests)",
                 t.title(),
                 s.seeds.len(),
-                cfg.metrics.threshold.get(*t),
+                cfg.metrics.threshold.get(t),
                 cfg.metrics.window
             ),
             x_label: format!("epoch # of {}", t.title()),
@@ -346,13 +352,14 @@ fn plot_relearn(cfg: &DeepQConfig, s: &DeepQSummary, root: &Path) -> Result<()> 
             series: s
                 .agents
                 .iter()
+                .filter(|a| trained(a, ti))
                 .map(|a| relearn_series(&a.label, &a.tasks[ti], n_rot))
                 .collect(),
             log_x: false,
             log_y: false,
         });
     }
-    for (ti, t) in distinct.iter().enumerate() {
+    for &(ti, t) in &distinct {
         let (what, pick): (&str, fn(&TaskSummary) -> &AcrossSeeds) =
             match cfg.metrics.reward_measure {
                 RewardMeasure::Train => ("training", |t| &t.mean_train_return),
@@ -365,6 +372,7 @@ fn plot_relearn(cfg: &DeepQConfig, s: &DeepQSummary, root: &Path) -> Result<()> 
             series: s
                 .agents
                 .iter()
+                .filter(|a| trained(a, ti))
                 .map(|a| {
                     let task = &a.tasks[ti];
                     let v = pick(task);

@@ -292,6 +292,30 @@ pub fn resume(root: &Path, opts: &RunOptions) -> Result<()> {
     execute(&cfg, root, opts)
 }
 
+/// Lengthen a run directory's experiment ([`ExperimentConfig::extended`]: a larger `scale`
+/// or more `epochs`, where the run so far is the beginning of the longer one) and continue
+/// it: `config.toml` is rewritten with the new length, then every unit resumes from its
+/// checkpoint — the finished ones too — as [`resume`] does. The result equals a run of the
+/// longer config from the start, except that a unit which had stopped mid-epoch keeps, in its
+/// TensorBoard file only, that partial epoch's scalars. Shards may each call this with the
+/// same length (both write the same `config.toml`, atomically); a unit still running
+/// under the shorter config finishes it and is lengthened by the next `resume`.
+pub fn extend(
+    root: &Path,
+    scale: Option<f64>,
+    epochs: Option<u64>,
+    opts: &RunOptions,
+) -> Result<()> {
+    let cfg = load_run_config(root)?;
+    let longer = cfg.extended(scale, epochs)?;
+    check_available(&longer)?;
+    check_shard(&longer, opts)?;
+    if longer != cfg {
+        rundir::write_atomic(&root.join(CONFIG_FILE), longer.to_toml()?.as_bytes())?;
+    }
+    execute(&longer, root, opts)
+}
+
 /// Redraw the figures, `summary.json` and `report.*` of a run directory from its metrics files.
 pub fn replot(root: &Path) -> Result<()> {
     let cfg = load_run_config(root)?;
@@ -415,8 +439,9 @@ fn run_grid(
         None => cfg.name.clone(),
     };
     let progress = progress_bar(opts.quiet, total, &name, grid.counts);
+    let growable = cfg.growable_lengths();
     let settings: Vec<serde_json::Value> = (0..agents.len())
-        .map(|a| unit_settings(cfg, a))
+        .map(|a| cfg.unit_settings(a))
         .collect::<Result<_>>()?;
     let one = |a: usize, s: usize| -> Result<u64> {
         if interrupt::requested().is_some() {
@@ -437,6 +462,7 @@ fn run_grid(
                 settings: settings[a].clone(),
                 version: env!("CARGO_PKG_VERSION").into(),
                 shard: opts.shard.map(|s| s.to_string()),
+                growable: growable.clone(),
             }),
             goal: Some(Goal {
                 total: agents[a].1,
@@ -474,24 +500,6 @@ pub const LOCK_FILE: &str = ".lock";
 
 /// The settings unit `agent` of `cfg`'s grid depends on, for its [`Identity`]: the resolved
 /// config without the run's name, its seeds and the other agents' entries.
-fn unit_settings(cfg: &ExperimentConfig, agent: usize) -> Result<serde_json::Value> {
-    let mut v =
-        serde_json::to_value(cfg).map_err(|e| Error::Run(format!("cannot write config: {e}")))?;
-    if let Some(top) = v.as_object_mut() {
-        top.remove("name");
-        top.remove("seeds");
-        top.remove("reference");
-        for section in top.values_mut() {
-            if let Some(agents) = section.get_mut("agents").and_then(|a| a.as_array_mut()) {
-                let mine = agents.get(agent).cloned();
-                agents.clear();
-                agents.extend(mine);
-            }
-        }
-    }
-    Ok(v)
-}
-
 fn progress_bar(quiet: bool, total: u64, name: &str, unit: &str) -> ProgressBar {
     if quiet {
         return ProgressBar::hidden();

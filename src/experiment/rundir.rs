@@ -16,6 +16,7 @@ use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 use serde::Serialize;
 use serde::de::DeserializeOwned;
 
+use super::config::ExperimentConfig;
 use crate::error::{Error, Result};
 
 /// The directory of one agent's run with one seed: `<root>/<agent>/seed_<seed>`.
@@ -63,6 +64,12 @@ pub struct Identity {
     /// The shard that wrote the checkpoint (`i/n`), for the record only: a unit a shard
     /// left unfinished may be resumed by any invocation.
     pub shard: Option<String>,
+    /// The settings that only lengthen the run (JSON pointers into `settings`,
+    /// [`ExperimentConfig::growable_lengths`]): a checkpoint stamped with a smaller number
+    /// there belongs to this unit, and a finished one resumes (`cascade extend`). Not
+    /// written into checkpoints.
+    #[serde(skip)]
+    pub growable: Vec<String>,
 }
 
 impl Identity {
@@ -82,11 +89,39 @@ impl Identity {
                 then.version, self.version, then.version
             ));
         }
-        first_difference(&then.settings, &self.settings, "").map(|(at, was, now)| {
+        first_difference(&self.comparable(then), &self.settings, "").map(|(at, was, now)| {
             format!(
                 "was taken under other settings: `{at}` was {was}, the config now says {now} \
                  (config.toml edited? put it back, or start a new run)"
             )
+        })
+    }
+
+    /// `then`'s settings as this identity compares them: upgraded to this version's fields
+    /// ([`ExperimentConfig::upgrade_unit_settings`]), and each growable setting that is
+    /// smaller there taken from `self` (the run was lengthened since).
+    fn comparable(&self, then: &Identity) -> serde_json::Value {
+        let mut was = ExperimentConfig::upgrade_unit_settings(&then.settings);
+        for at in &self.growable {
+            let now = self.settings.pointer(at);
+            if let (Some(old), Some(new)) = (was.pointer_mut(at), now)
+                && old.as_f64().zip(new.as_f64()).is_some_and(|(o, n)| o <= n)
+            {
+                *old = new.clone();
+            }
+        }
+        was
+    }
+
+    /// Whether `then` (which [`Self::mismatch`] accepts) was stamped with a smaller value of
+    /// a growable setting: its unit has been lengthened since.
+    pub fn lengthened_since(&self, then: &Identity) -> bool {
+        let was = ExperimentConfig::upgrade_unit_settings(&then.settings);
+        self.growable.iter().any(|at| {
+            was.pointer(at)
+                .and_then(|v| v.as_f64())
+                .zip(self.settings.pointer(at).and_then(|v| v.as_f64()))
+                .is_some_and(|(o, n)| o < n)
         })
     }
 }
@@ -488,6 +523,27 @@ pub fn check_len(path: &Path, len: u64, what: &str) -> Result<()> {
     Ok(())
 }
 
+/// The length of the first `len` bytes of the CSV log at `path` without their last row: the
+/// length to resume it at to drop that row (a lengthened unit's partial last epoch). An
+/// error if those bytes hold no row after the header, or do not end a line.
+pub fn len_before_last_row(path: &Path, len: u64) -> Result<u64> {
+    check_len(path, len, "log")?;
+    let bytes = fs::read(path).map_err(|e| Error::io(path, e))?;
+    let kept = &bytes[..len as usize];
+    let bad = |message: &str| Error::Invalid {
+        path: path.to_owned(),
+        message: format!("{message} in its first {len} bytes; not resuming"),
+    };
+    let body = kept
+        .strip_suffix(b"\n")
+        .ok_or_else(|| bad("no complete last row"))?;
+    let start = body.iter().rposition(|&b| b == b'\n').map(|i| i + 1);
+    match start {
+        Some(i) => Ok(i as u64),
+        None => Err(bad("no row after the header")),
+    }
+}
+
 /// A numeric table read back from a [`CsvLog`]: column names and rows (empty fields `None`).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Table {
@@ -858,6 +914,7 @@ mod tests {
             settings,
             version: "1.2.3".into(),
             shard: None,
+            growable: Vec::new(),
         }
     }
 
@@ -911,6 +968,59 @@ mod tests {
             why.contains("`scale` was absent, the config now says 1.0"),
             "{why}"
         );
+    }
+
+    #[test]
+    fn a_lengthened_run_or_a_field_added_since_is_no_mismatch() {
+        let cfg = ExperimentConfig::parse(
+            r#"
+name = "x"
+scale = 0.5
+[deep_q]
+tasks = ["catcher"]
+scale_mode = "truncate"
+[[deep_q.agents]]
+name = "control"
+consolidation = "none"
+[deep_q.report]
+kind = "curve"
+figures = ["f"]
+"#,
+            "x.toml",
+        )
+        .unwrap();
+        let at = |scale: f64, title: &str| {
+            let mut c = cfg.clone();
+            c.scale = scale;
+            c.deep_q.as_mut().unwrap().report.title = title.into();
+            Identity {
+                growable: c.growable_lengths(),
+                ..identity(c.unit_settings(0).unwrap())
+            }
+        };
+        let (half, whole) = (at(0.5, ""), at(1.0, "the whole run"));
+        assert_eq!(whole.mismatch(&half), None, "a longer run, a new title");
+        assert!(whole.lengthened_since(&half));
+        assert!(!half.lengthened_since(&half));
+        let why = half.mismatch(&whole).unwrap();
+        assert!(
+            why.contains("`scale` was 1.0, the config now says 0.5"),
+            "{why}"
+        );
+        // A checkpoint written before `deep_q.agent.target_update` existed.
+        let mut old = half.clone();
+        let agent = old.settings.pointer_mut("/deep_q/agent").unwrap();
+        assert!(
+            agent
+                .as_object_mut()
+                .unwrap()
+                .remove("target_update")
+                .is_some()
+        );
+        assert_eq!(half.mismatch(&old), None, "the new field holds its default");
+        *old.settings.pointer_mut("/deep_q/agent/tau").unwrap() = 0.5.into();
+        let why = half.mismatch(&old).unwrap();
+        assert!(why.contains("`deep_q.agent.tau` was 0.5"), "{why}");
     }
 
     #[test]

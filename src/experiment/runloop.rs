@@ -214,7 +214,9 @@ impl<const N: usize> Unit<N> {
     /// shorter than it recorded or whose recorded prefixes have changed (checksums): one line
     /// naming what differs. Nothing is opened yet, so a refusal (here or by the agent) leaves
     /// every file untouched. A checkpoint without a stamp (written before stamps existed) is
-    /// accepted unchecked.
+    /// accepted unchecked. A finished unit whose run has been lengthened since
+    /// ([`rundir::Identity::lengthened_since`]) and is short of its new goal resumes; its
+    /// state still says `finished`, so the experiment can tell and tidy what its end wrote.
     pub fn start<S: Resumable<N>>(
         dir: &Path,
         layout: &Layout<N>,
@@ -224,6 +226,7 @@ impl<const N: usize> Unit<N> {
         let Some(mut ck) = rundir::load_checkpoint::<S>(&path)? else {
             return Ok(Start::Fresh);
         };
+        let mut lengthened = false;
         if let Some(stamp) = &ck.stamp {
             let refuse = |message: String| Error::Invalid {
                 path: path.clone(),
@@ -236,6 +239,10 @@ impl<const N: usize> Unit<N> {
             {
                 return Err(refuse(why));
             }
+            lengthened = ctl
+                .identity
+                .as_ref()
+                .is_some_and(|want| want.lengthened_since(&stamp.identity));
             for c in &stamp.files {
                 let file = dir.join(&c.file);
                 rundir::check_len(&file, c.len, "log")?;
@@ -249,7 +256,9 @@ impl<const N: usize> Unit<N> {
                 }
             }
         }
-        Ok(if *ck.state.marks().finished {
+        let marks = ck.state.marks();
+        let more = lengthened && ctl.goal.is_some_and(|g| marks.done < g.total);
+        Ok(if *marks.finished && !more {
             Start::Finished
         } else {
             Start::Resume(Box::new(ck))

@@ -53,6 +53,9 @@ pub fn units(root: &Path) -> Result<(Vec<UnitStatus>, &'static str)> {
         message: "this experiment has no agent × seed grid (it is computed by `cascade plot`)"
             .into(),
     })?;
+    // A finished unit short of its total was lengthened since (`cascade extend`): it will
+    // resume, so it counts as stopped.
+    let growable = !cfg.growable_lengths().is_empty();
     let mut out = Vec::new();
     for (agent, total) in &grid.agents {
         for &seed in &cfg.seeds {
@@ -72,7 +75,9 @@ pub fn units(root: &Path) -> Result<(Vec<UnitStatus>, &'static str)> {
             let state = match (holder, &head) {
                 (Some(h), _) => State::Running(h),
                 (None, None) => State::NotStarted,
-                (None, Some(_)) if finished => State::Finished,
+                (None, Some(_)) if finished && !(growable && done.is_some_and(|d| d < *total)) => {
+                    State::Finished
+                }
                 (None, Some(_)) => State::Stopped,
             };
             out.push(UnitStatus {
