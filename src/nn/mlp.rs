@@ -762,8 +762,22 @@ fn matvec_rows(w: &[f32], x: &[f32], y: &mut [f32], rows: usize, cols: usize) {
 #[inline(always)]
 fn matvec(w: &[f32], x: &[f32], y: &mut [f32], rows: usize, cols: usize) {
     debug_assert_eq!(w.len(), rows * cols);
+    if cols < 16 {
+        return matvec_narrow(w, x, y, cols);
+    }
     for (yo, row) in y.iter_mut().zip(w.chunks_exact(cols)) {
         *yo = dot(row, x);
+    }
+}
+
+/// [`matvec`] for rows narrower than one of [`dot`]'s chunks (the first layer's 4 inputs):
+/// their sixteen partial sums are zeros, which add up to `+0.0`, so each row is `+0.0` plus
+/// its products in order — [`dot`]'s result without its reduction, the acting forward's
+/// largest cost for a 400-wide first layer.
+#[inline(always)]
+fn matvec_narrow(w: &[f32], x: &[f32], y: &mut [f32], cols: usize) {
+    for (yo, row) in y.iter_mut().zip(w.chunks_exact(cols)) {
+        *yo = dot_tail(0.0, row, x);
     }
 }
 
@@ -773,6 +787,10 @@ fn matvec(w: &[f32], x: &[f32], y: &mut [f32], rows: usize, cols: usize) {
 fn matvec2(w: &[f32], x: [&[f32]; 2], y: [&mut [f32]; 2], rows: usize, cols: usize) {
     debug_assert_eq!(w.len(), rows * cols);
     let [y0, y1] = y;
+    if cols < 16 {
+        matvec_narrow(w, x[0], y0, cols);
+        return matvec_narrow(w, x[1], y1, cols);
+    }
     for ((o0, o1), row) in y0.iter_mut().zip(y1.iter_mut()).zip(w.chunks_exact(cols)) {
         let mut acc = [[0.0f32; 16]; 2];
         for ((rc, xc0), xc1) in row
@@ -806,8 +824,13 @@ fn dot(row: &[f32], x: &[f32]) -> f32 {
 #[inline(always)]
 fn dot_finish(acc: &[f32; 16], row: &[f32], x: &[f32]) -> f32 {
     let tail = row.len() - row.len() % 16;
-    let mut s: f32 = acc.iter().sum();
-    for (r, xi) in row[tail..].iter().zip(&x[tail..]) {
+    dot_tail(acc.iter().sum(), &row[tail..], &x[tail..])
+}
+
+/// `s` plus each product `row[i] x[i]`, added one after another.
+#[inline(always)]
+fn dot_tail(mut s: f32, row: &[f32], x: &[f32]) -> f32 {
+    for (r, xi) in row.iter().zip(x) {
         s += r * xi;
     }
     s
@@ -973,6 +996,32 @@ mod tests {
             let one = net.forward(&x[b * 9..(b + 1) * 9], 1, 0, &mut ws).to_vec();
             for (a, c) in one.iter().zip(&batched[b * 4..(b + 1) * 4]) {
                 assert!((a - c).abs() < 1e-5);
+            }
+        }
+    }
+
+    #[test]
+    fn narrow_rows_skip_the_reduction_bit_for_bit() {
+        let mut rng = crate::rng::stream(3, "narrow");
+        for cols in 1..16 {
+            let rows = 5;
+            let mut w: Vec<f32> = (0..rows * cols)
+                .map(|_| rng.random::<f32>() - 0.5)
+                .collect();
+            let x: Vec<f32> = (0..cols)
+                .map(|i| if i == 0 { 0.0 } else { 1.5 - i as f32 * 0.3 })
+                .collect();
+            // Rows whose products are all zeros of either sign: the sum's sign must agree.
+            w[..cols].fill(-0.0);
+            w[cols] = -1.0;
+            let mut y = vec![f32::NAN; rows];
+            matvec(&w, &x, &mut y, rows, cols);
+            for (r, row) in w.chunks_exact(cols).enumerate() {
+                assert_eq!(
+                    y[r].to_bits(),
+                    dot(row, &x).to_bits(),
+                    "cols {cols}, row {r}"
+                );
             }
         }
     }
