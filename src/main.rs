@@ -522,6 +522,19 @@ fn main() -> ExitCode {
             overrides,
             exec,
         } => catalog::configs_for(figure).and_then(|c| start(c, overrides, exec)),
+        Command::Resume {
+            run_dir,
+            exec: Exec {
+                list_jobs: Some(n), ..
+            },
+        }
+        | Command::Extend {
+            run_dir,
+            exec: Exec {
+                list_jobs: Some(n), ..
+            },
+            ..
+        } => list_jobs(*n, std::slice::from_ref(run_dir)),
         Command::Resume { run_dir, exec } => run::resume(run_dir, &exec.options()).map(|()| {
             println!("{}", run_dir.display());
         }),

@@ -230,6 +230,19 @@ fn extending_a_run_it_would_change_is_refused() {
             assert!(err.contains(e), "{err:?} should mention {e:?}");
         }
     };
+    // --list-jobs prints the shards' commands and runs nothing (as for `run` and `resume`).
+    let jobs = ok(&[
+        "extend",
+        root.to_str().unwrap(),
+        "--epochs",
+        "2",
+        "--list-jobs",
+        "2",
+    ]);
+    let lines: Vec<&str> = jobs.lines().collect();
+    assert_eq!(lines.len(), 3, "{jobs}");
+    assert!(lines[1].ends_with("--epochs 2 --shard 1/2"), "{jobs}");
+    assert!(lines[2].starts_with("cascade plot "), "{jobs}");
     refused(&[], &["--scale or --epochs"]);
     refused(
         &["--epochs", "0"],
