@@ -498,8 +498,6 @@ fn run_grid(
 /// The lock file of a unit's directory, and of a run directory while its figures are drawn.
 pub const LOCK_FILE: &str = ".lock";
 
-/// The settings unit `agent` of `cfg`'s grid depends on, for its [`Identity`]: the resolved
-/// config without the run's name, its seeds and the other agents' entries.
 fn progress_bar(quiet: bool, total: u64, name: &str, unit: &str) -> ProgressBar {
     if quiet {
         return ProgressBar::hidden();

@@ -102,12 +102,11 @@ impl Identity {
     /// smaller there taken from `self` (the run was lengthened since).
     fn comparable(&self, then: &Identity) -> serde_json::Value {
         let mut was = ExperimentConfig::upgrade_unit_settings(&then.settings);
-        for at in &self.growable {
-            let now = self.settings.pointer(at);
-            if let (Some(old), Some(new)) = (was.pointer_mut(at), now)
-                && old.as_f64().zip(new.as_f64()).is_some_and(|(o, n)| o <= n)
+        for (at, old, new) in self.growth(&was) {
+            if old <= new
+                && let (Some(v), Some(now)) = (was.pointer_mut(at), self.settings.pointer(at))
             {
-                *old = new.clone();
+                *v = now.clone();
             }
         }
         was
@@ -117,12 +116,16 @@ impl Identity {
     /// a growable setting: its unit has been lengthened since.
     pub fn lengthened_since(&self, then: &Identity) -> bool {
         let was = ExperimentConfig::upgrade_unit_settings(&then.settings);
-        self.growable.iter().any(|at| {
-            was.pointer(at)
-                .and_then(|v| v.as_f64())
-                .zip(self.settings.pointer(at).and_then(|v| v.as_f64()))
-                .is_some_and(|(o, n)| o < n)
-        })
+        self.growth(&was).iter().any(|&(_, old, new)| old < new)
+    }
+
+    /// Each growable setting that is a number both in `was` and now: its path, then and now.
+    fn growth(&self, was: &serde_json::Value) -> Vec<(&str, f64, f64)> {
+        let number = |v: &serde_json::Value, at: &str| v.pointer(at).and_then(|v| v.as_f64());
+        self.growable
+            .iter()
+            .filter_map(|at| Some((at.as_str(), number(was, at)?, number(&self.settings, at)?)))
+            .collect()
     }
 }
 
