@@ -9,7 +9,10 @@ use std::fs;
 use std::path::Path;
 use std::process::Command;
 
-use common::{TINY_DEEP_Q as TINY, assert_has, cascade, metrics_files, ok, write};
+use common::{
+    TINY_DEEP_Q as TINY, assert_has, assert_refused_in_one_line, cascade, metrics_files, ok,
+    run_quiet, write,
+};
 use std::time::{Duration, Instant};
 
 fn json(path: &Path) -> serde_json::Value {
@@ -173,23 +176,9 @@ fn extended_deep_runs_equal_longer_runs_from_the_start() {
     ];
     for (k, (short, long, args)) in cases.iter().enumerate() {
         let whole = tmp.path().join(format!("whole{k}"));
-        let cfg = write(tmp.path(), &format!("long{k}.toml"), long);
-        ok(&[
-            "run",
-            cfg.to_str().unwrap(),
-            "--out",
-            whole.to_str().unwrap(),
-            "-q",
-        ]);
+        run_quiet(&write(tmp.path(), &format!("long{k}.toml"), long), &whole);
         let parts = tmp.path().join(format!("parts{k}"));
-        let cfg = write(tmp.path(), &format!("short{k}.toml"), short);
-        ok(&[
-            "run",
-            cfg.to_str().unwrap(),
-            "--out",
-            parts.to_str().unwrap(),
-            "-q",
-        ]);
+        run_quiet(&write(tmp.path(), &format!("short{k}.toml"), short), &parts);
         let root = parts.join("tiny_deep");
         let before = metrics_files(&root);
         ok(&[&["extend", root.to_str().unwrap(), "-q"], &args[..]].concat());
@@ -212,23 +201,12 @@ fn extending_a_run_it_would_change_is_refused() {
         "tiny.toml",
         &TINY.replace("epochs = 4", "epochs = 1"),
     );
-    ok(&[
-        "run",
-        cfg.to_str().unwrap(),
-        "--out",
-        tmp.path().to_str().unwrap(),
-        "-q",
-    ]);
+    run_quiet(&cfg, tmp.path());
     let root = tmp.path().join("tiny_deep");
     let before = metrics_files(&root);
     let refused = |args: &[&str], expect: &[&str]| {
         let out = cascade(&[&["extend", root.to_str().unwrap(), "-q"], args].concat());
-        let err = String::from_utf8_lossy(&out.stderr);
-        assert!(!out.status.success() && !err.contains("panicked"), "{err}");
-        assert_eq!(err.trim_end().lines().count(), 1, "{err}");
-        for e in expect {
-            assert!(err.contains(e), "{err:?} should mention {e:?}");
-        }
+        assert_refused_in_one_line(&out, expect);
     };
     // --list-jobs prints the shards' commands and runs nothing (as for `run` and `resume`).
     let jobs = ok(&[
@@ -342,12 +320,7 @@ fn bad_deep_config_gets_one_clear_line() {
             "--out",
             tmp.path().to_str().unwrap(),
         ]);
-        let err = String::from_utf8_lossy(&out.stderr);
-        assert!(!out.status.success() && !err.contains("panicked"), "{err}");
-        assert_eq!(err.trim_end().lines().count(), 1, "{err}");
-        for e in expect {
-            assert!(err.contains(e), "{err:?} should mention {e:?}");
-        }
+        assert_refused_in_one_line(&out, expect);
     };
     check(
         TINY.replace("hidden = [16, 8]", "hiden = [16, 8]"),

@@ -14,7 +14,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::sync::{Arc, Mutex};
 
-use common::{TINY_DEEP_Q, TINY_GRIDWORLD, TINY_PC, TINY_SAC, ok, write};
+use common::{TINY_DEEP_Q, TINY_GRIDWORLD, TINY_PC, TINY_SAC, ok, run_quiet, write};
 use serde_json::Value;
 
 fn json(path: &Path) -> Value {
@@ -24,13 +24,7 @@ fn json(path: &Path) -> Value {
 fn run(dir: &Path, name: &str, text: &str) -> PathBuf {
     let cfg = write(dir, &format!("{name}.toml"), text);
     let out = dir.join("out");
-    ok(&[
-        "run",
-        cfg.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-        "-q",
-    ]);
+    run_quiet(&cfg, &out);
     let toml: toml::Table = text.parse().unwrap();
     out.join(toml["name"].as_str().unwrap())
 }

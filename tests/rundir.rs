@@ -8,7 +8,7 @@ use std::fs;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use common::{TINY_GRIDWORLD as TINY, all_files, metrics_files, ok, snapshot, write};
+use common::{TINY_GRIDWORLD as TINY, all_files, metrics_files, ok, run_quiet, snapshot, write};
 
 fn cascade_in(cwd: &Path, args: &[&str]) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_cascade"))
@@ -102,13 +102,7 @@ fn plot_leaves_no_temporary_file_and_no_empty_figure() {
     let tmp = tempfile::tempdir().unwrap();
     let cfg = write(tmp.path(), "tiny.toml", TINY);
     let out = tmp.path().join("out");
-    ok(&[
-        "run",
-        cfg.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-        "-q",
-    ]);
+    run_quiet(&cfg, &out);
     let root = out.join("tiny");
     ok(&["plot", root.to_str().unwrap()]);
     let files = all_files(&root);

@@ -263,36 +263,43 @@ impl ExperimentConfig {
     /// beginning of the longer one ([`Self::growable_lengths`]). Anything else is an error
     /// naming the option.
     pub fn extended(&self, scale: Option<f64>, epochs: Option<u64>) -> Result<Self> {
-        let bad = |message: String| Error::Invalid {
-            path: "config.toml".into(),
-            message,
-        };
+        let bad = |option: &str, message: String| Error::config("<command line>", option, message);
         let Kind::DeepQ(d) = self.kind() else {
             return Err(bad(
+                "extend",
                 "only deep Q-learning runs (Fig 3.4–3.11) can be extended: the other \
                  experiments' schedules depend on their total length"
                     .into(),
             ));
         };
         if scale.is_none() && epochs.is_none() {
-            return Err(bad("nothing to extend: give --scale or --epochs".into()));
+            return Err(bad(
+                "extend",
+                "nothing to extend: give --scale or --epochs".into(),
+            ));
         }
         let mut out = self.clone();
         if let Some(s) = scale {
             if d.scale_mode != ScaleMode::Truncate {
-                return Err(bad(format!(
-                    "--scale: under deep_q.scale_mode = \"epochs\" the scale sets every \
-                     epoch's length and ε's decay, so a run at another scale begins \
-                     differently; lengthen this one with --epochs (the scale stays {})",
-                    self.scale
-                )));
+                return Err(bad(
+                    "--scale",
+                    format!(
+                        "under deep_q.scale_mode = \"epochs\" the scale sets every epoch's \
+                         length and ε's decay, so a run at another scale begins differently; \
+                         lengthen this one with --epochs (the scale stays {})",
+                        self.scale
+                    ),
+                ));
             }
             if s.is_nan() || s < self.scale {
-                return Err(bad(format!(
-                    "--scale: must be at least the run's scale {} (a run is lengthened, \
-                     never shortened), got {s}",
-                    self.scale
-                )));
+                return Err(bad(
+                    "--scale",
+                    format!(
+                        "must be at least the run's scale {} (a run is lengthened, never \
+                         shortened), got {s}",
+                        self.scale
+                    ),
+                ));
             }
             out.scale = s;
         }
@@ -304,10 +311,13 @@ impl ExperimentConfig {
                 .filter_map(|a| a.epochs)
                 .fold(dq.epochs, u64::max);
             if n < most {
-                return Err(bad(format!(
-                    "--epochs: must be at least the run's {most} epochs (a run is lengthened, \
-                     never shortened), got {n}"
-                )));
+                return Err(bad(
+                    "--epochs",
+                    format!(
+                        "must be at least the run's {most} epochs (a run is lengthened, never \
+                         shortened), got {n}"
+                    ),
+                ));
             }
             dq.epochs = n;
             for a in &mut dq.agents {

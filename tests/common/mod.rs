@@ -198,6 +198,28 @@ pub fn ok(args: &[&str]) -> String {
     String::from_utf8(out.stdout).unwrap()
 }
 
+/// `cascade run <cfg> --out <out> -q`, asserted to succeed; its standard output.
+pub fn run_quiet(cfg: &Path, out: &Path) -> String {
+    ok(&[
+        "run",
+        cfg.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "-q",
+    ])
+}
+
+/// Assert that `out` is a refusal: a failed exit, one line on standard error, no panic, and
+/// each of `expect` in that line.
+pub fn assert_refused_in_one_line(out: &Output, expect: &[&str]) {
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && !err.contains("panicked"), "{err}");
+    assert_eq!(err.trim_end().lines().count(), 1, "{err}");
+    for e in expect {
+        assert!(err.contains(e), "{err:?} should mention {e:?}");
+    }
+}
+
 /// Write `text` to `dir/name` and return the path.
 pub fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
     let p = dir.join(name);
