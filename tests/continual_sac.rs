@@ -4,7 +4,7 @@
 
 mod common;
 
-use common::{TINY_SAC as TINY, assert_has, cascade, metrics_files, ok, run_quiet};
+use common::{TINY_SAC as TINY, assert_has, cascade, metrics_files, ok};
 use std::fs;
 use std::path::Path;
 
@@ -258,7 +258,13 @@ fn every_chapter_5_figure_runs_at_tiny_scale() {
             let path = tmp.path().join(format!("{name}.toml"));
             fs::write(&path, cfg.to_toml().unwrap()).unwrap();
             let out = tmp.path().join(fig);
-            run_quiet(&path, &out);
+            ok(&[
+                "run",
+                path.to_str().unwrap(),
+                "--out",
+                out.to_str().unwrap(),
+                "-q",
+            ]);
             let root = out.join(&name);
             for f in ["returns.png", "returns.svg", "summary.json"] {
                 assert!(root.join(f).exists(), "{fig}: {name}: missing {f}");
