@@ -197,9 +197,11 @@ impl ExperimentConfig {
 
     /// Every setting the numbers of unit `agent` (an index into the section's agents)
     /// depend on ([`super::rundir::Identity::settings`]): the config as JSON without the
-    /// run's name, its seed list, its reference run, the other agents' entries and its
-    /// figures' title (`report.title`, which may be edited, e.g. to state a new length after
-    /// `cascade extend`).
+    /// run's name, its seed list, its reference run, the other agents' entries and whatever
+    /// only draws the figures — the `report` table (which figure, its files, its title) and
+    /// the agent's legend `label` and panel `group` — so that a figure may be retitled or
+    /// relabelled after a run (e.g. to state a new length after `cascade extend`) and the
+    /// run still resumes.
     pub fn unit_settings(&self, agent: usize) -> Result<serde_json::Value> {
         let mut v = serde_json::to_value(self)
             .map_err(|e| Error::Run(format!("cannot write config: {e}")))?;
@@ -207,12 +209,14 @@ impl ExperimentConfig {
             top.remove("name");
             top.remove("seeds");
             top.remove("reference");
-            for section in top.values_mut() {
-                if let Some(report) = section.get_mut("report").and_then(|r| r.as_object_mut()) {
-                    report.remove("title");
-                }
+            for section in top.values_mut().filter_map(|s| s.as_object_mut()) {
+                section.remove("report");
                 if let Some(agents) = section.get_mut("agents").and_then(|a| a.as_array_mut()) {
-                    let mine = agents.get(agent).cloned();
+                    let mut mine = agents.get(agent).cloned();
+                    if let Some(spec) = mine.as_mut().and_then(|m| m.as_object_mut()) {
+                        spec.remove("label");
+                        spec.remove("group");
+                    }
                     agents.clear();
                     agents.extend(mine);
                 }
@@ -231,6 +235,12 @@ impl ExperimentConfig {
             return named;
         };
         top.insert("name".into(), "unit".into());
+        // Settings drop the figure's table, which a deep-Q config requires: a placeholder
+        // (dropped again below) lets them read back.
+        if let Some(deep) = top.get_mut("deep_q").and_then(|d| d.as_object_mut()) {
+            deep.entry("report")
+                .or_insert_with(|| serde_json::json!({ "kind": "relearn", "figures": [] }));
+        }
         serde_json::from_value::<Self>(named)
             .ok()
             .and_then(|cfg| cfg.unit_settings(0).ok())

@@ -974,7 +974,7 @@ mod tests {
     }
 
     #[test]
-    fn a_lengthened_run_or_a_field_added_since_is_no_mismatch() {
+    fn a_lengthened_run_a_field_added_since_or_a_figure_edit_is_no_mismatch() {
         let cfg = ExperimentConfig::parse(
             r#"
 name = "x"
@@ -1003,6 +1003,17 @@ figures = ["f"]
         };
         let (half, whole) = (at(0.5, ""), at(1.0, "the whole run"));
         assert_eq!(whole.mismatch(&half), None, "a longer run, a new title");
+        let mut relabelled = cfg.clone();
+        let deep = relabelled.deep_q.as_mut().unwrap();
+        deep.agents[0].label = Some("a new legend".into());
+        deep.agents[0].group = Some("a new panel".into());
+        deep.report.kind = crate::experiment::deep_q::ReportKind::Relearn;
+        deep.report.figures = vec!["g".into()];
+        assert_eq!(
+            cfg.unit_settings(0).unwrap(),
+            relabelled.unit_settings(0).unwrap(),
+            "a figure-only change"
+        );
         assert!(whole.lengthened_since(&half));
         assert!(!half.lengthened_since(&half));
         let why = half.mismatch(&whole).unwrap();
@@ -1021,6 +1032,23 @@ figures = ["f"]
                 .is_some()
         );
         assert_eq!(half.mismatch(&old), None, "the new field holds its default");
+        // A checkpoint written when the figure's table and the legend label were settings.
+        let mut older = old.clone();
+        let deep = older.settings.pointer_mut("/deep_q").unwrap();
+        deep.as_object_mut().unwrap().insert(
+            "report".into(),
+            serde_json::json!({ "kind": "curve", "figures": ["f"] }),
+        );
+        let agent = older.settings.pointer_mut("/deep_q/agents/0").unwrap();
+        agent
+            .as_object_mut()
+            .unwrap()
+            .insert("label".into(), "control".into());
+        assert_eq!(
+            half.mismatch(&older),
+            None,
+            "figure-only settings are dropped"
+        );
         *old.settings.pointer_mut("/deep_q/agent/tau").unwrap() = 0.5.into();
         let why = half.mismatch(&old).unwrap();
         assert!(why.contains("`deep_q.agent.tau` was 0.5"), "{why}");
