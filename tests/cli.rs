@@ -6,7 +6,10 @@ mod common;
 use std::fs;
 use std::process::Command;
 
-use common::{TINY_GRIDWORLD as TINY, assert_has, cascade, metrics_files, ok, write};
+use common::{
+    TINY_GRIDWORLD as TINY, assert_has, assert_refused_in_one_line, cascade, metrics_files, ok,
+    write,
+};
 use std::time::{Duration, Instant};
 
 #[test]
@@ -176,7 +179,7 @@ fn reproduce_makes_each_figure_at_small_scale() {
     }
 }
 
-/// Runs `cascade run <config>` and returns stderr, asserting a clean one-line failure.
+/// Runs `cascade run <config>` and asserts a clean one-line failure mentioning each of `expect`.
 fn fails_with(config_text: Option<&str>, expect: &[&str]) {
     let tmp = tempfile::tempdir().unwrap();
     let path = match config_text {
@@ -190,21 +193,7 @@ fn fails_with(config_text: Option<&str>, expect: &[&str]) {
         tmp.path().to_str().unwrap(),
         "-q",
     ]);
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success(), "should fail: {config_text:?}");
-    assert!(
-        !err.contains("panicked"),
-        "panic trace for a user error:\n{err}"
-    );
-    assert_eq!(
-        err.trim_end().lines().count(),
-        1,
-        "one-line error expected:\n{err}"
-    );
-    assert!(err.starts_with("error: "), "{err}");
-    for e in expect {
-        assert!(err.contains(e), "error {err:?} should mention {e:?}");
-    }
+    assert_refused_in_one_line(&out, expect);
 }
 
 #[test]

@@ -4,14 +4,12 @@
 
 mod common;
 
-use common::{TINY_PC as TINY, assert_has, cascade, metrics_files, ok, write};
-use std::path::Path;
+use common::{
+    TINY_PC as TINY, assert_has, assert_refused_in_one_line, cascade, metrics_files, ok, path,
+    write,
+};
 use std::process::Command;
 use std::time::Duration;
-
-fn path(p: &Path) -> &str {
-    p.to_str().unwrap()
-}
 
 #[test]
 fn every_objective_runs_and_a_stopped_run_resumes_bit_identically() {
@@ -129,11 +127,7 @@ fn config_errors_name_the_field() {
     ] {
         let cfg = write(tmp.path(), "bad.toml", &TINY.replace(from, to));
         let out = cascade(&["run", path(&cfg), "--out", path(tmp.path())]);
-        let err = String::from_utf8_lossy(&out.stderr);
-        assert!(!out.status.success(), "{to}");
-        assert!(err.contains(field), "{to}: {err}");
-        assert!(!err.contains("panicked"), "{err}");
-        assert_eq!(err.trim().lines().count(), 1, "{err}");
+        assert_refused_in_one_line(&out, &[field]);
     }
 }
 

@@ -8,7 +8,10 @@ use std::fs;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use common::{TINY_GRIDWORLD as TINY, all_files, metrics_files, ok, run_quiet, snapshot, write};
+use common::{
+    TINY_GRIDWORLD as TINY, all_files, assert_refused_in_one_line, metrics_files, ok, run_quiet,
+    snapshot, write,
+};
 
 fn cascade_in(cwd: &Path, args: &[&str]) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_cascade"))
@@ -193,10 +196,7 @@ fn threads_out_of_range_and_an_empty_shard_are_clear_errors() {
         tmp.path(),
         &["run", cfg, "--out", out, "-q", "--shard", "6/7"],
     );
-    assert!(!res.status.success());
-    let err = String::from_utf8_lossy(&res.stderr);
-    assert_eq!(err.trim().lines().count(), 1, "{err}");
-    assert!(err.contains("--shard") && err.contains("empty"), "{err}");
+    assert_refused_in_one_line(&res, &["--shard", "empty"]);
     assert!(!Path::new(out).exists(), "nothing written");
     ok_in(
         tmp.path(),

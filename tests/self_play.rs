@@ -6,7 +6,7 @@
 
 mod common;
 
-use common::{assert_has, metrics_files, ok, write};
+use common::{assert_has, metrics_files, ok, path, write};
 use std::path::Path;
 
 /// 2 rings × 32 steps = 64 steps per update, 4 updates, snapshots every 2 updates; episodes
@@ -43,10 +43,6 @@ beta = 0.1
 name = "clip"
 objective = "clip"
 "#;
-
-fn path(p: &Path) -> &str {
-    p.to_str().unwrap()
-}
 
 #[test]
 fn self_play_trains_snapshots_and_resumes_bit_identically() {

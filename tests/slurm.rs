@@ -13,7 +13,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::{Duration, Instant};
 
-use common::{TINY_GRIDWORLD, cascade, metrics_files, ok, write};
+use common::{TINY_GRIDWORLD, cascade, metrics_files, ok, path, write};
 
 /// The test cluster's config, if the tests are to use it.
 fn cluster() -> Option<PathBuf> {
@@ -82,10 +82,6 @@ fn wait_for(conf: &Path, jobs: &[&str]) {
         );
         std::thread::sleep(Duration::from_millis(500));
     }
-}
-
-fn path(p: &Path) -> &str {
-    p.to_str().unwrap()
 }
 
 #[test]

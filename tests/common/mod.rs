@@ -215,9 +215,15 @@ pub fn assert_refused_in_one_line(out: &Output, expect: &[&str]) {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && !err.contains("panicked"), "{err}");
     assert_eq!(err.trim_end().lines().count(), 1, "{err}");
+    assert!(err.starts_with("error: "), "{err}");
     for e in expect {
         assert!(err.contains(e), "{err:?} should mention {e:?}");
     }
+}
+
+/// `p` as a command-line argument.
+pub fn path(p: &Path) -> &str {
+    p.to_str().expect("test paths are UTF-8")
 }
 
 /// Write `text` to `dir/name` and return the path.
