@@ -741,31 +741,37 @@ fn piece<'a>(
 }
 
 /// `Y = X Wᵀ` row by row for row-major `W` (`rows × cols`), `X` (`batch × cols`) and `Y`
-/// (`batch × rows`): pairs of rows by [`matvec2`], an odd last row by [`matvec`], so every
-/// row is summed exactly as a batch of one.
+/// (`batch × rows`): [`matvec`] per row of `X`, so every row is summed exactly as a batch of
+/// one. (Reading `W` once for two rows of `X`, as the former `matvec2` did, measured slower
+/// than two passes of [`matvec`]: `bench/README.md`.)
 #[inline(always)]
 fn matvec_rows(w: &[f32], x: &[f32], y: &mut [f32], rows: usize, cols: usize) {
-    let mut xs = x.chunks_exact(2 * cols);
-    let mut ys = y.chunks_exact_mut(2 * rows);
-    for (xp, yp) in (&mut xs).zip(&mut ys) {
-        let (x0, x1) = xp.split_at(cols);
-        let (y0, y1) = yp.split_at_mut(rows);
-        matvec2(w, [x0, x1], [y0, y1], rows, cols);
-    }
-    let (x_last, y_last) = (xs.remainder(), ys.into_remainder());
-    if !x_last.is_empty() {
-        matvec(w, x_last, y_last, rows, cols);
+    for (xr, yr) in x.chunks_exact(cols).zip(y.chunks_exact_mut(rows)) {
+        matvec(w, xr, yr, rows, cols);
     }
 }
 
-/// `y = W x` for row-major `W` (`rows × cols`).
+/// `y = W x` for row-major `W` (`rows × cols`): [`dot`] per row, four rows at a time
+/// ([`dot4`]) so that their additions overlap; each row's sum is still [`dot`]'s.
 #[inline(always)]
 fn matvec(w: &[f32], x: &[f32], y: &mut [f32], rows: usize, cols: usize) {
     debug_assert_eq!(w.len(), rows * cols);
     if cols < 16 {
         return matvec_narrow(w, x, y, cols);
     }
-    for (yo, row) in y.iter_mut().zip(w.chunks_exact(cols)) {
+    let mut blocks = w.chunks_exact(4 * cols);
+    let mut ys = y.chunks_exact_mut(4);
+    for (block, yb) in (&mut blocks).zip(&mut ys) {
+        let (r01, r23) = block.split_at(2 * cols);
+        let (r0, r1) = r01.split_at(cols);
+        let (r2, r3) = r23.split_at(cols);
+        yb.copy_from_slice(&dot4([r0, r1, r2, r3], x));
+    }
+    for (yo, row) in ys
+        .into_remainder()
+        .iter_mut()
+        .zip(blocks.remainder().chunks_exact(cols))
+    {
         *yo = dot(row, x);
     }
 }
@@ -781,34 +787,9 @@ fn matvec_narrow(w: &[f32], x: &[f32], y: &mut [f32], cols: usize) {
     }
 }
 
-/// [`matvec`] for two vectors at once: each row of `W` is read once for both, and each
-/// product is summed in [`dot`]'s order, so the results equal two [`matvec`] calls bit for bit.
-#[inline(always)]
-fn matvec2(w: &[f32], x: [&[f32]; 2], y: [&mut [f32]; 2], rows: usize, cols: usize) {
-    debug_assert_eq!(w.len(), rows * cols);
-    let [y0, y1] = y;
-    if cols < 16 {
-        matvec_narrow(w, x[0], y0, cols);
-        return matvec_narrow(w, x[1], y1, cols);
-    }
-    for ((o0, o1), row) in y0.iter_mut().zip(y1.iter_mut()).zip(w.chunks_exact(cols)) {
-        let mut acc = [[0.0f32; 16]; 2];
-        for ((rc, xc0), xc1) in row
-            .chunks_exact(16)
-            .zip(x[0].chunks_exact(16))
-            .zip(x[1].chunks_exact(16))
-        {
-            for k in 0..16 {
-                acc[0][k] += rc[k] * xc0[k];
-                acc[1][k] += rc[k] * xc1[k];
-            }
-        }
-        *o0 = dot_finish(&acc[0], row, x[0]);
-        *o1 = dot_finish(&acc[1], row, x[1]);
-    }
-}
-
-/// `row · x` with sixteen partial sums over fixed-size chunks, so the reduction vectorises.
+/// `row · x` with sixteen partial sums over fixed-size chunks, so the reduction vectorises:
+/// partial sum `k` adds the products `k, k + 16, k + 32, …` of the full chunks in turn, then
+/// [`dot_finish`]. This order defines every batch-1 forward's results.
 #[inline(always)]
 fn dot(row: &[f32], x: &[f32]) -> f32 {
     let mut acc = [0.0f32; 16];
@@ -818,6 +799,37 @@ fn dot(row: &[f32], x: &[f32]) -> f32 {
         }
     }
     dot_finish(&acc, row, x)
+}
+
+/// [`dot`] of four rows with `x` at once, each in [`dot`]'s order (so bit for bit its
+/// result): one row's sixteen sums wait on their additions' latency, four rows' overlap
+/// (`bench/README.md`). Written out for four named rows: the same loop generic over the
+/// number of rows, and the former two-vector `matvec2`, were compiled with their
+/// accumulators in memory (3–10× slower in a standalone copy).
+#[inline(always)]
+fn dot4(rows: [&[f32]; 4], x: &[f32]) -> [f32; 4] {
+    let [r0, r1, r2, r3] = rows;
+    let (mut a0, mut a1, mut a2, mut a3) = ([0.0f32; 16], [0.0; 16], [0.0; 16], [0.0; 16]);
+    for ((((c0, c1), c2), c3), xc) in r0
+        .chunks_exact(16)
+        .zip(r1.chunks_exact(16))
+        .zip(r2.chunks_exact(16))
+        .zip(r3.chunks_exact(16))
+        .zip(x.chunks_exact(16))
+    {
+        for k in 0..16 {
+            a0[k] += c0[k] * xc[k];
+            a1[k] += c1[k] * xc[k];
+            a2[k] += c2[k] * xc[k];
+            a3[k] += c3[k] * xc[k];
+        }
+    }
+    [
+        dot_finish(&a0, r0, x),
+        dot_finish(&a1, r1, x),
+        dot_finish(&a2, r2, x),
+        dot_finish(&a3, r3, x),
+    ]
 }
 
 /// The end of [`dot`]: the partial sums added up, then the tail past the last full chunk.
@@ -996,6 +1008,46 @@ mod tests {
             let one = net.forward(&x[b * 9..(b + 1) * 9], 1, 0, &mut ws).to_vec();
             for (a, c) in one.iter().zip(&batched[b * 4..(b + 1) * 4]) {
                 assert!((a - c).abs() < 1e-5);
+            }
+        }
+    }
+
+    /// [`dot`]'s order written out one product at a time.
+    fn dot_in_order(row: &[f32], x: &[f32]) -> f32 {
+        let full = row.len() - row.len() % 16;
+        let mut acc = [0.0f32; 16];
+        for i in 0..full {
+            acc[i % 16] += row[i] * x[i];
+        }
+        let mut s: f32 = acc.iter().sum();
+        for i in full..row.len() {
+            s += row[i] * x[i];
+        }
+        s
+    }
+
+    #[test]
+    fn blocked_rows_sum_each_row_in_dot_order_bit_for_bit() {
+        let mut rng = crate::rng::stream(5, "blocked");
+        for cols in [16, 17, 31, 48, 100, 401] {
+            for rows in 1..=9 {
+                let w: Vec<f32> = (0..rows * cols)
+                    .map(|_| rng.random::<f32>() - 0.5)
+                    .collect();
+                let x: Vec<Vec<f32>> = (0..2)
+                    .map(|_| (0..cols).map(|_| rng.random::<f32>() * 4.0 - 2.0).collect())
+                    .collect();
+                let mut y = vec![f32::NAN; 2 * rows];
+                matvec_rows(&w, &x.concat(), &mut y, rows, cols);
+                for (r, row) in w.chunks_exact(cols).enumerate() {
+                    let got = [y[r], y[rows + r], dot(row, &x[0])];
+                    let want = [&x[0], &x[1], &x[0]].map(|x| dot_in_order(row, x));
+                    assert_eq!(
+                        got.map(f32::to_bits),
+                        want.map(f32::to_bits),
+                        "cols {cols}, rows {rows}, row {r}"
+                    );
+                }
             }
         }
     }
