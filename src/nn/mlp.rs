@@ -803,9 +803,9 @@ fn dot(row: &[f32], x: &[f32]) -> f32 {
 
 /// [`dot`] of four rows with `x` at once, each in [`dot`]'s order (so bit for bit its
 /// result): one row's sixteen sums wait on their additions' latency, four rows' overlap
-/// (`bench/README.md`). Written out for four named rows: the same loop generic over the
-/// number of rows, and the former two-vector `matvec2`, were compiled with their
-/// accumulators in memory (3–10× slower in a standalone copy).
+/// (`bench/README.md`). Written out for four named rows: in a standalone copy, the same loop
+/// generic over the number of rows kept its accumulators in memory, and the former
+/// two-vector `matvec2` compiled to 4-lane and scalar code (each 3–10× slower).
 #[inline(always)]
 fn dot4(rows: [&[f32]; 4], x: &[f32]) -> [f32; 4] {
     let [r0, r1, r2, r3] = rows;
