@@ -359,6 +359,13 @@ fn bad_deep_config_gets_one_clear_line() {
         &["deep_q.env.catcher_obs.mean"],
     );
     check(
+        TINY.replace(
+            "[deep_q.agent]",
+            "[deep_q.env]\ncatcher_lives = 0\n[deep_q.agent]",
+        ),
+        &["deep_q.env.catcher_lives", "at least 1"],
+    );
+    check(
         TINY.replace("hidden = [16, 8]", "hidden = [16, 8]\ntruncation = \"cut\""),
         &[
             "deep_q.agent.truncation",

@@ -257,7 +257,7 @@ fn catcher_matches_ple() {
     let file = "catcher.json";
     let data = load(file);
     let mut diff = MaxDiff::default();
-    let (mut spawns, mut catches, mut misses) = (0, 0, 0);
+    let (mut spawns, mut catches, mut misses, mut one_life) = (0, 0, 0, 0);
     for (k, ep) in data["episodes"]
         .as_array()
         .expect("episodes")
@@ -267,6 +267,9 @@ fn catcher_matches_ple() {
         let name = ep["name"].as_str().unwrap_or("?");
         let mut game = Catcher::new();
         game.set_loss_reward(num(&ep["loss_reward"]));
+        let init_lives = ep["init_lives"].as_u64().expect("init_lives") as u32;
+        game.set_init_lives(init_lives);
+        one_life += usize::from(init_lives == 1);
         let (xs, ys) = game.spawn_positions();
         let mut env = TimeLimit::new(game, catcher::MAX_STEPS);
         env.reset(Some(k as u64));
@@ -314,8 +317,8 @@ fn catcher_matches_ple() {
         }
     }
     assert!(
-        catches > 10 && misses > 5,
-        "{spawns} spawns, {catches} catches, {misses} misses"
+        catches > 10 && misses > 5 && one_life >= 2,
+        "{spawns} spawns, {catches} catches, {misses} misses, {one_life} one-life games"
     );
     eprintln!("{file}: {spawns} fruit spawns ({catches} catches, {misses} misses) replayed");
     diff.print(file);

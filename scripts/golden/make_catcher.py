@@ -19,10 +19,11 @@ on PYTHONPATH, with pygame 2.6.1 and numpy 2.4.6 on Python 3.11.
 
 Set-up per episode: `PLE(Catcher(64, 64), fps=30, force_fps=True, display_screen=False)`
 (PLE's defaults: one game frame of 1000/30 ms per `act`), then a fixed initial state is forced
-(paddle centre and velocity, fruit centre). Fruit spawns come from PLE's numpy RandomState,
-which the Rust port does not reproduce: the file marks the steps on which the fruit
-respawned ("spawn"), and the Rust test checks its own spawn is a legal one and then moves its
-fruit to PLE's. Actions are index 0 (left) or 1 (right) of PLE's action set, drawn from a
+(paddle centre and velocity, fruit centre); the game has PLE's default of 3 lives, or 1 as in
+the thesis author's script (`Catcher(init_lives=1)`), stored as "init_lives". Fruit spawns
+come from PLE's numpy RandomState, which the Rust port does not reproduce: the file marks the
+steps on which the fruit respawned ("spawn"), and the Rust test checks its own spawn is a legal
+one and then moves its fruit to PLE's. Actions are index 0 (left) or 1 (right) of PLE's action set, drawn from a
 seeded numpy generator (pure noise, or chasing the fruit with noise) and stored in the file.
 Episodes end when the game is over ("terminated") or, as in the thesis, after 500 steps
 ("truncated", applied here since PLE has no time limit); some continue a few steps past game
@@ -55,8 +56,8 @@ def state_strs(game):
     ]
 
 
-def episode(name, loss, init, policy, rng, extra=0):
-    game = Catcher(width=64, height=64)
+def episode(name, loss, init, policy, rng, extra=0, lives=3):
+    game = Catcher(width=64, height=64, init_lives=lives)
     p = PLE(
         game,
         fps=30,
@@ -82,6 +83,7 @@ def episode(name, loss, init, policy, rng, extra=0):
     ep = {
         "name": name,
         "loss_reward": repr(float(loss)),
+        "init_lives": lives,
         "init_state": state_strs(game),
         "actions": [],
         "obs": [],
@@ -139,6 +141,10 @@ def main():
         episode("right-biased from the right wall", 0.0, (50, 3.0, 52, -4), right_biased, rng),
         episode("chasing with 25% noise", 0.0, (10, -2.5, 44, -20), chaser(0.25), rng),
         episode("chasing", 0.0, (26, 0.0, 20, -8), chaser(0.0), rng),
+        # The thesis author's Catcher(init_lives=1): the first miss ends the game.
+        episode("random, one life", 0.0, (26, 0.0, 32, -12), random_policy, rng, extra=2, lives=1),
+        episode("chasing with 50% noise, one life, PLE's loss reward -5", -5.0, (10, -2.5, 44, -20),
+                chaser(0.5), rng, lives=1),
     ]
     data = {
         "generator": "scripts/golden/make_catcher.py",

@@ -39,8 +39,10 @@
 //!   above, so summing the events is exact. The catch and miss rewards are PLE's ±1.
 //! - Observation (`Box`, 4 numbers): PLE's `getGameState()` in its order — paddle centre `x`,
 //!   paddle velocity, fruit centre `x`, fruit centre `y` (`y` grows downwards).
-//! - Lives: 3 ([`INIT_LIVES`]); episodes are also cut at 500 steps ([`MAX_STEPS`], the thesis'
-//!   episode length) by [`TimeLimit`] ([`Catcher::with_time_limit`]).
+//! - Lives: PLE's default of 3 ([`INIT_LIVES`]; the thesis is silent, and its author's script
+//!   plays `Catcher(init_lives=1)`, where the first miss ends the game:
+//!   [`Catcher::set_init_lives`]); episodes are also cut at 500 steps ([`MAX_STEPS`], the
+//!   thesis' episode length) by [`TimeLimit`] ([`Catcher::with_time_limit`]).
 //!
 //! The golden test (`tests/golden_envs.rs`, data from PLE itself by
 //! `scripts/golden/make_catcher.py`) replays PLE trajectories step for step. A paddle that
@@ -112,7 +114,7 @@ impl Default for Catcher {
 }
 
 impl Catcher {
-    /// The thesis' Catcher: 64 × 64, 3 lives, 30 frames per second.
+    /// The thesis' Catcher: 64 × 64, PLE's 3 lives, 30 frames per second.
     pub fn new() -> Self {
         Self::with_size(SIZE, SIZE)
     }
@@ -480,6 +482,19 @@ mod tests {
         // Fruit rect [54, 58) above the paddle's top? centre 54 → [52, 56): no overlap.
         env.set_state(26, 0.0, 26, 54);
         assert_eq!(env.step(&LEFT).reward, 0.0);
+    }
+
+    #[test]
+    fn with_one_life_the_first_miss_ends_the_game_from_the_next_reset() {
+        let mut env = Catcher::new();
+        env.set_init_lives(1);
+        // The game in play keeps its lives; the next one starts with one.
+        assert_eq!(env.lives(), INIT_LIVES);
+        env.reset(Some(0));
+        assert_eq!(env.lives(), 1);
+        env.set_state(0, 0.0, 52, 64);
+        let s = env.step(&LEFT);
+        assert_eq!((s.reward, s.terminated, env.lives()), (-1.0, true, 0));
     }
 
     #[test]

@@ -85,7 +85,7 @@ use crate::agent::soft_q::{
     ChainSpec, Consolidation, Diverged, SoftQ, SoftQParams, SoftQState, TargetUpdate, TrainEvery,
     TrainStats,
 };
-use crate::env::{CartPole, Catcher, Env, Step, TimeLimit, cart_pole};
+use crate::env::{CartPole, Catcher, Env, Step, TimeLimit, cart_pole, catcher};
 use crate::error::{Error, Result};
 use crate::rng::{self, Rng};
 
@@ -270,6 +270,12 @@ pub struct DeepEnvConfig {
     pub catcher_obs: ObsNorm,
     /// Catcher's game-over reward (PLE: −5; the thesis states none, so 0).
     pub catcher_loss_reward: f64,
+    /// Catcher's lives per episode: the episode ends at the miss that takes the last one (the
+    /// thesis is silent; default: PLE's 3, [`catcher::INIT_LIVES`]; the thesis author's code:
+    /// `Catcher(init_lives=1)`, an episode ends at the first miss, which the reproduction
+    /// configs use). With one life a test episode scores above Fig 3.4's threshold of 10 only
+    /// by catching every fruit up to the 11th; with three it may miss two.
+    pub catcher_lives: u32,
     /// CartPoleLong's pole half-length (CartPole-v1: 0.5).
     pub long_half_length: f64,
 }
@@ -280,6 +286,7 @@ impl Default for DeepEnvConfig {
             cart_pole_obs: ObsNorm::IDENTITY,
             catcher_obs: ObsNorm::CATCHER_SCREEN,
             catcher_loss_reward: 0.0,
+            catcher_lives: catcher::INIT_LIVES,
             long_half_length: cart_pole::LONG_HALF_LENGTH,
         }
     }
@@ -486,6 +493,7 @@ impl DeepQConfig {
             "deep_q.env.catcher_loss_reward",
             "must be a finite number",
         )?;
+        c.at_least("deep_q.env.catcher_lives", u64::from(e.catcher_lives), 1)?;
         c.positive("deep_q.env.long_half_length", e.long_half_length)?;
         for (name, g) in [
             ("cart_pole", self.gamma.cart_pole),
@@ -739,6 +747,7 @@ impl TaskEnv {
             TaskKind::Catcher => {
                 let mut env = Catcher::new();
                 env.set_loss_reward(cfg.env.catcher_loss_reward);
+                env.set_init_lives(cfg.env.catcher_lives);
                 env.set_rng(rng);
                 TaskEnv::Catcher(TimeLimit::new(env, cfg.max_steps), cfg.env.catcher_obs)
             }
@@ -1294,6 +1303,25 @@ mod tests {
             (d.cart_pole_obs, d.catcher_obs),
             (ObsNorm::IDENTITY, ObsNorm::CATCHER_SCREEN)
         );
+    }
+
+    #[test]
+    fn catcher_lives_reach_the_game_and_default_to_ples() {
+        let mut cfg: DeepQConfig = toml::from_str(
+            "tasks = [\"catcher\"]\n[[agents]]\nname = \"c\"\nconsolidation = \"none\"\n\
+             [report]\nkind = \"relearn\"\nfigures = [\"f\"]\n",
+        )
+        .unwrap();
+        assert_eq!(cfg.env.catcher_lives, catcher::INIT_LIVES);
+        for lives in [1, 3, 5] {
+            cfg.env.catcher_lives = lives;
+            let TaskEnv::Catcher(env, _) =
+                TaskEnv::new(TaskKind::Catcher, &cfg, crate::rng::stream(0, "t"))
+            else {
+                panic!("a Catcher task makes a Catcher game");
+            };
+            assert_eq!(env.inner().init_lives(), lives);
+        }
     }
 
     #[test]
