@@ -147,6 +147,79 @@ fn stopped_and_killed_deep_runs_resume_to_identical_metrics() {
     assert_eq!(whole, metrics_files(&root));
 }
 
+/// The thesis author's test protocol (`test_episodes = "in_epoch"`): every `test_every`-th
+/// episode of an epoch, from its first, is a test episode counted in the epoch; the online
+/// agent trains on its steps too; a stopped run resumes to the same metrics.
+#[test]
+fn in_epoch_tests_are_every_nth_episode_of_the_epoch_and_are_learnt_from() {
+    let tmp = tempfile::tempdir().unwrap();
+    let column = |file: &Path, k: usize| -> Vec<f64> {
+        let text = fs::read_to_string(file).unwrap();
+        let rows = text
+            .lines()
+            .skip(1)
+            .map(|l| l.split(',').nth(k).unwrap().to_string());
+        rows.map(|v| v.parse().unwrap()).collect()
+    };
+    let replay = TINY
+        .replace(
+            "test_every = 5",
+            "test_every = 5\ntest_episodes = \"in_epoch\"",
+        )
+        .replace("seeds = [5, 6]", "seeds = [5]");
+    let online = replay.replace(
+        "replay_size = 200\nbatch_size = 16",
+        "replay_size = 1\nbatch_size = 1\ntrain_every = \"step\"",
+    );
+    assert_ne!(online, replay);
+    for (k, text) in [replay, online].iter().enumerate() {
+        let whole = tmp.path().join(format!("whole{k}"));
+        run_quiet(&write(tmp.path(), &format!("c{k}.toml"), text), &whole);
+        let run = whole.join("tiny_deep/control/seed_5");
+        // 4 epochs of 30 episodes: 6 tests (episodes 0, 5, …, 25 of each) and 24 trained.
+        let at = column(&run.join("tests.csv"), 3);
+        let expect: Vec<f64> = (0..4)
+            .flat_map(|_| (0..6).map(|i| 5.0 * i as f64))
+            .collect();
+        assert_eq!(at, expect);
+        let logged = column(&run.join("tests.csv"), 0);
+        assert_eq!(logged, (0..24).map(|i| 5.0 * i as f64).collect::<Vec<_>>());
+        let trained = column(&run.join("episodes.csv"), 0);
+        assert_eq!(trained.len(), 96);
+        assert!(trained.iter().all(|e| *e as u64 % 5 != 0), "{trained:?}");
+        assert_eq!(column(&run.join("epochs.csv"), 5), [24.0; 4]);
+        assert_eq!(column(&run.join("epochs.csv"), 6), [6.0; 4]);
+        // The steps of the tests count, and the online agent made one update per step.
+        let lengths: f64 = column(&run.join("episodes.csv"), 3).iter().sum();
+        let tests: f64 = column(&run.join("tests.csv"), 4).iter().sum();
+        let total = *column(&run.join("episodes.csv"), 9).last().unwrap();
+        assert_eq!(total, lengths + tests);
+        if k == 1 {
+            let updates = *column(&run.join("episodes.csv"), 6).last().unwrap();
+            assert_eq!(updates, total, "one update per step, tests included");
+        }
+        // Stopped inside the epoch and resumed: the same metrics.
+        let parts = tmp.path().join(format!("parts{k}"));
+        ok(&[
+            "run",
+            write(tmp.path(), &format!("c{k}.toml"), text)
+                .to_str()
+                .unwrap(),
+            "--out",
+            parts.to_str().unwrap(),
+            "-q",
+            "--stop-after",
+            "26",
+        ]);
+        let root = parts.join("tiny_deep");
+        ok(&["resume", root.to_str().unwrap(), "-q"]);
+        assert_eq!(
+            metrics_files(&whole.join("tiny_deep")),
+            metrics_files(&root)
+        );
+    }
+}
+
 /// `cascade extend` lengthens a finished run and equals a run of the longer config from the
 /// start, file for file (config.toml too): more epochs, and a larger scale under `scale_mode
 /// = "truncate"` where the shorter run stopped mid-epoch (its partial epoch's row is

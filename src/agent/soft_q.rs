@@ -782,21 +782,28 @@ impl SoftQ {
         }
     }
 
-    /// End a training episode: in `episode` mode, train; with [`TargetUpdate::Episode`],
-    /// move the target network once; then decay ε.
+    /// End a training episode: in `episode` mode, train; then
+    /// [`Self::end_episode_without_replay`].
     pub fn end_episode(&mut self) -> Result<Option<TrainStats>, Diverged> {
         let stats = if self.params.train_every == TrainEvery::Episode {
             self.train()?
         } else {
             None
         };
+        self.end_episode_without_replay();
+        Ok(stats)
+    }
+
+    /// End an episode without the end-of-episode training (the test episodes of the thesis
+    /// author's script, whose experiences still enter the replay): with
+    /// [`TargetUpdate::Episode`], move the target network once; decay ε.
+    pub fn end_episode_without_replay(&mut self) {
         if self.params.target_update == TargetUpdate::Episode {
             let tau = self.params.tau;
             soft_update(self.target.params_mut(), self.q.params(), tau);
             soft_update(self.target.task_params_mut(), self.q.task_params(), tau);
         }
         self.epsilon = (self.epsilon * self.params.epsilon_decay).max(self.params.epsilon_min);
-        Ok(stats)
     }
 
     /// One training call: `batch_size` experiences sampled without replacement, one
@@ -1603,6 +1610,33 @@ mod tests {
         a.begin_epoch();
         assert_eq!(a.target.params(), a.q.params());
         assert_eq!(a.target.task_params(), a.q.task_params());
+    }
+
+    #[test]
+    fn an_episode_ended_without_replay_keeps_its_experiences_but_trains_nothing() {
+        let params = SoftQParams {
+            hidden: vec![12, 6],
+            replay_size: 64,
+            batch_size: 8,
+            target_update: TargetUpdate::Episode,
+            epsilon_decay: 0.5,
+            ..SoftQParams::default()
+        };
+        let mut a = agent(params, Consolidation::None, 5);
+        fill(&mut a, 20, 1);
+        a.train().unwrap();
+        let (q, target, updates) = (a.q.clone(), a.target.clone(), a.updates());
+        fill(&mut a, 10, 2);
+        a.end_episode_without_replay();
+        assert_eq!(
+            (a.replay_len(), a.updates(), a.epsilon()),
+            (30, updates, 0.5)
+        );
+        assert_eq!(a.q, q);
+        let mut expect = target;
+        soft_update(expect.params_mut(), a.q.params(), 0.01);
+        soft_update(expect.task_params_mut(), a.q.task_params(), 0.01);
+        assert_eq!(a.target, expect);
     }
 
     #[test]

@@ -8,16 +8,23 @@
 //! figures.
 //!
 //! # What is measured (precisely)
-//! - **Test episodes**: after every `test_every` (10) training episodes *of the epoch* (after
-//!   training episode `i` of the epoch, 0-based, whenever `(i + 1) % test_every == 0`), one
-//!   test episode on the epoch's task with the test policy (greedy, no learning, no ε), in a
-//!   separate copy of the environment with its own random stream, so testing never changes
-//!   what the agent trains on.
+//! - **Test episodes** (`test_episodes = "extra"`, the default): after every `test_every` (10)
+//!   training episodes *of the epoch* (after training episode `i` of the epoch, 0-based,
+//!   whenever `(i + 1) % test_every == 0`), one test episode on the epoch's task with the test
+//!   policy (`agent.test_policy`, no learning, no ε), in a separate copy of the environment
+//!   with its own random stream, so testing never changes what the agent trains on. With
+//!   `"in_epoch"`, the thesis author's script (the multi-task figure configs): episode `i` of
+//!   the epoch is itself the test when `i % test_every == 0` (so an epoch of 20,000 has 2,000
+//!   tests and 18,000 training episodes), played on the training environment with the test
+//!   policy; its experiences enter the replay (the online agent trains on them), ε decays and
+//!   a per-episode target moves after it, but no replay batch follows it; a test "after `n`
+//!   episodes" then counts the earlier tests among the `n`.
 //! - **Time to (re)learn** (Fig 3.4, 3.6–3.8): the number of training episodes into the epoch
 //!   at the first test episode where the mean of the last `window` (10) test returns *of this
 //!   epoch* is strictly above the task's threshold (450 CartPole and CartPoleLong, 10
 //!   Catcher). With `full_window` (default) the mean only counts once the epoch has had
-//!   `window` test episodes, so the earliest possible value is `window · test_every` = 100;
+//!   `window` test episodes, so the earliest possible value is `window · test_every` = 100
+//!   (`"in_epoch"`: 90, the 10th test being episode 90 of the epoch);
 //!   without it, partial windows count from the first test. Empty in `epochs.csv` (∞ in the
 //!   figures) if it never happens within the epoch.
 //! - **Mean reward per epoch** (Fig 3.4, bottom): the mean return of the epoch's training
@@ -129,6 +136,23 @@ pub enum ScaleMode {
     Epochs,
     /// The first `scale` fraction of the run.
     Truncate,
+}
+
+/// Where an epoch's test episodes come from (Table 3.2 gives only "Test Frequency (Episodes)
+/// 10"; see the module docs).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TestEpisodes {
+    /// After every `test_every` training episodes, one extra test episode on its own copy of
+    /// the environment: nothing is learnt from it, and ε and the target do not move.
+    #[default]
+    Extra,
+    /// The thesis author's script: episode `i` of the epoch (0-based) is a test episode when
+    /// `i % test_every == 0`, played on the training environment; its experiences enter the
+    /// replay (the online agent trains on them as it plays) and ε and a per-episode target
+    /// move after it as after any episode, but no replay batch follows it. The epoch's
+    /// `episodes_per_epoch` include its tests.
+    InEpoch,
 }
 
 /// Which figure the report draws.
@@ -414,6 +438,9 @@ pub struct DeepQConfig {
     /// Training episodes between test episodes (Table 3.2: 10).
     #[serde(default = "default_test_every")]
     pub test_every: u64,
+    /// Where the test episodes come from.
+    #[serde(default)]
+    pub test_episodes: TestEpisodes,
     /// How `--scale` shortens the run.
     #[serde(default = "default_scale_mode")]
     pub scale_mode: ScaleMode,
@@ -865,9 +892,9 @@ struct EpochTracker {
 }
 
 impl EpochTracker {
-    /// Record a test after `episodes` training episodes of the epoch; returns the window mean
-    /// when it counts.
-    fn test(&mut self, ret: f64, m: &DeepMetrics, threshold: f64) -> Option<f64> {
+    /// Record a test that ran after `at` episodes of the epoch; returns the window mean when it
+    /// counts.
+    fn test(&mut self, ret: f64, at: u64, m: &DeepMetrics, threshold: f64) -> Option<f64> {
         self.tests += 1;
         self.test_return_sum += ret;
         self.window.push_back(ret);
@@ -879,7 +906,7 @@ impl EpochTracker {
         }
         let mean = self.window.iter().sum::<f64>() / self.window.len() as f64;
         if self.time_to_learn.is_none() && mean > threshold {
-            self.time_to_learn = Some(self.episodes);
+            self.time_to_learn = Some(at);
         }
         Some(mean)
     }
@@ -1054,86 +1081,67 @@ pub fn run_one(
         }
         agent.set_task(ti, cfg.gamma.get(kind) as f32);
 
-        // One training episode.
-        let env = &mut envs[ti];
-        let mut obs = env.reset();
-        let (mut length, mut ret) = (0u64, 0.0);
-        let mut stats = TrainStats::default();
-        loop {
-            let a = agent.act(&obs);
-            let step = env.step(a);
-            if let Some(s) = agent
-                .observe(
-                    &obs,
-                    a,
-                    step.reward,
-                    &step.obs,
-                    step.terminated,
-                    step.truncated,
-                )
-                .map_err(|d| diverged(d, ep))?
-            {
+        // A test: (return, length, episodes of the epoch before it, the global episode count
+        // logged with it).
+        let test = if cfg.test_episodes == TestEpisodes::InEpoch
+            && in_epoch.is_multiple_of(cfg.test_every)
+        {
+            // The author's test episode: learnt from, but no replay batch after it.
+            let (tlen, tret, _) =
+                play(&mut agent, &mut envs[ti], Policy::Test, true).map_err(|d| diverged(d, ep))?;
+            agent.end_episode_without_replay();
+            state.total_steps += tlen;
+            steps_this_call += tlen;
+            Some((tret, tlen, in_epoch, ep))
+        } else {
+            let (length, ret, mut stats) = play(&mut agent, &mut envs[ti], Policy::Train, true)
+                .map_err(|d| diverged(d, ep))?;
+            let epsilon = agent.epsilon();
+            if let Some(s) = agent.end_episode().map_err(|d| diverged(d, ep))? {
                 merge(&mut stats, &s);
             }
-            length += 1;
-            ret += step.reward;
-            let done = step.done();
-            obs = step.obs;
-            if done {
-                break;
-            }
-        }
-        let epsilon = agent.epsilon();
-        if let Some(s) = agent.end_episode().map_err(|d| diverged(d, ep))? {
-            merge(&mut stats, &s);
-        }
-        state.total_steps += length;
-        steps_this_call += length;
-        state.tracker.episodes += 1;
-        state.tracker.train_return_sum += ret;
-        let has_stats = stats.updates > 0;
-        unit.logs[EPISODES].row(&[
-            Some(ep as f64),
-            Some(epoch as f64),
-            Some(ti as f64),
-            Some(length as f64),
-            Some(ret),
-            Some(epsilon),
-            Some(agent.updates() as f64),
-            has_stats.then_some(stats.loss),
-            has_stats.then_some(stats.q),
-            Some(state.total_steps as f64),
-        ])?;
-        tb_acc.add(ret, length, &stats);
-        if tb_acc.episodes == 100 {
-            tb_acc.write(&mut unit.tb, ep as i64, epsilon)?;
-        }
-
-        // A test episode every `test_every` training episodes of the epoch.
-        if (in_epoch + 1).is_multiple_of(cfg.test_every) {
-            let env = &mut test_envs[ti];
-            let mut obs = env.reset();
-            let (mut tlen, mut tret) = (0u64, 0.0);
-            loop {
-                let a = agent.act_test(&obs);
-                let step = env.step(a);
-                tlen += 1;
-                tret += step.reward;
-                let done = step.done();
-                obs = step.obs;
-                if done {
-                    break;
-                }
-            }
-            steps_this_call += tlen;
-            let mean = state
-                .tracker
-                .test(tret, &cfg.metrics, cfg.metrics.threshold.get(kind));
-            unit.logs[TESTS].row(&[
-                Some((ep + 1) as f64),
+            state.total_steps += length;
+            steps_this_call += length;
+            state.tracker.episodes += 1;
+            state.tracker.train_return_sum += ret;
+            let has_stats = stats.updates > 0;
+            unit.logs[EPISODES].row(&[
+                Some(ep as f64),
                 Some(epoch as f64),
                 Some(ti as f64),
-                Some((in_epoch + 1) as f64),
+                Some(length as f64),
+                Some(ret),
+                Some(epsilon),
+                Some(agent.updates() as f64),
+                has_stats.then_some(stats.loss),
+                has_stats.then_some(stats.q),
+                Some(state.total_steps as f64),
+            ])?;
+            tb_acc.add(ret, length, &stats);
+            if tb_acc.episodes == 100 {
+                tb_acc.write(&mut unit.tb, ep as i64, epsilon)?;
+            }
+            // An extra test episode every `test_every` training episodes of the epoch.
+            if cfg.test_episodes == TestEpisodes::Extra
+                && (in_epoch + 1).is_multiple_of(cfg.test_every)
+            {
+                let (tlen, tret, _) = play(&mut agent, &mut test_envs[ti], Policy::Test, false)
+                    .map_err(|d| diverged(d, ep))?;
+                steps_this_call += tlen;
+                Some((tret, tlen, state.tracker.episodes, ep + 1))
+            } else {
+                None
+            }
+        };
+        if let Some((tret, tlen, at, logged_episode)) = test {
+            let mean = state
+                .tracker
+                .test(tret, at, &cfg.metrics, cfg.metrics.threshold.get(kind));
+            unit.logs[TESTS].row(&[
+                Some(logged_episode as f64),
+                Some(epoch as f64),
+                Some(ti as f64),
+                Some(at as f64),
                 Some(tlen as f64),
                 Some(tret),
                 mean,
@@ -1185,6 +1193,49 @@ pub fn run_one(
         }
     }
     Ok(steps_this_call)
+}
+
+/// Which policy plays an episode.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Policy {
+    /// ε-greedy over the soft policy ([`SoftQ::act`]).
+    Train,
+    /// The test policy ([`SoftQ::act_test`]).
+    Test,
+}
+
+/// Play one episode of `env` to its end; with `learn`, every transition goes to the agent
+/// (which stores it and, when it trains per step, trains). Returns the length, the return and
+/// the statistics of the training done on the way.
+fn play(
+    agent: &mut SoftQ,
+    env: &mut TaskEnv,
+    policy: Policy,
+    learn: bool,
+) -> std::result::Result<(u64, f64, TrainStats), Diverged> {
+    let mut obs = env.reset();
+    let (mut length, mut ret) = (0u64, 0.0);
+    let mut stats = TrainStats::default();
+    loop {
+        let a = match policy {
+            Policy::Train => agent.act(&obs),
+            Policy::Test => agent.act_test(&obs),
+        };
+        let step = env.step(a);
+        if learn {
+            let (r, term, trunc) = (step.reward, step.terminated, step.truncated);
+            if let Some(s) = agent.observe(&obs, a, r, &step.obs, term, trunc)? {
+                merge(&mut stats, &s);
+            }
+        }
+        length += 1;
+        ret += step.reward;
+        let done = step.done();
+        obs = step.obs;
+        if done {
+            return Ok((length, ret, stats));
+        }
+    }
 }
 
 fn merge(total: &mut TrainStats, s: &TrainStats) {
