@@ -186,7 +186,10 @@ fn in_epoch_tests_are_every_nth_episode_of_the_epoch_and_are_learnt_from() {
         assert_eq!(logged, (0..24).map(|i| 5.0 * i as f64).collect::<Vec<_>>());
         let trained = column(&run.join("episodes.csv"), 0);
         assert_eq!(trained.len(), 96);
-        assert!(trained.iter().all(|e| *e as u64 % 5 != 0), "{trained:?}");
+        assert!(
+            trained.iter().all(|e| !(*e as u64).is_multiple_of(5)),
+            "{trained:?}"
+        );
         assert_eq!(column(&run.join("epochs.csv"), 5), [24.0; 4]);
         assert_eq!(column(&run.join("epochs.csv"), 6), [6.0; 4]);
         // The steps of the tests count, and the online agent made one update per step.
