@@ -1592,6 +1592,11 @@ mod tests {
             ..SoftQParams::default()
         };
         let mut a = agent(params, Consolidation::None, 5);
+        let moved_once = |mut target: Mlp, a: &SoftQ| {
+            soft_update(target.params_mut(), a.q.params(), 0.01);
+            soft_update(target.task_params_mut(), a.q.task_params(), 0.01);
+            target
+        };
         let target0 = a.target.clone();
         fill(&mut a, 20, 1);
         a.train().unwrap();
@@ -1601,42 +1606,20 @@ mod tests {
         // … the episode's end (which trains first) moves it by τ once, towards the network
         // after that training …
         a.end_episode().unwrap();
-        let mut expect = target0;
-        soft_update(expect.params_mut(), a.q.params(), 0.01);
-        soft_update(expect.task_params_mut(), a.q.task_params(), 0.01);
-        assert_eq!(a.target.params(), expect.params());
-        assert_eq!(a.target.task_params(), expect.task_params());
+        assert_eq!(a.target, moved_once(target0, &a));
+        // … an episode ended without replay (the author's test episodes) keeps its
+        // experiences, trains nothing, and moves the target and ε as any episode's end …
+        let (q, target1, updates, epsilon) =
+            (a.q.clone(), a.target.clone(), a.updates(), a.epsilon());
+        fill(&mut a, 10, 2);
+        a.end_episode_without_replay();
+        assert_eq!((a.replay_len(), a.updates(), &a.q), (30, updates, &q));
+        assert_eq!(a.target, moved_once(target1, &a));
+        assert_eq!(a.epsilon(), epsilon * 0.9995);
         // … and an epoch start copies the network.
         a.begin_epoch();
         assert_eq!(a.target.params(), a.q.params());
         assert_eq!(a.target.task_params(), a.q.task_params());
-    }
-
-    #[test]
-    fn an_episode_ended_without_replay_keeps_its_experiences_but_trains_nothing() {
-        let params = SoftQParams {
-            hidden: vec![12, 6],
-            replay_size: 64,
-            batch_size: 8,
-            target_update: TargetUpdate::Episode,
-            epsilon_decay: 0.5,
-            ..SoftQParams::default()
-        };
-        let mut a = agent(params, Consolidation::None, 5);
-        fill(&mut a, 20, 1);
-        a.train().unwrap();
-        let (q, target, updates) = (a.q.clone(), a.target.clone(), a.updates());
-        fill(&mut a, 10, 2);
-        a.end_episode_without_replay();
-        assert_eq!(
-            (a.replay_len(), a.updates(), a.epsilon()),
-            (30, updates, 0.5)
-        );
-        assert_eq!(a.q, q);
-        let mut expect = target;
-        soft_update(expect.params_mut(), a.q.params(), 0.01);
-        soft_update(expect.task_params_mut(), a.q.task_params(), 0.01);
-        assert_eq!(a.target, expect);
     }
 
     #[test]
