@@ -831,7 +831,10 @@ pub const EPISODE_COLUMNS: [&str; 10] = [
     "q_mean",
     "total_steps",
 ];
-/// Column names of `tests.csv` (one row per test episode).
+/// Column names of `tests.csv` (one row per test episode): `episode` is the run's episode
+/// count when the test ran, `episode_in_epoch` the epoch's episodes before it (its training
+/// episodes, with extra tests; with in-epoch tests every earlier episode, tests included,
+/// which is the test's own index in the epoch).
 pub const TEST_COLUMNS: [&str; 7] = [
     "episode",
     "epoch",
@@ -928,7 +931,7 @@ impl EpochTracker {
 /// Everything besides the agent's tensors that a checkpoint restores.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 struct RunState {
-    /// The next training episode (global, 0-based).
+    /// The next episode (global, 0-based; in-epoch tests count).
     episode: u64,
     total_steps: u64,
     agent: SoftQState,
