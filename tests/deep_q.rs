@@ -10,7 +10,7 @@ use std::path::Path;
 use std::process::Command;
 
 use common::{
-    TINY_DEEP_Q as TINY, assert_has, assert_refused_in_one_line, cascade, metrics_files, ok,
+    TINY_DEEP_Q as TINY, assert_has, assert_refused_in_one_line, cascade, metrics_files, ok, path,
     run_quiet, write,
 };
 use std::time::{Duration, Instant};
@@ -155,11 +155,8 @@ fn in_epoch_tests_are_every_nth_episode_of_the_epoch_and_are_learnt_from() {
     let tmp = tempfile::tempdir().unwrap();
     let column = |file: &Path, k: usize| -> Vec<f64> {
         let text = fs::read_to_string(file).unwrap();
-        let rows = text
-            .lines()
-            .skip(1)
-            .map(|l| l.split(',').nth(k).unwrap().to_string());
-        rows.map(|v| v.parse().unwrap()).collect()
+        let cell = |l: &str| l.split(',').nth(k).unwrap().parse().unwrap();
+        text.lines().skip(1).map(cell).collect()
     };
     let replay = TINY
         .replace(
@@ -173,8 +170,9 @@ fn in_epoch_tests_are_every_nth_episode_of_the_epoch_and_are_learnt_from() {
     );
     assert_ne!(online, replay);
     for (k, text) in [replay, online].iter().enumerate() {
+        let cfg = write(tmp.path(), &format!("c{k}.toml"), text);
         let whole = tmp.path().join(format!("whole{k}"));
-        run_quiet(&write(tmp.path(), &format!("c{k}.toml"), text), &whole);
+        run_quiet(&cfg, &whole);
         let run = whole.join("tiny_deep/control/seed_5");
         // 4 epochs of 30 episodes: 6 tests (episodes 0, 5, …, 25 of each) and 24 trained.
         let at = column(&run.join("tests.csv"), 3);
@@ -205,17 +203,15 @@ fn in_epoch_tests_are_every_nth_episode_of_the_epoch_and_are_learnt_from() {
         let parts = tmp.path().join(format!("parts{k}"));
         ok(&[
             "run",
-            write(tmp.path(), &format!("c{k}.toml"), text)
-                .to_str()
-                .unwrap(),
+            path(&cfg),
             "--out",
-            parts.to_str().unwrap(),
+            path(&parts),
             "-q",
             "--stop-after",
             "26",
         ]);
         let root = parts.join("tiny_deep");
-        ok(&["resume", root.to_str().unwrap(), "-q"]);
+        ok(&["resume", path(&root), "-q"]);
         assert_eq!(
             metrics_files(&whole.join("tiny_deep")),
             metrics_files(&root)
