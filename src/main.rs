@@ -97,31 +97,43 @@ enum Command {
         /// Submit to Slurm (the only scheduler supported).
         #[arg(long, required = true)]
         slurm: bool,
-        /// `sbatch --partition`.
+        /// `sbatch --partition`: a partition name or a comma-separated list of them, each of
+        /// letters, digits, `_`, `.` and `-`.
         #[arg(long)]
         partition: Option<String>,
-        /// `sbatch --time` (e.g. 04:00:00).
-        #[arg(long)]
+        /// `sbatch --time`, in one of sbatch's forms: minutes, minutes:seconds,
+        /// hours:minutes:seconds, days-hours, days-hours:minutes or days-hours:minutes:seconds
+        /// (e.g. 90, 04:00:00, 2-12; fields after the first below 60, hours after `days-`
+        /// below 24), or UNLIMITED / INFINITE; 0 is Slurm's "no limit".
+        #[arg(long, allow_hyphen_values = true)]
         time: Option<String>,
-        /// `sbatch --cpus-per-task`, also each task's --threads (default 1: a core per unit).
+        /// `sbatch --cpus-per-task`, 1 to 1024, also each task's --threads (default 1: a core
+        /// per unit).
         #[arg(long, default_value_t = 1, allow_hyphen_values = true, value_parser = threads)]
         cpus_per_task: usize,
-        /// `sbatch --mem` (e.g. 4G).
-        #[arg(long)]
+        /// `sbatch --mem`: a whole number with an optional unit K, M (the default), G or T,
+        /// e.g. 4G or 500; 0 asks, as in Slurm, for all the memory of the node.
+        #[arg(long, allow_hyphen_values = true)]
         mem: Option<String>,
-        /// At most this many array tasks at once (the `%K` throttle).
+        /// At most this many array tasks at once (the `%K` throttle), 1 to 4000001.
         #[arg(long, allow_hyphen_values = true, value_parser = count)]
         max_parallel: Option<u64>,
-        /// `sbatch --account`.
+        /// `sbatch --account`: an account name of letters, digits, `_`, `.` and `-`.
         #[arg(long)]
         account: Option<String>,
-        /// A further `#SBATCH` option, verbatim (repeatable), e.g. `--extra-sbatch=--qos=low`.
+        /// A further `#SBATCH` option (repeatable, one option each): `--name` or
+        /// `--name=value`, the name of lowercase letters, digits and `-`, the value printable
+        /// ASCII without whitespace, quotes, `\` or `#`; e.g. `--extra-sbatch=--qos=low`.
+        /// Options cascade writes or has a flag for (--array, --job-name, --ntasks,
+        /// --output, --open-mode, --signal, --wrap, --time, --mem, --partition, --account,
+        /// --cpus-per-task, --requeue) and their abbreviations are refused.
         #[arg(long = "extra-sbatch", allow_hyphen_values = true)]
         extra_sbatch: Vec<String>,
-        /// Array tasks (default: one per unit of the grid).
+        /// Array tasks, 1 to the grid's units (default: one per unit).
         #[arg(long, allow_hyphen_values = true, value_parser = count)]
         shards: Option<u64>,
-        /// Seconds before the time limit at which Slurm sends SIGTERM (units checkpoint).
+        /// Seconds before the time limit at which Slurm sends SIGTERM (units checkpoint): 0 to
+        /// 65535 (sbatch's --signal), and below --time's limit when it sets one.
         #[arg(long, default_value_t = 120, allow_hyphen_values = true, value_parser = count)]
         grace: u64,
         /// Requeue a task stopped by SIGTERM (preemption, time limit).
@@ -150,17 +162,18 @@ enum Command {
     Tournament {
         /// The run directory (`<out>/<name>`) of a `[self_play]` config.
         run_dir: PathBuf,
-        /// Matches per pairing (the thesis: 30).
-        #[arg(long, default_value_t = 30, allow_hyphen_values = true, value_parser = count)]
+        /// Matches per pairing, 1 to 10^6 (the thesis: 30).
+        #[arg(long, default_value_t = 30, allow_hyphen_values = true, value_parser = ranged::<1, 1_000_000>)]
         matches: u64,
-        /// Step limit of a match (the thesis' test episodes: 5000).
-        #[arg(long, default_value_t = 5000, allow_hyphen_values = true, value_parser = count)]
+        /// Step limit of a match, 1 to 10^7 (the thesis' test episodes: 5000).
+        #[arg(long, default_value_t = 5000, allow_hyphen_values = true, value_parser = ranged::<1, 10_000_000>)]
         max_steps: u64,
-        /// Play at most this many snapshots per unit, evenly spaced (default: all).
-        #[arg(long, allow_hyphen_values = true, value_parser = count)]
+        /// Play at most this many snapshots per unit, evenly spaced, the first and the last
+        /// included: 2 to 10^6 (default: all).
+        #[arg(long, allow_hyphen_values = true, value_parser = ranged::<2, 1_000_000>)]
         max_snapshots: Option<u64>,
-        /// Moving-average window of the figure, in points.
-        #[arg(long, default_value_t = 5, allow_hyphen_values = true, value_parser = count)]
+        /// Moving-average window of the figure, 1 to 10^4 points (1: no smoothing).
+        #[arg(long, default_value_t = 5, allow_hyphen_values = true, value_parser = ranged::<1, 10_000>)]
         smooth: u64,
         /// Worker threads for the matches (results do not depend on it).
         #[arg(long, default_value_t = 1, allow_hyphen_values = true, value_parser = threads)]
@@ -185,11 +198,11 @@ enum EnvCommand {
         /// Seed of the first reset and of the random actions.
         #[arg(long, default_value_t = 0, allow_hyphen_values = true, value_parser = count)]
         seed: u64,
-        /// Episodes to run.
-        #[arg(long, default_value_t = 1, allow_hyphen_values = true, value_parser = count)]
+        /// Episodes to run, 1 to 10^9.
+        #[arg(long, default_value_t = 1, allow_hyphen_values = true, value_parser = ranged::<1, 1_000_000_000>)]
         episodes: u64,
-        /// Stop after this many steps in all.
-        #[arg(long, allow_hyphen_values = true, value_parser = count)]
+        /// Stop after this many steps in all, 1 to 10^12.
+        #[arg(long, allow_hyphen_values = true, value_parser = ranged::<1, 1_000_000_000_000>)]
         max_steps: Option<u64>,
         /// Actions to take, one JSON value per line (an integer or a list of numbers; `-` reads
         /// stdin); the roll-out ends when they run out. Default: uniformly random actions.
@@ -277,6 +290,16 @@ fn count(text: &str) -> Result<u64, String> {
     text.trim()
         .parse()
         .map_err(|_| format!("expected a whole number ≥ 0, got '{text}'"))
+}
+
+/// A whole number in `LO..=HI` (counts with a documented range): the message names both.
+fn ranged<const LO: u64, const HI: u64>(text: &str) -> Result<u64, String> {
+    match text.trim().parse::<u64>() {
+        Ok(n) if (LO..=HI).contains(&n) => Ok(n),
+        _ => Err(format!(
+            "expected a whole number in {LO}..={HI}, got '{text}'"
+        )),
+    }
 }
 
 /// `--threads`: 1 to 1024.
@@ -401,17 +424,35 @@ fn apply(mut cfg: ExperimentConfig, o: &Overrides) -> Result<ExperimentConfig, E
 }
 
 /// `cascade submit`: each config of `target` (a TOML file or a figure) as a Slurm array and
-/// a plot job.
+/// a plot job. Every config's options and paths are checked before the first run directory
+/// is made.
 fn submit(target: &str, o: &Overrides, opts: &SlurmOptions) -> Result<(), Error> {
+    if let Some(c) = target.chars().find(|c| c.is_control()) {
+        return Err(Error::config(
+            "<command line>",
+            "<TARGET>",
+            format!(
+                "{target:?} holds the control character U+{:04X}: expected a config file or a \
+                 figure",
+                c as u32
+            ),
+        ));
+    }
     let path = std::path::Path::new(target);
     let cfgs = if target.ends_with(".toml") || path.exists() {
         vec![ExperimentConfig::load(path)?]
     } else {
         catalog::configs_for(target)?
     };
-    for cfg in cfgs {
-        let cfg = apply(cfg, o)?;
-        let s = slurm::submit(&cfg, &o.out, opts)?;
+    let cfgs = cfgs
+        .into_iter()
+        .map(|c| apply(c, o))
+        .collect::<Result<Vec<_>, Error>>()?;
+    for cfg in &cfgs {
+        slurm::check(cfg, &o.out, opts)?;
+    }
+    for cfg in &cfgs {
+        let s = slurm::submit(cfg, &o.out, opts)?;
         let root = s.root.display();
         match &s.job_ids {
             None => println!(
@@ -420,13 +461,14 @@ fn submit(target: &str, o: &Overrides, opts: &SlurmOptions) -> Result<(), Error>
                 s.array_script.display(),
                 s.shards,
                 s.plot_script.display(),
-                s.array_script.display(),
-                s.plot_script.display()
+                slurm::shell_quote(&s.array_script.to_string_lossy()),
+                slurm::shell_quote(&s.plot_script.to_string_lossy())
             ),
             Some((array, plot)) => println!(
                 "{root}: array job {array} ({} tasks), plot job {plot} after it; watch with \
-                 `squeue -j {array},{plot}` or `cascade status {root}`",
-                s.shards
+                 `squeue -j {array},{plot}` or `cascade status {}`",
+                s.shards,
+                slurm::shell_quote(&s.root.to_string_lossy())
             ),
         }
     }
@@ -458,16 +500,37 @@ fn start(cfgs: Vec<ExperimentConfig>, o: &Overrides, exec: &Exec) -> Result<(), 
 }
 
 /// A command-line mistake as one line on stderr (clap's message, with its tips folded in),
-/// exit status 2; `--help` and `--version` print as clap prints them.
+/// exit status 2; `--help` and `--version` print as clap prints them. A missing command
+/// (`cascade` alone, `cascade env`) is one line naming the commands, not the whole help.
 fn command_line_error(e: clap::Error) -> ExitCode {
+    use clap::CommandFactory;
     use clap::error::ErrorKind;
-    if matches!(
-        e.kind(),
-        ErrorKind::DisplayHelp
-            | ErrorKind::DisplayVersion
-            | ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand
-    ) {
-        e.exit();
+    match e.kind() {
+        ErrorKind::DisplayHelp | ErrorKind::DisplayVersion => e.exit(),
+        ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand => {
+            let root = Cli::command();
+            let mut here = &root;
+            let mut path = vec![root.get_name().to_string()];
+            for a in std::env::args().skip(1) {
+                if let Some(sub) = here.find_subcommand(&a) {
+                    path.push(sub.get_name().to_string());
+                    here = sub;
+                }
+            }
+            let names: Vec<&str> = here
+                .get_subcommands()
+                .map(|c| c.get_name())
+                .filter(|&n| n != "help")
+                .collect();
+            eprintln!(
+                "error: `{}` needs a command: {} (`{} --help` says what each does)",
+                path.join(" "),
+                names.join(", "),
+                path.join(" ")
+            );
+            return ExitCode::from(2);
+        }
+        _ => {}
     }
     let text = e.render().to_string();
     // The message is the first paragraph (a missing argument is named on the next line).
@@ -612,9 +675,10 @@ fn main() -> ExitCode {
             run_dir,
             tournament::Options {
                 matches: *matches,
-                max_steps: u32::try_from(*max_steps).unwrap_or(u32::MAX),
+                // In range by the parsers: at most 10^7 steps, 10^6 snapshots, 10^4 points.
+                max_steps: u32::try_from(*max_steps).expect("--max-steps ≤ 10^7"),
                 max_snapshots: max_snapshots.map(|k| k as usize),
-                smooth: (*smooth).max(1) as usize,
+                smooth: *smooth as usize,
             },
             *threads,
         ),

@@ -107,12 +107,12 @@ fn given_actions_are_replayed() {
             "--actions",
             "-",
             "--gravity",
-            "-3",
+            "3",
         ],
         Some("[2.0]\n[-2.0]\n[0.5]\n"),
     );
     assert_eq!(lines.len(), 4);
-    assert_eq!(lines[0]["gravity"], -3.0);
+    assert_eq!(lines[0]["gravity"], 3.0);
     assert_eq!(lines[3]["action"], serde_json::json!([0.5]));
 }
 

@@ -1,11 +1,14 @@
 //! The bad-input corpus (`tests/corpus/bad_inputs.toml`): every bad config and command line
 //! in it is refused with exactly one line on stderr naming the field, flag or path, a non-zero
-//! exit status, no panic, and no file changed in the existing run directories it is pointed at.
+//! exit status, no panic, and nothing changed: not the shared run directories it is pointed
+//! at, not the case's `--out` tree, its own copies of runs, nor a canary directory beside
+//! them (symbolic links compared as links, never followed).
 
 mod common;
 
 use std::fs;
-use std::path::Path;
+use std::os::unix::ffi::OsStringExt;
+use std::path::{Path, PathBuf};
 
 use common::{TINY_DEEP_Q, TINY_GRIDWORLD, TINY_PC, TINY_SAC, cascade, snapshot, write};
 
@@ -27,6 +30,85 @@ struct Case {
     #[serde(default)]
     text: Option<String>,
     expect: String,
+    /// Steps that set the case up before it runs, each `[op, paths…]` with the placeholders
+    /// substituted: `["symlink", target, link]`, `["hardlink", target, link]`,
+    /// `["fifo", path]`, `["mkdir", path]`, `["write", path, text]`, `["remove", path]`
+    /// (a file, link or whole directory).
+    #[serde(default)]
+    prepare: Vec<Vec<String>>,
+}
+
+/// Carry out one `prepare` step.
+fn prepare(step: &[String]) {
+    use std::os::unix::fs::symlink;
+    match step {
+        [op, target, link] if op == "symlink" => symlink(target, link).unwrap(),
+        [op, target, link] if op == "hardlink" => fs::hard_link(target, link).unwrap(),
+        [op, path] if op == "fifo" => {
+            let c = std::ffi::CString::new(path.as_str()).unwrap();
+            // SAFETY: mkfifo(3) on a NUL-terminated path.
+            assert_eq!(
+                unsafe { libc::mkfifo(c.as_ptr(), 0o644) },
+                0,
+                "mkfifo {path}"
+            );
+        }
+        [op, path] if op == "mkdir" => fs::create_dir_all(path).unwrap(),
+        [op, path, text] if op == "write" => fs::write(path, text).unwrap(),
+        [op, path] if op == "remove" => {
+            let p = Path::new(path);
+            if fs::symlink_metadata(p).unwrap().is_dir() {
+                fs::remove_dir_all(p).unwrap();
+            } else {
+                fs::remove_file(p).unwrap();
+            }
+        }
+        other => panic!("unknown prepare step {other:?}"),
+    }
+}
+
+/// What a tree holds, without following links: each entry's relative path with its kind
+/// and bytes (a link: its target), sorted; empty for a missing root.
+fn tree(root: &Path) -> Vec<(PathBuf, String, Vec<u8>)> {
+    use std::os::unix::fs::{FileTypeExt, MetadataExt};
+    let mut out = Vec::new();
+    let mut stack = vec![root.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        let Ok(entries) = fs::read_dir(&d) else {
+            continue;
+        };
+        for e in entries {
+            let p = e.unwrap().path();
+            let m = fs::symlink_metadata(&p).unwrap();
+            let rel = p.strip_prefix(root).unwrap().to_path_buf();
+            let t = m.file_type();
+            let entry = if t.is_symlink() {
+                (
+                    "link".into(),
+                    fs::read_link(&p).unwrap().into_os_string().into_vec(),
+                )
+            } else if t.is_dir() {
+                stack.push(p.clone());
+                ("dir".into(), Vec::new())
+            } else if t.is_fifo() {
+                ("fifo".into(), Vec::new())
+            } else {
+                (format!("file, {} links", m.nlink()), fs::read(&p).unwrap())
+            };
+            out.push((rel, entry.0, entry.1));
+        }
+    }
+    out.sort();
+    out
+}
+
+/// A copy of the run directory `from` at `to` (regular files only, as runs hold).
+fn copy_tree(from: &Path, to: &Path) {
+    for (p, bytes) in snapshot(from) {
+        let dest = to.join(p.strip_prefix(from).unwrap());
+        fs::create_dir_all(dest.parent().unwrap()).unwrap();
+        fs::write(&dest, bytes).unwrap();
+    }
 }
 
 #[derive(Debug, serde::Deserialize)]
@@ -93,7 +175,7 @@ fn every_bad_input_of_the_corpus_is_one_clear_line_and_changes_nothing() {
     )
     .unwrap();
     let corpus: Corpus = toml::from_str(&text).unwrap();
-    assert!(corpus.case.len() >= 60, "{} cases", corpus.case.len());
+    assert!(corpus.case.len() >= 185, "{} cases", corpus.case.len());
 
     let tmp = tempfile::tempdir().unwrap();
     let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
@@ -101,6 +183,14 @@ fn every_bad_input_of_the_corpus_is_one_clear_line_and_changes_nothing() {
     fs::create_dir_all(&b).unwrap();
     let run = common::tiny_gridworld_run(&a, None);
     let stopped = common::tiny_gridworld_run(&b, Some(20));
+    // {deep}: a finished deep Q-learning run (the kind `extend` lengthens).
+    let deep = {
+        let d = tmp.path().join("d");
+        fs::create_dir_all(&d).unwrap();
+        let cfg = write(&d, "deep.toml", TINY_DEEP_Q);
+        common::run_quiet(&cfg, &d.join("out"));
+        d.join("out/tiny_deep")
+    };
     // {cut}: a copy of {run} whose first log lost its last byte (a row cut mid-line).
     let cut = tmp.path().join("cut");
     for (p, bytes) in snapshot(&run) {
@@ -111,8 +201,32 @@ fn every_bad_input_of_the_corpus_is_one_clear_line_and_changes_nothing() {
     let log = cut.join("control/seed_3/epochs.csv");
     let bytes = fs::read(&log).unwrap();
     fs::write(&log, &bytes[..bytes.len() - 1]).unwrap();
+    // {nan}: a copy of {run} with a NaN in a column a figure reads (issue 28).
+    let nan = tmp.path().join("nan");
+    for (p, bytes) in snapshot(&run) {
+        let to = nan.join(p.strip_prefix(&run).unwrap());
+        fs::create_dir_all(to.parent().unwrap()).unwrap();
+        fs::write(&to, bytes).unwrap();
+    }
+    let log = nan.join("control/seed_3/epochs.csv");
+    let text = fs::read_to_string(&log).unwrap();
+    let mut lines: Vec<String> = text.lines().map(String::from).collect();
+    let col = lines[0]
+        .split(',')
+        .position(|h| h == "mean_length")
+        .unwrap();
+    let mut fields: Vec<&str> = lines[2].split(',').collect();
+    fields[col] = "NaN";
+    lines[2] = fields.join(",");
+    fs::write(&log, lines.join("\n") + "\n").unwrap();
     let file = write(tmp.path(), "plain.txt", "not a run directory\n");
-    let before = (snapshot(&run), snapshot(&stopped), snapshot(&cut));
+    let before = (
+        snapshot(&run),
+        snapshot(&stopped),
+        snapshot(&cut),
+        snapshot(&deep),
+        snapshot(&nan),
+    );
 
     let mut failures = Vec::new();
     for (i, case) in corpus.case.iter().enumerate() {
@@ -120,14 +234,44 @@ fn every_bad_input_of_the_corpus_is_one_clear_line_and_changes_nothing() {
         fs::create_dir(&dir).unwrap();
         let cfg = config_text(case).map(|t| write(&dir, "case.toml", &t));
         let out = dir.join("out");
+        // {canary}: a directory beside the case's --out that nothing may touch; {copy} and
+        // {stopcopy}: the case's own copies of {run} and {stopped}, to be altered by
+        // `prepare`.
+        let canary = dir.join("canary");
+        fs::create_dir_all(canary.join("sub")).unwrap();
+        fs::write(canary.join("victim.csv"), "step,reward\n1,2\n").unwrap();
+        fs::write(canary.join("sub/keep.txt"), "keep\n").unwrap();
+        let (copy, stopcopy) = (dir.join("copy/tiny"), dir.join("stopcopy/tiny"));
+        let uses = |p: &str| {
+            case.args
+                .iter()
+                .chain(case.prepare.iter().flatten())
+                .any(|a| a.contains(p))
+        };
+        if uses("{copy}") {
+            copy_tree(&run, &copy);
+        }
+        if uses("{stopcopy}") {
+            copy_tree(&stopped, &stopcopy);
+        }
         let sub = |a: &str| {
             a.replace("{out}", out.to_str().unwrap())
                 .replace("{run}", run.to_str().unwrap())
                 .replace("{stopped}", stopped.to_str().unwrap())
+                .replace("{stopcopy}", stopcopy.to_str().unwrap())
+                .replace("{copy}", copy.to_str().unwrap())
                 .replace("{cut}", cut.to_str().unwrap())
+                .replace("{deep}", deep.to_str().unwrap())
+                .replace("{canary}", canary.to_str().unwrap())
+                .replace("{nan}", nan.to_str().unwrap())
                 .replace("{file}", file.to_str().unwrap())
                 .replace("{cfg}", cfg.as_deref().map_or("", |p| p.to_str().unwrap()))
         };
+        for step in &case.prepare {
+            prepare(&step.iter().map(|a| sub(a)).collect::<Vec<_>>());
+        }
+        let trees = || [&out, &canary, &dir.join("copy"), &dir.join("stopcopy")].map(|p| tree(p));
+        let trees_before = trees();
         let args: Vec<String> = case.args.iter().map(|a| sub(a)).collect();
         let args: Vec<&str> = args.iter().map(String::as_str).collect();
         let res = cascade(&args);
@@ -143,6 +287,8 @@ fn every_bad_input_of_the_corpus_is_one_clear_line_and_changes_nothing() {
             Some("does not name what it should")
         } else if line.contains("panicked") || line.contains("backtrace") {
             Some("a panic")
+        } else if trees() != trees_before {
+            Some("changed files in --out, the canary or its run copies")
         } else {
             None
         };
@@ -161,7 +307,13 @@ fn every_bad_input_of_the_corpus_is_one_clear_line_and_changes_nothing() {
         failures.join("\n")
     );
     assert!(
-        (snapshot(&run), snapshot(&stopped), snapshot(&cut)) == before,
+        (
+            snapshot(&run),
+            snapshot(&stopped),
+            snapshot(&cut),
+            snapshot(&deep),
+            snapshot(&nan)
+        ) == before,
         "a run directory changed"
     );
 }

@@ -458,7 +458,7 @@ fn reproduce_makes_every_deep_figure_at_small_scale() {
         ("fig3.5", "0.002", "fig3_5_online_cartpole", &["fig3_5"]),
         (
             "fig3.6",
-            "0.0001",
+            "0.0004",
             "fig3_6_epoch_lengths",
             &["fig3_6", "fig3_7"],
         ),

@@ -14,7 +14,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::sync::{Arc, Mutex};
 
-use common::{TINY_DEEP_Q, TINY_GRIDWORLD, TINY_PC, TINY_SAC, ok, run_quiet, write};
+use common::{TINY_DEEP_Q, TINY_GRIDWORLD, TINY_PC, TINY_SAC, cell, ok, run_quiet, table, write};
 use serde_json::Value;
 
 fn json(path: &Path) -> Value {
@@ -27,32 +27,6 @@ fn run(dir: &Path, name: &str, text: &str) -> PathBuf {
     run_quiet(&cfg, &out);
     let toml: toml::Table = text.parse().unwrap();
     out.join(toml["name"].as_str().unwrap())
-}
-
-fn table<'a>(report: &'a Value, metric: &str) -> &'a Value {
-    report["tables"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|t| t["metric"] == metric)
-        .unwrap_or_else(|| panic!("no {metric} table"))
-}
-
-/// The cell of `agent` in `setting`.
-fn cell<'a>(t: &'a Value, agent: &str, setting: &str) -> &'a Value {
-    let s = t["settings"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .position(|x| x == setting)
-        .unwrap_or_else(|| panic!("no setting {setting} in {}", t["settings"]));
-    let row = t["rows"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|r| r["agent"] == agent)
-        .unwrap_or_else(|| panic!("no agent {agent}"));
-    &row["cells"][s]
 }
 
 fn f(v: &Value) -> f64 {

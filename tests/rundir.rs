@@ -538,3 +538,57 @@ fn a_plot_killed_at_any_moment_leaves_no_empty_figure_once_plotted_again() {
     }
     assert_eq!(metrics_files(&root), good);
 }
+
+#[test]
+fn a_later_process_is_refused_at_once_and_never_fails_the_one_running() {
+    let tmp = tempfile::tempdir().unwrap();
+    // Long enough (seconds) to be caught running; checkpoints rare enough not to be the
+    // cost.
+    let text = with(
+        TINY,
+        "episodes_per_epoch = 40",
+        "episodes_per_epoch = 60000",
+    );
+    let text = with(&text, "checkpoint_every = 25", "checkpoint_every = 5000");
+    let cfg = write(tmp.path(), "slow.toml", &text);
+    let out = tmp.path().join("out");
+    let (cfg, out_s) = (cfg.to_str().unwrap(), out.to_str().unwrap());
+    let first = Command::new(env!("CARGO_BIN_EXE_cascade"))
+        .args(["run", cfg, "--out", out_s, "-q", "--threads", "1"])
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let root = out.join("tiny");
+    let holder = root.join(".run.lock");
+    let started = std::time::Instant::now();
+    while !holder.exists() || !root.join("control/seed_3/.lock").exists() {
+        assert!(
+            started.elapsed().as_secs() < 60,
+            "the first run never started"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    let pid = format!("pid {}", first.id());
+    let root_s = root.to_str().unwrap();
+    for args in [
+        vec!["resume", root_s, "-q"],
+        vec!["resume", root_s, "-q", "--shard", "1/2"],
+        vec!["run", cfg, "--out", out_s, "-q", "--shard", "0/2"],
+        vec!["run", cfg, "--out", out_s, "-q", "--overwrite"],
+        vec!["plot", root_s],
+    ] {
+        let res = common::cascade(&args);
+        assert_refused_in_one_line(&res, &["in use by another cascade process", &pid]);
+    }
+    let res = first.wait_with_output().unwrap();
+    assert!(
+        res.status.success(),
+        "the running process failed: {}",
+        String::from_utf8_lossy(&res.stderr)
+    );
+    assert!(!holder.exists(), "the holder's file goes with it");
+    // Every unit was computed once, by the first process, to the end.
+    let again = tmp.path().join("again");
+    run_quiet(Path::new(cfg), &again);
+    assert_eq!(metrics_files(&root), metrics_files(&again.join("tiny")));
+}

@@ -1,12 +1,18 @@
 //! RoboSumo self-play end to end at tiny scale (MuJoCo build): both agents train, snapshots
 //! are written on their cadence, a stopped run resumes bit-identically, the result does not
 //! depend on the thread count, and both tournaments play to a `tournament.json` that is the
-//! same at any thread count and whose counts add up.
+//! same at any thread count and whose counts add up. A damaged checkpoint is refused by
+//! `resume` and shown damaged by `status`; a damaged snapshot, one of another unit, a
+//! checkpoint in a snapshot's place and a snapshot past its unit's last checkpoint are
+//! refused by `tournament`, each in one line naming the file, leaving every file as it was.
 #![cfg(feature = "mujoco")]
 
 mod common;
+mod integrity;
 
+use cascade_rl::experiment::rundir::{self, Format, Role};
 use common::{assert_has, metrics_files, ok, path, write};
+use std::fs;
 use std::path::Path;
 
 /// 2 rings × 32 steps = 64 steps per update, 4 updates, snapshots every 2 updates; episodes
@@ -213,4 +219,144 @@ fn self_play_config_errors_name_the_field() {
         );
         assert_eq!(err.trim().lines().count(), 1, "{err}");
     }
+}
+
+/// `cascade tournament` of `root` (one match of 10 steps a pairing) refuses in one line
+/// holding each of `needles`, and leaves every file under `root` as it was.
+fn tournament_refused(root: &Path, needles: &[&str], what: &str) {
+    let before = common::snapshot(root);
+    let out = common::cascade(&[
+        "tournament",
+        path(root),
+        "--matches",
+        "1",
+        "--max-steps",
+        "10",
+        "--threads",
+        "1",
+    ]);
+    integrity::assert_one_line(&out, needles, what);
+    integrity::assert_unchanged(root, &before, what);
+}
+
+#[test]
+fn damaged_self_play_checkpoints_and_snapshots_are_refused() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = write(tmp.path(), "tiny.toml", TINY);
+    let out = tmp.path().join("run");
+    // Both units stopped after 2 of their 4 updates: checkpoints and snapshots 0 and 2.
+    ok(&[
+        "run",
+        path(&cfg),
+        "--out",
+        path(&out),
+        "-q",
+        "--threads",
+        "1",
+        "--stop-after",
+        "2",
+    ]);
+    let root = out.join("sp_tiny");
+    let pc = root.join("pc/seed_1");
+    let snap_rel = "pc/seed_1/snapshots/update_0000002.safetensors";
+    // A snapshot carries its unit's identity and the checksum.
+    let head = rundir::read_head(&root.join(snap_rel), Role::Snapshot)
+        .unwrap()
+        .unwrap();
+    assert_eq!(head.format, Format::Checked);
+    let identity = head.stamp.unwrap().identity;
+    assert_eq!(identity.unit, "pc/seed_1");
+    assert_eq!(identity.version, env!("CARGO_PKG_VERSION"));
+    assert_eq!(identity.settings["self_play"]["snapshot_every"], 2);
+    let scratch = tmp.path().join("trials");
+
+    // The checkpoint: seeded flips in every region and cuts in its tensors. Only pc's unit
+    // resumes (`--shard 0/2`), so clip's files stay as they are too.
+    let good = fs::read(pc.join("checkpoint.safetensors")).unwrap();
+    let damages = integrity::damages(&good, 5, 3, 3);
+    let n =
+        integrity::each_damage_refused(&root, "pc/seed_1", &["--shard", "0/2"], &scratch, &damages);
+    eprintln!("pc/seed_1: {n} damaged checkpoints refused");
+
+    // The snapshots: each case on a fresh copy of the run.
+    let mut k = 0;
+    let mut case = |what: &str, damage: &dyn Fn(&Path), needles: &[&str]| {
+        k += 1;
+        let copy = scratch.join(format!("case_{k}")).join("sp_tiny");
+        integrity::copy_dir(&root, &copy);
+        damage(&copy);
+        tournament_refused(&copy, needles, what);
+        fs::remove_dir_all(copy.parent().unwrap()).unwrap();
+    };
+    let snap = fs::read(root.join(snap_rel)).unwrap();
+    for d in integrity::damages(&snap, 6, 3, 3) {
+        case(
+            &format!("{d:?}"),
+            &|r| d.apply(&r.join(snap_rel)),
+            &[snap_rel, "damaged snapshot: ", "not playing unit pc/seed_1"],
+        );
+    }
+    case(
+        "a snapshot of another unit",
+        &|r| {
+            let from = r.join("clip/seed_1/snapshots/update_0000002.safetensors");
+            fs::copy(from, r.join(snap_rel)).unwrap();
+        },
+        &[snap_rel, "belongs to unit 'clip/seed_1', not 'pc/seed_1'"],
+    );
+    case(
+        "the checkpoint in place of a snapshot",
+        &|r| {
+            fs::copy(r.join("pc/seed_1/checkpoint.safetensors"), r.join(snap_rel)).unwrap();
+        },
+        &[snap_rel, "it is a checkpoint, not a snapshot"],
+    );
+    case(
+        "a snapshot renamed",
+        &|r| {
+            let from = r.join("pc/seed_1/snapshots/update_0000000.safetensors");
+            fs::copy(from, r.join(snap_rel)).unwrap();
+        },
+        &[snap_rel, "not of update 2 as its name says"],
+    );
+    case(
+        "a damaged checkpoint",
+        &|r| integrity::flip(&r.join("pc/seed_1/checkpoint.safetensors"), 8 * 40),
+        &["pc/seed_1/checkpoint.safetensors", "damaged checkpoint: "],
+    );
+    // Past the last update: the snapshot of update 4, from a copy resumed to the end.
+    let ahead = scratch.join("ahead").join("sp_tiny");
+    integrity::copy_dir(&root, &ahead);
+    ok(&["resume", path(&ahead), "-q", "--threads", "1"]);
+    let late = "pc/seed_1/snapshots/update_0000004.safetensors";
+    case(
+        "a snapshot past the unit's last checkpoint",
+        &|r| {
+            fs::copy(ahead.join(late), r.join(late)).unwrap();
+        },
+        &[late, "past the unit's last checkpoint at update 2"],
+    );
+
+    eprintln!("pc/seed_1: {k} altered snapshot directories refused by the tournament");
+
+    // Unaltered, the stopped run plays (its snapshots 0 and 2).
+    ok(&[
+        "tournament",
+        path(&root),
+        "--matches",
+        "1",
+        "--max-steps",
+        "10",
+        "--threads",
+        "1",
+    ]);
+    let t: serde_json::Value =
+        serde_json::from_str(&fs::read_to_string(root.join("tournament.json")).unwrap()).unwrap();
+    let updates: Vec<u64> = t["history"][0]["points"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| p["update"].as_u64().unwrap())
+        .collect();
+    assert_eq!(updates, [0, 2]);
 }

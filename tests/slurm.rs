@@ -2,7 +2,8 @@
 //! which `scripts/test.sh` runs first and then sets `CASCADE_SLURM_TEST=1`): a sharded grid
 //! submitted as a job array plus a plot job ends with the metrics and summary of a local run,
 //! bit for bit; a task sent SIGTERM mid-run checkpoints and exits, and the resubmitted grid
-//! still matches; the errors are one line each.
+//! still matches; the errors are one line each; a run directory named like a shell attack is
+//! only a name to sbatch, Slurm and bash.
 //!
 //! Without `CASCADE_SLURM_TEST` (a plain `cargo test` on a machine without the test cluster)
 //! each test says so and returns; with it, a cluster that is not up is a failure.
@@ -289,4 +290,65 @@ fn submission_errors_are_one_line() {
     ]);
     assert!(res.status.success());
     assert!(out.join("tiny/slurm/array.sbatch").exists());
+}
+
+#[test]
+fn a_grid_under_a_run_directory_named_like_a_shell_attack_runs_and_nothing_is_injected() {
+    let Some(conf) = cluster() else { return };
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = write(tmp.path(), "tiny.toml", TINY_GRIDWORLD);
+    let local = tmp.path().join("local");
+    ok(&["run", path(&cfg), "--out", path(&local), "-q"]);
+    // Every character sbatch's #SBATCH parser or Slurm's filename patterns treat specially,
+    // and the shell's: the logs must still land in <run>/slurm/ under their expanded names.
+    let out = tmp
+        .path()
+        .join("runs $(touch PWNED1) `touch PWNED2` 'q' \"d\" ;x&&y #c 100%a");
+    let (array, plot) = submit(
+        &conf,
+        &[
+            "submit",
+            path(&cfg),
+            "--slurm",
+            "--out",
+            path(&out),
+            "--shards",
+            "2",
+            "--time",
+            "10:00",
+            "--mem",
+            "0",
+            "--extra-sbatch=--comment=issue-28",
+        ],
+    );
+    wait_for(&conf, &[&array, &plot]);
+    let root = out.join("tiny");
+    assert!(
+        root.join("summary.json").exists(),
+        "the plot job did not run"
+    );
+    for log in [
+        format!("array_{array}_0.out"),
+        format!("array_{array}_1.out"),
+        format!("plot_{plot}.out"),
+    ] {
+        assert!(root.join("slurm").join(&log).is_file(), "no {log}");
+    }
+    assert_eq!(metrics_files(&root), metrics_files(&local.join("tiny")));
+    // The tasks' working directory is sbatch's: this test's (the package root).
+    let mut stack = vec![
+        tmp.path().to_path_buf(),
+        std::env::temp_dir(),
+        std::env::current_dir().unwrap(),
+    ];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).into_iter().flatten().flatten() {
+            let p = e.path();
+            let name = p.file_name().unwrap().to_string_lossy().to_string();
+            assert!(!name.starts_with("PWNED"), "injected: {}", p.display());
+            if p.is_dir() && p.starts_with(tmp.path()) {
+                stack.push(p);
+            }
+        }
+    }
 }

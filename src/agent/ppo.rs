@@ -256,6 +256,20 @@ impl PpoParams {
                 ),
             );
         }
+        if batch / self.minibatches < 2 {
+            // One sample per minibatch: its advantage normalises to exactly 0, so the policy
+            // loss and its gradient are 0 in every update and nothing is learnt.
+            return bad(
+                "minibatches",
+                format!(
+                    "must leave at least 2 samples per minibatch (horizon × num_envs = {batch} \
+                     split {} ways leaves {}): a one-sample minibatch's normalised advantage is \
+                     0, so the policy would never learn",
+                    self.minibatches,
+                    batch / self.minibatches
+                ),
+            );
+        }
         if self.epochs == 0 || self.epochs > 1000 {
             return bad("epochs", format!("must be 1..=1000, got {}", self.epochs));
         }
@@ -264,6 +278,14 @@ impl PpoParams {
                 "hidden",
                 format!("must be 1 to 4096 units per layer, got {:?}", self.hidden),
             );
+        }
+        for (f, v) in [
+            ("adam_beta1", self.adam_beta1),
+            ("adam_beta2", self.adam_beta2),
+        ] {
+            if !(v.is_finite() && (0.0..1.0).contains(&v)) {
+                return bad(f, format!("must be in [0, 1), got {v}"));
+            }
         }
         for (f, v, lo, hi) in [
             ("gamma", self.gamma, 0.0, 1.0),

@@ -303,6 +303,7 @@ where
     fn set_gravity(&mut self, g: f64) -> Result<()> {
         match self.gravity {
             Some((_, set)) => {
+                check_gravity(self.id, g).map_err(|m| Error::Env(format!("{}: {m}", self.id)))?;
                 set(&mut self.env, g);
                 Ok(())
             }
@@ -335,6 +336,37 @@ where
         env,
         gravity: Some((|e: &E| e.gravity(), |e: &mut E, g| e.set_gravity(g))),
     })
+}
+
+/// The largest gravity magnitude accepted, m/s² (Jupiter's is ≈ 25; the thesis goes to 17).
+pub const MAX_GRAVITY: f64 = 1000.0;
+
+/// Check a gravity `g` for env `id` in that env's own convention: Cart-Pole and Pendulum take
+/// the magnitude, pointing down (> 0, e.g. 9.8), the MuJoCo bodies the z component of the
+/// gravity vector (< 0, e.g. −9.81); at most [`MAX_GRAVITY`] in size. The error (the
+/// expected form) is for the caller to attach to its field or flag. Ids without a gravity
+/// knob pass: using the knob on them is refused where it is used.
+pub fn check_gravity(id: &str, g: f64) -> std::result::Result<(), String> {
+    let (down_positive, default) = match id {
+        "CartPole-v1" | "CartPoleLong" => (true, 9.8),
+        "Pendulum-v1" => (true, 10.0),
+        "GridWorld" | "Catcher" => return Ok(()),
+        _ => (false, -9.81),
+    };
+    let ok =
+        g.is_finite() && g.abs() <= MAX_GRAVITY && if down_positive { g > 0.0 } else { g < 0.0 };
+    if ok {
+        return Ok(());
+    }
+    let form = if down_positive {
+        "a magnitude > 0"
+    } else {
+        "the z component, < 0"
+    };
+    Err(format!(
+        "{id}'s gravity is {form} in its convention (default {default}), at most \
+         {MAX_GRAVITY} in size; got {g}"
+    ))
 }
 
 /// Make the env `id`, with its time limit (call [`DynEnv::reset`] before stepping).

@@ -142,20 +142,19 @@ impl ExperimentConfig {
         let check = Check { file };
         check.ensure(!self.name.trim().is_empty(), "name", "must not be empty")?;
         check.ensure(
-            self.name
-                .chars()
-                .all(|c| c.is_ascii_alphanumeric() || "_-.".contains(c)),
+            is_run_name(&self.name),
             "name",
-            "must use only letters, digits, '_', '-' and '.' (it names a directory)",
+            &format!(
+                "must be one directory name of letters, digits, '_', '-' and '.', not starting \
+                 with '.' (the run directory is <out>/<name>), got {:?}",
+                self.name
+            ),
         )?;
         check.ensure(
-            self.reference.as_deref().is_none_or(|r| {
-                !r.trim().is_empty()
-                    && r.chars()
-                        .all(|c| c.is_ascii_alphanumeric() || "_-.".contains(c))
-            }),
+            self.reference.as_deref().is_none_or(is_run_name),
             "reference",
-            "must be a run's name (letters, digits, '_', '-' and '.'): a sibling run directory",
+            "must be a run's name (letters, digits, '_', '-' and '.', not starting with '.'): \
+             a sibling run directory",
         )?;
         check.ensure(
             !self.seeds.is_empty(),
@@ -192,7 +191,48 @@ impl ExperimentConfig {
             Kind::ContinualSac(c) => c.validate(&check),
             Kind::PolicyConsolidation(p) => p.validate(&check),
             Kind::SelfPlay(p) => p.validate(&check),
+        }?;
+        self.check_scale(&check)
+    }
+
+    /// The scale must leave at least one of whatever it shortens (an epoch's episodes, a
+    /// unit's steps, a buffer's slots): below that the lengths would be rounded up to 1
+    /// without a word, and the run would not be the figure at any scale.
+    fn check_scale(&self, check: &Check<'_>) -> Result<()> {
+        let shortened: Vec<(String, u64)> = match self.kind() {
+            Kind::Gridworld(g) => vec![(
+                "gridworld.schedule.episodes_per_epoch".into(),
+                g.schedule.episodes_per_epoch,
+            )],
+            Kind::EffectiveLr(_) => Vec::new(),
+            Kind::ReplayAges(r) => vec![
+                ("replay_ages.capacity".into(), r.capacity as u64),
+                ("replay_ages.insertions".into(), r.insertions),
+            ],
+            Kind::DeepQ(d) => d.scaled_lengths(),
+            Kind::ContinualSac(c) => vec![("continual_sac.total_steps".into(), c.total_steps)],
+            Kind::PolicyConsolidation(p) => {
+                vec![("policy_consolidation.total_steps".into(), p.total_steps)]
+            }
+            Kind::SelfPlay(p) => vec![("self_play.total_steps".into(), p.total_steps)],
+        };
+        for (field, length) in shortened {
+            if (length as f64) * self.scale < 1.0 {
+                return Err(Error::config(
+                    check.file,
+                    "scale",
+                    format!(
+                        "{} leaves less than one of `{field}` ({length} × {} = {:.3e}); the \
+                         smallest scale for this config is {:.3e}",
+                        self.scale,
+                        self.scale,
+                        length as f64 * self.scale,
+                        1.0 / length as f64
+                    ),
+                ));
+            }
         }
+        Ok(())
     }
 
     /// Every setting the numbers of unit `agent` (an index into the section's agents)
@@ -383,6 +423,12 @@ fn one_line(s: &str) -> String {
     s.split_whitespace().collect::<Vec<_>>().join(" ")
 }
 
+/// The most episodes or environment steps one unit (one agent × one seed) may run: 10^10,
+/// three orders of magnitude above the thesis' longest unit (RoboSumo's 600 M steps), so a
+/// typing mistake (`epochs = 1000000000000`) is refused instead of starting a run that never
+/// ends.
+pub const MAX_UNIT_LENGTH: u64 = 10_000_000_000;
+
 /// Range checks that produce config errors naming the field.
 #[derive(Debug, Clone, Copy)]
 pub struct Check<'a> {
@@ -471,7 +517,7 @@ impl Check<'_> {
     /// The product of `factors` (a total of episodes or steps), refused for `field` if it
     /// does not fit in 64 bits.
     pub fn product(&self, field: &str, factors: &[u64]) -> Result<u64> {
-        factors
+        let total = factors
             .iter()
             .try_fold(1u64, |acc, &f| acc.checked_mul(f))
             .ok_or_else(|| {
@@ -487,7 +533,15 @@ impl Check<'_> {
                             .join(" × ")
                     ),
                 )
-            })
+            })?;
+        self.ensure(
+            total <= MAX_UNIT_LENGTH,
+            field,
+            &format!(
+                "the total it makes ({total}) exceeds {MAX_UNIT_LENGTH}, the most one unit may run"
+            ),
+        )?;
+        Ok(total)
     }
 
     /// An estimate of the memory one unit needs for `what` (driven by `field`), refused before
@@ -520,4 +574,16 @@ pub fn available_memory() -> Option<u64> {
     let line = text.lines().find(|l| l.starts_with("MemAvailable:"))?;
     let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
     kb.checked_mul(1024)
+}
+
+/// Whether `name` can name a run directory: one path component strictly inside `--out` —
+/// letters, digits, `_`, `-` and `.`, not empty and not starting with `.` (so never `.`, `..`
+/// or a hidden directory), at most 255 bytes.
+pub fn is_run_name(name: &str) -> bool {
+    !name.is_empty()
+        && name.len() <= 255
+        && !name.starts_with('.')
+        && name
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || "_-.".contains(c))
 }

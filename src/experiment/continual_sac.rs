@@ -233,6 +233,12 @@ impl ContinualSacConfig {
     /// Check every value.
     pub fn validate(&self, c: &Check<'_>) -> Result<()> {
         c.at_least("continual_sac.total_steps", self.total_steps, 1)?;
+        c.at_most(
+            "continual_sac.total_steps",
+            self.total_steps,
+            super::config::MAX_UNIT_LENGTH,
+            "the most one unit may run",
+        )?;
         c.agent_names("continual_sac", self.agents.iter().map(|a| a.name.as_str()))?;
         for (i, a) in self.agents.iter().enumerate() {
             let f = |n: &str| format!("continual_sac.agents[{i}].{n}");
@@ -282,6 +288,16 @@ impl ContinualSacConfig {
                 "continual_sac.gravity",
                 "from and to must be finite",
             )?;
+            // A fixed schedule reads only `from`.
+            let ends: &[(&str, f64)] = match g.kind {
+                crate::env::schedule::ScheduleKind::Fixed => &[("from", g.from)],
+                _ => &[("from", g.from), ("to", g.to)],
+            };
+            for &(end, v) in ends {
+                crate::env::registry::check_gravity(self.env.id(), v).map_err(|m| {
+                    Error::config(c.file, format!("continual_sac.gravity.{end}"), m)
+                })?;
+            }
             c.at_least("continual_sac.gravity.steps", g.steps, 1)?;
             c.at_least("continual_sac.gravity.interval", g.interval, 1)?;
         }
@@ -290,11 +306,11 @@ impl ContinualSacConfig {
             self.eval.every_episodes,
             1,
         )?;
-        c.ensure(
-            self.eval.gravities.iter().all(|g| g.is_finite()),
-            "continual_sac.eval.gravities",
-            "must be finite numbers",
-        )?;
+        for (i, &g) in self.eval.gravities.iter().enumerate() {
+            crate::env::registry::check_gravity(self.env.id(), g).map_err(|m| {
+                Error::config(c.file, format!("continual_sac.eval.gravities[{i}]"), m)
+            })?;
+        }
         c.at_least("continual_sac.log_every", self.log_every, 1)?;
         c.at_least("continual_sac.checkpoint_every", self.checkpoint_every, 1)
     }

@@ -6,6 +6,12 @@
 //!
 //! "Final" is the mean over the episodes (or evaluations) that ended in the last tenth of the
 //! run's steps, per seed; the table gives its mean ± s.d. and ± s.e. over seeds.
+//!
+//! A run not finished ([`super::partial`]) gets a `partial` field in `summary.json` and its
+//! figures say so; the curves show every step that ran (each bin the mean over the seeds
+//! that reached it), while "final" is the last tenth of the agent's horizon (the steps every
+//! included unit ran), so that the table and rankings compare the same training; a unit
+//! without logs is not started (no curve, no final value).
 
 use std::path::Path;
 
@@ -13,6 +19,7 @@ use serde::{Deserialize, Serialize};
 
 use super::continual_sac::{ContinualSacConfig, files};
 use super::gridworld_figures::scale_note;
+use super::partial::{self, Completeness, Counts};
 use super::plot::{self, Figure, Panel, Series};
 use super::rundir::{self, run_dir};
 use super::stats::{self, AcrossSeeds};
@@ -97,18 +104,50 @@ fn curve_std_error(c: &AcrossSeeds) -> Vec<f64> {
         .collect()
 }
 
+/// A seed's `(step, value)` rows up to step `h`.
+pub(crate) fn up_to(rows: &[(f64, f64)], h: f64) -> Vec<(f64, f64)> {
+    rows.iter().filter(|r| r.0 <= h).copied().collect()
+}
+
+/// The step of the last of `rows` (`(step, value)`), 0 for none.
+pub(crate) fn last_step(rows: &[(f64, f64)]) -> u64 {
+    rows.iter().map(|r| r.0).fold(0.0, f64::max) as u64
+}
+
 /// Summarise every run under `root` and draw the figures.
 pub fn report(cfg: &ContinualSacConfig, scale: f64, seeds: &[u64], root: &Path) -> Result<()> {
     let total = cfg.total_steps(scale) as f64;
     let mut agents = Vec::new();
+    let mut units = Vec::new();
+    // Per agent and seed, the training rows and evaluation means (`None`: not started).
+    type Raw = Option<(Vec<(f64, f64)>, Vec<(f64, f64)>)>;
+    let mut raw: Vec<Vec<Raw>> = Vec::new();
     for a in &cfg.agents {
         let (mut train, mut eval, mut final_train, mut final_eval) =
             (vec![], vec![], vec![], vec![]);
         let mut per_g: Vec<(f64, Vec<Vec<Option<f64>>>)> = Vec::new();
         let (mut train_bins, mut eval_bins) = (1, 1);
+        let mut agent_raw = Vec::new();
         for &seed in seeds {
             let dir = run_dir(root, &a.name, seed);
-            let ep = rundir::read_csv(&dir.join(files::EPISODES))?;
+            let ep_path = dir.join(files::EPISODES);
+            let unit =
+                |logged| partial::step_unit(&dir, &a.name, seed, logged, cfg.total_steps(scale));
+            // A unit without its episodes log has not started: no curve, no final value.
+            if !ep_path.exists() {
+                units.push(unit(None)?);
+                train.push(Vec::new());
+                eval.push(Vec::new());
+                final_train.push(None);
+                final_eval.push(None);
+                for (_, curves) in per_g.iter_mut() {
+                    curves.push(Vec::new());
+                }
+                agent_raw.push(None);
+                continue;
+            }
+            let ep = rundir::read_csv(&ep_path)?;
+            rundir::require_finite(&ep_path, &ep, &[1, 2])?;
             let rows: Vec<(f64, f64)> = ep
                 .rows
                 .iter()
@@ -117,7 +156,9 @@ pub fn report(cfg: &ContinualSacConfig, scale: f64, seeds: &[u64], root: &Path) 
             train_bins = train_bins.max(bins_for(rows.len()));
             train.push(binned(&rows, total));
             final_train.push(last_tenth(&rows, total));
-            let ev = rundir::read_csv(&dir.join(files::EVALS))?;
+            let ev_path = dir.join(files::EVALS);
+            let ev = rundir::read_csv(&ev_path)?;
+            rundir::require_finite(&ev_path, &ev, &[1, 2, 3])?;
             let erows: Vec<(f64, f64, f64)> = ev
                 .rows
                 .iter()
@@ -140,7 +181,9 @@ pub fn report(cfg: &ContinualSacConfig, scale: f64, seeds: &[u64], root: &Path) 
                     _ => by_step.push((step, ret, 1)),
                 }
                 if !per_g.iter().any(|(pg, _)| *pg == g) {
-                    per_g.push((g, Vec::new()));
+                    // Seeds before this one had no evaluation at `g` (not started, or stopped
+                    // before it): empty curves, so that every curve has one per seed.
+                    per_g.push((g, vec![Vec::new(); train.len() - 1]));
                 }
             }
             let means: Vec<(f64, f64)> =
@@ -156,7 +199,10 @@ pub fn report(cfg: &ContinualSacConfig, scale: f64, seeds: &[u64], root: &Path) 
                     .collect();
                 curves.push(binned(&rows, total));
             }
+            units.push(unit(Some(last_step(&rows)))?);
+            agent_raw.push(Some((rows, means)));
         }
+        raw.push(agent_raw);
         agents.push(AgentCurves {
             name: a.name.clone(),
             steps: bin_centres(train_bins, total),
@@ -170,6 +216,23 @@ pub fn report(cfg: &ContinualSacConfig, scale: f64, seeds: &[u64], root: &Path) 
             final_train,
             final_eval,
         });
+    }
+    let partial = Completeness::of(Counts::Steps, units);
+    if let Some(c) = &partial {
+        // "Final" over the last tenth of the agent's horizon, of its included seeds only.
+        for (a, agent_raw) in agents.iter_mut().zip(&raw) {
+            let h = c.horizon(&a.name).map_or(0, |h| h.done) as f64;
+            for (s, (&seed, r)) in seeds.iter().zip(agent_raw).enumerate() {
+                let (t, e) = match r {
+                    Some((t, e)) if c.included(&a.name, seed) => {
+                        (last_tenth(&up_to(t, h), h), last_tenth(&up_to(e, h), h))
+                    }
+                    _ => (None, None),
+                };
+                a.final_train[s] = t;
+                a.final_eval[s] = e;
+            }
+        }
     }
     let table: Vec<_> = agents
         .iter()
@@ -191,24 +254,27 @@ pub fn report(cfg: &ContinualSacConfig, scale: f64, seeds: &[u64], root: &Path) 
         r.sort_by(|x, y| y.1.total_cmp(&x.1));
         r.into_iter().map(|(n, _)| n).collect::<Vec<_>>()
     };
-    rundir::write_json_atomic(
-        &root.join("summary.json"),
-        &serde_json::json!({
-            "scale": scale,
-            "total_steps": total,
-            "seeds": seeds,
-            "final_definition": "mean over the episodes / evaluations ending in the last 10 % of the run's steps, per seed",
-            "final_rewards": table,
-            "ranking_final_train": ranking(&|a| &a.final_train),
-            "ranking_final_eval": ranking(&|a| &a.final_eval),
-            "agents": &agents,
-        }),
-    )?;
-    let series = |name: &str, steps: &[f64], c: &AcrossSeeds| Series {
-        label: name.to_string(),
-        x: steps.to_vec(),
-        y: c.mean.iter().map(|v| v.unwrap_or(f64::NAN)).collect(),
-        err: Some(curve_std_error(c)),
+    let mut summary = serde_json::json!({
+        "scale": scale,
+        "total_steps": total,
+        "seeds": seeds,
+        "final_definition": "mean over the episodes / evaluations ending in the last 10 % of the run's steps, per seed",
+        "final_rewards": table,
+        "ranking_final_train": ranking(&|a| &a.final_train),
+        "ranking_final_eval": ranking(&|a| &a.final_eval),
+        "agents": &agents,
+    });
+    if let Some(c) = &partial {
+        summary["partial"] = serde_json::to_value(c).expect("serialises");
+    }
+    rundir::write_json_atomic(&root.join("summary.json"), &summary)?;
+    let series = |name: &str, steps: &[f64], c: &AcrossSeeds| {
+        partial::drawable(Series {
+            label: name.to_string(),
+            x: steps.to_vec(),
+            y: c.mean.iter().map(|v| v.unwrap_or(f64::NAN)).collect(),
+            err: Some(curve_std_error(c)),
+        })
     };
     let panel = |title: &str, pick: &dyn Fn(&AgentCurves) -> (&[f64], &AcrossSeeds)| Panel {
         title: title.into(),
@@ -224,20 +290,23 @@ pub fn report(cfg: &ContinualSacConfig, scale: f64, seeds: &[u64], root: &Path) 
         log_x: false,
         log_y: false,
     };
-    let note = [
-        cfg.figure_note.clone(),
-        scale_note(scale, &format!("{} steps per run", total as u64)),
-    ]
-    .into_iter()
-    .flatten()
-    .reduce(|a, b| format!("{a} · {b}"));
+    let note = partial::notes(
+        partial.as_ref(),
+        [
+            cfg.figure_note.clone(),
+            scale_note(scale, &format!("{} steps per run", total as u64)),
+        ],
+    );
     plot::write_line_figure(
         &root.join("returns"),
         &Figure {
-            title: format!(
-                "SAC on {}: training and evaluation return (mean ± s.e., {})",
-                cfg.env.id(),
-                plot::seeds(seeds.len())
+            title: partial::title(
+                partial.as_ref(),
+                format!(
+                    "SAC on {}: training and evaluation return (mean ± s.e., {})",
+                    cfg.env.id(),
+                    plot::seeds(seeds.len())
+                ),
             ),
             note: note.clone(),
             rows: 2,
@@ -270,10 +339,13 @@ pub fn report(cfg: &ContinualSacConfig, scale: f64, seeds: &[u64], root: &Path) 
         plot::write_line_figure(
             &root.join("eval_by_gravity"),
             &Figure {
-                title: format!(
-                    "SAC on {}: evaluation return at each gravity (mean ± s.e., {})",
-                    cfg.env.id(),
-                    plot::seeds(seeds.len())
+                title: partial::title(
+                    partial.as_ref(),
+                    format!(
+                        "SAC on {}: evaluation return at each gravity (mean ± s.e., {})",
+                        cfg.env.id(),
+                        plot::seeds(seeds.len())
+                    ),
                 ),
                 note,
                 rows: panels.len(),

@@ -708,6 +708,28 @@ impl DeepQConfig {
         p
     }
 
+    /// What `scale` shortens, per agent, with the field that sets it: each epoch's episodes
+    /// (`scale_mode = "epochs"`) or the whole run's (`"truncate"`).
+    pub fn scaled_lengths(&self) -> Vec<(String, u64)> {
+        self.agents
+            .iter()
+            .enumerate()
+            .map(|(i, a)| {
+                let epe = a.episodes_per_epoch.unwrap_or(self.episodes_per_epoch);
+                let field = match a.episodes_per_epoch {
+                    Some(_) => format!("deep_q.agents[{i}].episodes_per_epoch"),
+                    None => "deep_q.episodes_per_epoch".into(),
+                };
+                match self.scale_mode {
+                    ScaleMode::Epochs => (field, epe),
+                    ScaleMode::Truncate => {
+                        (field, epe.saturating_mul(a.epochs.unwrap_or(self.epochs)))
+                    }
+                }
+            })
+            .collect()
+    }
+
     /// The agent's schedule at `scale` (see the module docs).
     pub fn schedule(&self, spec: &DeepAgentSpec, scale: f64) -> Schedule {
         let epe = spec.episodes_per_epoch.unwrap_or(self.episodes_per_epoch);
@@ -1282,8 +1304,8 @@ impl TbAccumulator {
     }
 }
 
-/// Per-epoch results of one run, read back from its `epochs.csv`.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+/// Per-epoch results of one run, read back from its `epochs.csv` (empty: not started).
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
 pub struct EpochSeries {
     /// Task index (into the distinct tasks) per epoch.
     pub task: Vec<usize>,
@@ -1295,9 +1317,13 @@ pub struct EpochSeries {
     pub mean_test_return: Vec<Option<f64>>,
 }
 
-/// Read a run's per-epoch results.
+/// Read a run's per-epoch results (one row per complete epoch). A non-finite value in a
+/// column read here is refused ([`rundir::require_finite`]).
 pub fn read_epochs(dir: &Path) -> Result<EpochSeries> {
-    let rows = rundir::read_csv(&dir.join(files::EPOCHS))?.rows;
+    let path = dir.join(files::EPOCHS);
+    let table = rundir::read_csv(&path)?;
+    rundir::require_finite(&path, &table, &[1, 2, 3, 4])?;
+    let rows = table.rows;
     let col = |i: usize| rows.iter().map(|r| r.get(i).copied().flatten()).collect();
     Ok(EpochSeries {
         task: rows
@@ -1321,9 +1347,13 @@ pub struct TestEpisode {
     pub ret: f64,
 }
 
-/// A run's test episodes.
+/// A run's test episodes. A non-finite value in a column read here is refused
+/// ([`rundir::require_finite`]).
 pub fn read_tests(dir: &Path) -> Result<Vec<TestEpisode>> {
-    let rows = rundir::read_csv(&dir.join(files::TESTS))?.rows;
+    let path = dir.join(files::TESTS);
+    let table = rundir::read_csv(&path)?;
+    rundir::require_finite(&path, &table, &[0, 4, 5])?;
+    let rows = table.rows;
     Ok(rows
         .iter()
         .filter_map(|r| {

@@ -11,13 +11,20 @@
 //! Times to (re)learn are summarised over seeds by the **median**, with "never relearnt"
 //! counted as infinite, so a point is drawn at ∞ (▲) when most runs never relearnt within
 //! the epoch; `summary.json` has every run's value and the count that relearnt.
+//!
+//! A run not finished ([`super::partial`]) gets [`DeepQSummary::partial`] and its figures
+//! say so: each task's epochs are those some seed completed, each epoch's median is over the
+//! seeds that completed it (an epoch a seed never ran is not "never relearnt"), and a unit
+//! without logs is not started. The learning curve is over the seeds that have test
+//! episodes, up to the test episodes they all ran (as for a finished run).
 
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use super::deep_q::{self, DeepQConfig, ReportKind, RewardMeasure, ScaleMode, TaskKind};
+use super::deep_q::{self, DeepQConfig, ReportKind, RewardMeasure, ScaleMode, TaskKind, files};
 use super::gridworld_figures::scale_note;
+use super::partial::{self, Completeness, Counts, UnitState};
 use super::plot::{self, Figure, Panel, Series};
 use super::rundir;
 use super::stats::{self, AcrossSeeds};
@@ -97,33 +104,73 @@ pub struct DeepQSummary {
     pub rotation: Vec<String>,
     /// Per agent.
     pub agents: Vec<AgentSummary>,
+    /// How far each unit got, when the run is not finished (absent when it is).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub partial: Option<Completeness>,
 }
 
 /// Summarise every run under `root`, write `summary.json` and the figures.
 pub fn report(cfg: &DeepQConfig, scale: f64, seeds: &[u64], root: &Path) -> Result<DeepQSummary> {
     let distinct = cfg.distinct_tasks();
+    // The distinct task of epoch `e` (the rotation's, as the run loop trains it).
+    let task_of = |e: u64| {
+        let kind = cfg.tasks[(e % cfg.tasks.len() as u64) as usize];
+        distinct.iter().position(|&d| d == kind).expect("distinct")
+    };
+    let is_curve = cfg.report.kind == ReportKind::Curve;
+    // A learning curve's progress is in training episodes (its run is often one long
+    // epoch); the others' in epochs.
+    let counts = if is_curve {
+        Counts::Episodes
+    } else {
+        Counts::Epochs
+    };
     let mut agents = Vec::new();
+    let mut units = Vec::new();
     for spec in &cfg.agents {
         let sched = cfg.schedule(spec, scale);
         let mut runs = Vec::new();
+        let mut tests = Vec::new();
+        let mut agent_units = Vec::new();
         for &seed in seeds {
-            runs.push(deep_q::read_epochs(&rundir::run_dir(
-                root, &spec.name, seed,
-            ))?);
+            let dir = rundir::run_dir(root, &spec.name, seed);
+            // A unit without its epochs log has not started: no epochs.
+            let epochs = if dir.join(files::EPOCHS).exists() {
+                let r = deep_q::read_epochs(&dir)?;
+                let n = r.task.len() as u64;
+                runs.push(r);
+                Some(n)
+            } else {
+                runs.push(deep_q::EpochSeries::default());
+                None
+            };
+            let (logged, total) = if is_curve {
+                let t = if dir.join(files::TESTS).exists() {
+                    deep_q::read_tests(&dir)?
+                } else {
+                    Vec::new()
+                };
+                let last = t.last().map(|t| t.episode as u64);
+                tests.push(t);
+                (last.or(epochs.map(|_| 0)), sched.total_episodes)
+            } else {
+                (epochs, sched.epochs)
+            };
+            agent_units.push(partial::unit(
+                &dir,
+                &spec.name,
+                seed,
+                counts,
+                logged,
+                Some(&dir.join(files::EPISODES)),
+                total,
+            )?);
         }
+        // The epochs some seed completed (all of them, in a finished run).
+        let ran = runs.iter().map(|r| r.task.len() as u64).max().unwrap_or(0);
         let mut tasks = Vec::new();
         for (ti, t) in distinct.iter().enumerate() {
-            let epochs: Vec<u64> = runs
-                .first()
-                .map(|r| {
-                    r.task
-                        .iter()
-                        .enumerate()
-                        .filter(|&(_, &k)| k == ti)
-                        .map(|(e, _)| e as u64)
-                        .collect()
-                })
-                .unwrap_or_default();
+            let epochs: Vec<u64> = (0..ran).filter(|&e| task_of(e) == ti).collect();
             let pick = |f: fn(&deep_q::EpochSeries) -> &Vec<Option<f64>>| -> Vec<Vec<Option<f64>>> {
                 runs.iter()
                     .map(|r| {
@@ -136,8 +183,18 @@ pub fn report(cfg: &DeepQConfig, scale: f64, seeds: &[u64], root: &Path) -> Resu
             };
             let ttl = pick(|r| &r.time_to_learn);
             let n_ep = epochs.len();
+            // Over the seeds that completed the epoch: a seed that never ran an epoch did not
+            // fail to relearn in it.
             let median = (0..n_ep)
-                .map(|e| median_with_never(&ttl.iter().map(|s| s[e]).collect::<Vec<_>>()))
+                .map(|k| {
+                    let ran: Vec<Option<f64>> = ttl
+                        .iter()
+                        .zip(&runs)
+                        .filter(|(_, r)| r.task.len() as u64 > epochs[k])
+                        .map(|(s, _)| s[k])
+                        .collect();
+                    median_with_never(&ran)
+                })
                 .collect();
             let relearnt = (0..n_ep)
                 .map(|e| ttl.iter().filter(|s| s[e].is_some()).count())
@@ -154,13 +211,15 @@ pub fn report(cfg: &DeepQConfig, scale: f64, seeds: &[u64], root: &Path) -> Resu
                 mean_test_return,
             });
         }
-        let curve = if cfg.report.kind == ReportKind::Curve {
-            let mut tests = Vec::new();
-            for &seed in seeds {
-                tests.push(deep_q::read_tests(&rundir::run_dir(
-                    root, &spec.name, seed,
-                ))?);
-            }
+        let curve = if is_curve {
+            // An unfinished unit without test episodes yet has no curve to give (it would cut
+            // every seed's curve to nothing): the curve is over the included units.
+            let tests: Vec<Vec<deep_q::TestEpisode>> = tests
+                .into_iter()
+                .zip(&agent_units)
+                .filter(|(_, u)| u.state == UnitState::Finished || u.included())
+                .map(|(t, _)| t)
+                .collect();
             Some(curve(
                 &tests,
                 cfg.curve_window(),
@@ -179,6 +238,7 @@ pub fn report(cfg: &DeepQConfig, scale: f64, seeds: &[u64], root: &Path) -> Resu
             tasks,
             curve,
         });
+        units.extend(agent_units);
     }
     let summary = DeepQSummary {
         figures: cfg.report.figures.clone(),
@@ -187,6 +247,7 @@ pub fn report(cfg: &DeepQConfig, scale: f64, seeds: &[u64], root: &Path) -> Resu
         seeds: seeds.to_vec(),
         rotation: cfg.tasks.iter().map(|t| t.name().to_string()).collect(),
         agents,
+        partial: Completeness::of(counts, units),
     };
     rundir::write_json_atomic(&root.join("summary.json"), &summary)?;
     match cfg.report.kind {
@@ -272,21 +333,27 @@ fn curve(tests: &[Vec<deep_q::TestEpisode>], w: usize, points: usize, max_steps:
     c
 }
 
-fn title(cfg: &DeepQConfig, stem: &str, what: &str) -> String {
+fn title(cfg: &DeepQConfig, s: &DeepQSummary, stem: &str, what: &str) -> String {
     let fig = stem
         .split('_')
         .take(2)
         .collect::<Vec<_>>()
         .join(".")
         .replace("fig", "Fig ");
-    if cfg.report.title.is_empty() {
+    let title = if cfg.report.title.is_empty() {
         format!("{fig}: {what}")
     } else {
         format!("{fig}: {}", cfg.report.title)
-    }
+    };
+    partial::title(s.partial.as_ref(), title)
 }
 
+/// The note line: a partial run's marker, and the reduced scale.
 fn note(cfg: &DeepQConfig, s: &DeepQSummary) -> Option<String> {
+    partial::note(s.partial.as_ref(), scale_note_of(cfg, s))
+}
+
+fn scale_note_of(cfg: &DeepQConfig, s: &DeepQSummary) -> Option<String> {
     let what = match cfg.scale_mode {
         ScaleMode::Epochs => format!(
             "{} episodes/epoch instead of {} ({} rescaled per epoch)",
@@ -397,6 +464,7 @@ fn plot_relearn(cfg: &DeepQConfig, s: &DeepQSummary, root: &Path) -> Result<()> 
     let fig = Figure {
         title: title(
             cfg,
+            s,
             stem,
             &format!(
                 "time to (re)learn and mean reward per epoch, {}",
@@ -439,7 +507,7 @@ fn plot_epoch_lengths(cfg: &DeepQConfig, s: &DeepQSummary, root: &Path) -> Resul
                     y_label: "time to (re)learn (episodes)".into(),
                     series: members
                         .iter()
-                        .map(|a| relearn_series(&a.label, &a.tasks[ti], n_rot))
+                        .map(|a| partial::drawable(relearn_series(&a.label, &a.tasks[ti], n_rot)))
                         .collect(),
                     log_x: false,
                     log_y: false,
@@ -450,6 +518,7 @@ fn plot_epoch_lengths(cfg: &DeepQConfig, s: &DeepQSummary, root: &Path) -> Resul
         let fig = Figure {
             title: title(
                 cfg,
+                s,
                 stem,
                 &format!(
                     "time to (re)learn {} for different epoch lengths (median of {} runs)",
@@ -474,12 +543,12 @@ fn plot_curve(cfg: &DeepQConfig, s: &DeepQSummary, root: &Path) -> Result<()> {
         .iter()
         .filter_map(|a| {
             let c = a.curve.as_ref()?;
-            Some(Series {
+            Some(partial::drawable(Series {
                 label: a.label.clone(),
                 x: c.episodes.clone(),
                 y: c.mean.clone(),
                 err: (s.seeds.len() > 1).then(|| c.sd.clone()),
-            })
+            }))
         })
         .collect();
     let stem = &cfg.report.figures[0];
@@ -487,6 +556,7 @@ fn plot_curve(cfg: &DeepQConfig, s: &DeepQSummary, root: &Path) -> Result<()> {
     let fig = Figure {
         title: title(
             cfg,
+            s,
             stem,
             &format!(
                 "{}: {window}-test-episode moving average of reward (mean ± 1 s.d., {})",

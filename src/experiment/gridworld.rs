@@ -668,9 +668,13 @@ pub struct EpochSeries {
     pub mean_length: Vec<Option<f64>>,
 }
 
-/// Read a finished run's per-epoch results.
+/// Read a run's per-epoch results (one row per complete epoch). A non-finite value in a
+/// column read here is refused ([`rundir::require_finite`]).
 pub fn read_epochs(dir: &Path) -> Result<EpochSeries> {
-    let rows = rundir::read_csv(&dir.join(files::EPOCHS))?.rows;
+    let path = dir.join(files::EPOCHS);
+    let table = rundir::read_csv(&path)?;
+    rundir::require_finite(&path, &table, &[2, 3, 4])?;
+    let rows = table.rows;
     let col = |i: usize| rows.iter().map(|r| r.get(i).copied().flatten()).collect();
     Ok(EpochSeries {
         time_to_first_reward: col(2),

@@ -1,10 +1,15 @@
 //! Fig 3.2 and Fig 3.3 from a grid-world run directory, and the `summary.json` behind them.
+//!
+//! A run not finished (some unit stopped, or not started) gets [`GridworldSummary::partial`]
+//! and its figures say so ([`super::partial`]): each epoch is plotted over the seeds that
+//! completed it, and a unit without `epochs.csv` is not started (no series).
 
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
 use super::gridworld::{self, GridworldConfig, ValueSnapshot, files};
+use super::partial::{self, Completeness, Counts};
 use super::plot::{self, Figure, HeatMap, Panel, Series};
 use super::rundir::{self, run_dir};
 use super::stats::{self, AcrossSeeds};
@@ -38,6 +43,9 @@ pub struct GridworldSummary {
     pub seeds: Vec<u64>,
     /// Per agent.
     pub agents: Vec<AgentSummary>,
+    /// How far each unit got, when the run is not finished (absent when it is).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub partial: Option<Completeness>,
 }
 
 /// Summarise every run under `root`, write `summary.json`, `fig3_2.{png,svg}` and, when
@@ -49,15 +57,36 @@ pub fn report(
     root: &Path,
 ) -> Result<GridworldSummary> {
     let mut agents = Vec::new();
+    let mut units = Vec::new();
     for a in &cfg.agents {
         let mut first = Vec::new();
         let mut good = Vec::new();
         let mut length = Vec::new();
         for &seed in seeds {
-            let e = gridworld::read_epochs(&run_dir(root, &a.name, seed))?;
-            first.push(e.time_to_first_reward);
-            good.push(e.time_to_good_policy);
-            length.push(e.mean_length);
+            let dir = run_dir(root, &a.name, seed);
+            // A unit without its epochs log has not started: no epochs.
+            let logged = if dir.join(files::EPOCHS).exists() {
+                let e = gridworld::read_epochs(&dir)?;
+                let n = e.mean_length.len() as u64;
+                first.push(e.time_to_first_reward);
+                good.push(e.time_to_good_policy);
+                length.push(e.mean_length);
+                Some(n)
+            } else {
+                first.push(Vec::new());
+                good.push(Vec::new());
+                length.push(Vec::new());
+                None
+            };
+            units.push(partial::unit(
+                &dir,
+                &a.name,
+                seed,
+                Counts::Epochs,
+                logged,
+                Some(&dir.join(files::EPISODES)),
+                cfg.schedule.epochs,
+            )?);
         }
         agents.push(AgentSummary {
             name: a.name.clone(),
@@ -73,10 +102,11 @@ pub fn report(
         epochs: cfg.schedule.epochs,
         seeds: seeds.to_vec(),
         agents,
+        partial: Completeness::of(Counts::Epochs, units),
     };
     rundir::write_json_atomic(&root.join("summary.json"), &summary)?;
     plot_fig3_2(cfg, &summary, root)?;
-    plot_fig3_3(cfg, scale, seeds[0], root)?;
+    plot_fig3_3(cfg, scale, seeds[0], root, summary.partial.as_ref())?;
     Ok(summary)
 }
 
@@ -100,21 +130,31 @@ fn plot_fig3_2(cfg: &GridworldConfig, s: &GridworldSummary, root: &Path) -> Resu
         title: title.into(),
         x_label: "epoch number".into(),
         y_label: y_label.into(),
-        series: s.agents.iter().map(|a| series(&a.name, pick(a))).collect(),
+        series: s
+            .agents
+            .iter()
+            .map(|a| partial::drawable(series(&a.name, pick(a))))
+            .collect(),
         log_x: false,
         log_y: false,
     };
     let fig = Figure {
-        title: format!(
-            "Fig 3.2: grid world, goal switched every {} episodes (mean ± 1 s.d., {})",
-            s.episodes_per_epoch,
-            plot::seeds(s.seeds.len())
+        title: partial::title(
+            s.partial.as_ref(),
+            format!(
+                "Fig 3.2: grid world, goal switched every {} episodes (mean ± 1 s.d., {})",
+                s.episodes_per_epoch,
+                plot::seeds(s.seeds.len())
+            ),
         ),
-        note: scale_note(
-            s.scale,
-            &format!(
-                "{} episodes/epoch instead of {}",
-                s.episodes_per_epoch, cfg.schedule.episodes_per_epoch
+        note: partial::note(
+            s.partial.as_ref(),
+            scale_note(
+                s.scale,
+                &format!(
+                    "{} episodes/epoch instead of {}",
+                    s.episodes_per_epoch, cfg.schedule.episodes_per_epoch
+                ),
             ),
         ),
         rows: 2,
@@ -136,7 +176,13 @@ fn plot_fig3_2(cfg: &GridworldConfig, s: &GridworldSummary, root: &Path) -> Resu
     plot::write_line_figure(&root.join("fig3_2"), &fig)
 }
 
-fn plot_fig3_3(cfg: &GridworldConfig, scale: f64, seed: u64, root: &Path) -> Result<()> {
+fn plot_fig3_3(
+    cfg: &GridworldConfig,
+    scale: f64,
+    seed: u64,
+    root: &Path,
+    partial: Option<&Completeness>,
+) -> Result<()> {
     let mut maps = Vec::new();
     let mut rows = 0;
     let mut cols = 0;
@@ -169,8 +215,11 @@ fn plot_fig3_3(cfg: &GridworldConfig, scale: f64, seed: u64, root: &Path) -> Res
     }
     plot::write_heatmaps(
         &root.join("fig3_3"),
-        &format!("Fig 3.3: visible (V1) and hidden (V2, V3) values, seed {seed}, {when}"),
-        scale_note(scale, "shorter epochs").as_deref(),
+        &partial::title(
+            partial,
+            format!("Fig 3.3: visible (V1) and hidden (V2, V3) values, seed {seed}, {when}"),
+        ),
+        partial::note(partial, scale_note(scale, "shorter epochs")).as_deref(),
         rows,
         cols,
         &maps,

@@ -19,6 +19,7 @@
 //! | [`slurm`] | `cascade submit --slurm`: a grid as a job array plus a plot job |
 //! | [`stats`] | mean ± s.d. over seeds |
 //! | [`cl_metrics`] | continual-learning metrics over evaluation curves, bootstrap intervals over seeds |
+//! | [`partial`] | how far each unit of an unfinished run got; what its figures and reports measure |
 //! | [`report`], [`report_kinds`] | `cascade report`: the metrics' tables (Markdown, CSV, JSON, HTML), per experiment kind |
 //! | [`plot`] | PNG + SVG figures |
 //! | [`tensorboard`] | TensorBoard scalar event files |
@@ -34,6 +35,7 @@ pub mod effective_lr;
 pub mod gridworld;
 pub mod gridworld_figures;
 pub mod interrupt;
+pub mod partial;
 pub mod plot;
 pub mod policy_consolidation;
 pub mod policy_consolidation_figures;

@@ -8,13 +8,20 @@
 //! tenth, and per task, with the agents ranked by the whole-run mean. Units not started yet
 //! (e.g. a shard still queued) are listed as such and drawn without their curves, so a run
 //! in progress can be plotted.
+//!
+//! A run not finished ([`super::partial`]) gets a `partial` field in `summary.json` and its
+//! figures say so; the curves show every step that ran, while the per-seed means (whole run,
+//! last tenth, per task) are over the agent's horizon (the steps every included unit ran),
+//! so that the table and ranking compare the same training.
 
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
 use super::continual_sac_figures::{bin_centres, binned, bins_for, last_tenth};
+use super::continual_sac_figures::{last_step, up_to};
 use super::gridworld_figures::scale_note;
+use super::partial::{self, Completeness, Counts};
 use super::plot::{self, Figure, Panel, Series};
 use super::policy_consolidation::{PolicyConsolidationConfig, files};
 use super::rundir::{self, run_dir};
@@ -56,16 +63,29 @@ pub fn report(
     let total = cfg.total_steps(scale) as f64;
     let mut agents = Vec::new();
     let mut not_started = Vec::new();
+    let mut units = Vec::new();
+    // Per agent and seed, the training rows `(step, task, return)` (`None`: not started).
+    type Rows = Option<Vec<(f64, f64, f64)>>;
+    let mut raw: Vec<Vec<Rows>> = Vec::new();
     for a in &cfg.agents {
+        let mut agent_raw = Vec::new();
         let (mut curves, mut mean_return, mut final_return) = (vec![], vec![], vec![]);
         let mut per_task = vec![Vec::new(); cfg.tasks.len()];
         let mut evals: Vec<(usize, Vec<Vec<Option<f64>>>)> = Vec::new();
         let (mut bins, mut eval_bins) = (1, 1);
         for &seed in seeds {
+            // Every policy's curves so far: one per seed before this one.
+            for (_, c) in evals.iter_mut() {
+                c.resize(curves.len(), Vec::new());
+            }
             let dir = run_dir(root, &a.name, seed);
+            let unit =
+                |logged| partial::step_unit(&dir, &a.name, seed, logged, cfg.total_steps(scale));
             // A unit not started yet (another shard's, still queued) has no episodes: its
             // curves are missing, and the summary names it.
             if !dir.join(files::EPISODES).exists() {
+                units.push(unit(None)?);
+                agent_raw.push(None);
                 not_started.push(format!("{}/seed_{seed}", a.name));
                 curves.push(Vec::new());
                 mean_return.push(None);
@@ -73,7 +93,9 @@ pub fn report(
                 per_task.iter_mut().for_each(|v| v.push(None));
                 continue;
             }
-            let ep = rundir::read_csv(&dir.join(files::EPISODES))?;
+            let ep_path = dir.join(files::EPISODES);
+            let ep = rundir::read_csv(&ep_path)?;
+            rundir::require_finite(&ep_path, &ep, &[1, 2, 3])?;
             // (step, task, return)
             let rows: Vec<(f64, f64, f64)> = ep
                 .rows
@@ -99,8 +121,12 @@ pub fn report(
                     .collect();
                 v.push(mean(&r));
             }
+            units.push(unit(Some(last_step(&sr)))?);
+            agent_raw.push(Some(rows));
             if cfg.eval.is_some() {
-                let ev = rundir::read_csv(&dir.join(files::EVALS))?;
+                let ev_path = dir.join(files::EVALS);
+                let ev = rundir::read_csv(&ev_path)?;
+                rundir::require_finite(&ev_path, &ev, &[0, 1, 2])?;
                 let erows: Vec<(f64, usize, f64)> = ev
                     .rows
                     .iter()
@@ -122,10 +148,20 @@ pub fn report(
                     eval_bins = eval_bins.max(bins_for(rows.len()));
                     match evals.iter_mut().find(|(p, _)| *p == k) {
                         Some((_, c)) => c.push(binned(&rows, total)),
-                        None => evals.push((k, vec![binned(&rows, total)])),
+                        // Seeds before this one had no evaluation of policy k (not started,
+                        // or stopped before it): empty curves, one per seed.
+                        None => {
+                            let mut c = vec![Vec::new(); curves.len() - 1];
+                            c.push(binned(&rows, total));
+                            evals.push((k, c));
+                        }
                     }
                 }
             }
+        }
+        // A policy a seed has not evaluated (not started, or stopped before): an empty curve.
+        for (_, c) in evals.iter_mut() {
+            c.resize(seeds.len(), Vec::new());
         }
         agents.push(AgentSummary {
             name: a.name.clone(),
@@ -140,6 +176,33 @@ pub fn report(
                 .collect(),
             eval_steps: bin_centres(eval_bins, total),
         });
+        raw.push(agent_raw);
+    }
+    let partial = Completeness::of(Counts::Steps, units);
+    if let Some(c) = &partial {
+        // The per-seed means over the agent's horizon, of its included seeds only.
+        for (a, agent_raw) in agents.iter_mut().zip(&raw) {
+            let h = c.horizon(&a.name).map_or(0, |h| h.done) as f64;
+            for (s, (&seed, r)) in seeds.iter().zip(agent_raw).enumerate() {
+                let rows: Vec<(f64, f64, f64)> = match r {
+                    Some(rows) if c.included(&a.name, seed) => {
+                        rows.iter().filter(|r| r.0 <= h).copied().collect()
+                    }
+                    _ => Vec::new(),
+                };
+                let sr: Vec<(f64, f64)> = rows.iter().map(|r| (r.0, r.2)).collect();
+                a.mean_return[s] = mean(&sr.iter().map(|r| r.1).collect::<Vec<_>>());
+                a.final_return[s] = last_tenth(&up_to(&sr, h), h);
+                for (t, v) in a.mean_return_per_task.iter_mut().enumerate() {
+                    let r: Vec<f64> = rows
+                        .iter()
+                        .filter(|r| r.1 as usize == t)
+                        .map(|r| r.2)
+                        .collect();
+                    v[s] = mean(&r);
+                }
+            }
+        }
     }
     let table: Vec<serde_json::Value> = agents
         .iter()
@@ -162,34 +225,35 @@ pub fn report(
         .filter_map(|a| Some((a.name.clone(), stats::mean_sd(&a.mean_return).mean?)))
         .collect();
     ranking.sort_by(|x, y| y.1.total_cmp(&x.1));
-    rundir::write_json_atomic(
-        &root.join("summary.json"),
-        &serde_json::json!({
-            "scale": scale,
-            "total_steps": total,
-            "tasks": cfg.tasks,
-            "switch_every": cfg.switch_every,
-            "seeds": seeds,
-            "units_not_started": not_started,
-            "definitions": "mean_return: mean training-episode return over the whole run; final_return: over episodes ending in the last 10 % of the steps; per seed, then mean ± s.d. over seeds",
-            "table": table,
-            "ranking_mean_return": ranking.iter().map(|r| &r.0).collect::<Vec<_>>(),
-            "agents": &agents,
-        }),
-    )?;
+    let mut summary = serde_json::json!({
+        "scale": scale,
+        "total_steps": total,
+        "tasks": cfg.tasks,
+        "switch_every": cfg.switch_every,
+        "seeds": seeds,
+        "units_not_started": not_started,
+        "definitions": "mean_return: mean training-episode return over the whole run; final_return: over episodes ending in the last 10 % of the steps; per seed, then mean ± s.d. over seeds",
+        "table": table,
+        "ranking_mean_return": ranking.iter().map(|r| &r.0).collect::<Vec<_>>(),
+        "agents": &agents,
+    });
+    if let Some(c) = &partial {
+        summary["partial"] = serde_json::to_value(c).expect("serialises");
+    }
+    rundir::write_json_atomic(&root.join("summary.json"), &summary)?;
     let series = |name: &str, steps: &[f64], c: &AcrossSeeds| Series {
         label: name.to_string(),
         x: steps.to_vec(),
         y: c.mean.iter().map(|v| v.unwrap_or(f64::NAN)).collect(),
         err: Some(c.sd.iter().map(|v| v.unwrap_or(f64::NAN)).collect()),
     };
-    let note = [
-        cfg.figure_note.clone(),
-        scale_note(scale, &format!("{} steps per run", total as u64)),
-    ]
-    .into_iter()
-    .flatten()
-    .reduce(|a, b| format!("{a} · {b}"));
+    let note = partial::notes(
+        partial.as_ref(),
+        [
+            cfg.figure_note.clone(),
+            scale_note(scale, &format!("{} steps per run", total as u64)),
+        ],
+    );
     let tasks = cfg.tasks.join(" ↔ ");
     let setting = if cfg.tasks.len() > 1 {
         format!("{tasks}, switching every {} steps", cfg.switch_every)
@@ -199,9 +263,12 @@ pub fn report(
     plot::write_line_figure(
         &root.join("reward"),
         &Figure {
-            title: format!(
-                "Training reward on the current task (mean ± s.d., {})",
-                plot::seeds(seeds.len())
+            title: partial::title(
+                partial.as_ref(),
+                format!(
+                    "Training reward on the current task (mean ± s.d., {})",
+                    plot::seeds(seeds.len())
+                ),
             ),
             note: note.clone(),
             rows: 1,
@@ -212,8 +279,7 @@ pub fn report(
                 y_label: "reward".into(),
                 series: agents
                     .iter()
-                    .filter(|a| !a.train_return.mean.is_empty())
-                    .map(|a| series(&a.name, &a.steps, &a.train_return))
+                    .map(|a| partial::drawable(series(&a.name, &a.steps, &a.train_return)))
                     .collect(),
                 log_x: false,
                 log_y: false,
@@ -225,10 +291,13 @@ pub fn report(
         plot::write_line_figure(
             &root.join("eval_policies"),
             &Figure {
-                title: format!(
-                    "Policies of the cascade evaluated on {} (deterministic, mean ± s.d., {})",
-                    e.env,
-                    plot::seeds(seeds.len())
+                title: partial::title(
+                    partial.as_ref(),
+                    format!(
+                        "Policies of the cascade evaluated on {} (deterministic, mean ± s.d., {})",
+                        e.env,
+                        plot::seeds(seeds.len())
+                    ),
                 ),
                 note,
                 rows: with_eval.len(),

@@ -23,6 +23,17 @@
 //! Determinism: every interval's resamples come from [`crate::rng::stream`] seeded with
 //! [`BOOTSTRAP_SEED`] and keyed by the table, setting and agent(s), so the same inputs give
 //! the same bytes in every format, whatever the order of the run directories.
+//!
+//! **Partial runs** ([`super::partial`]): a run (or reference) whose `summary.json` says it is
+//! not finished is measured over what ran ([`super::report_kinds`]), and says so in every
+//! format: the Markdown and HTML titles end in "— PARTIAL" and a line per such run gives its
+//! marker (each unfinished unit's `done of total`); `report.json` has [`Report::partial`]
+//! (every unit's progress and each agent's horizon, as structured fields); `report.csv` has a
+//! `partial` row per such run, its marker in the `verdict` column. A report of finished runs
+//! has none of these.
+//!
+//! Refused before anything is read or written: the same run directory given twice (a report
+//! compares different runs), and an `--out` that is a file.
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -30,6 +41,7 @@ use std::path::{Path, PathBuf};
 use serde::Serialize;
 
 use super::cl_metrics::{self, Curve, Interval};
+use super::partial::Completeness;
 use super::report_kinds;
 use super::rundir;
 use crate::error::{Error, Result};
@@ -103,6 +115,8 @@ pub struct RunMetrics {
     pub curves: Vec<SettingCurves>,
     /// Notes about the data (what was read, what is not defined and why).
     pub notes: Vec<String>,
+    /// How far its units got, when it is not finished (from `summary.json`).
+    pub partial: Option<Completeness>,
 }
 
 /// What `cascade report` was asked.
@@ -174,6 +188,29 @@ pub struct Table {
     pub comparisons: Vec<Comparison>,
 }
 
+/// A run of the report that is not finished.
+#[derive(Debug, Clone, Serialize)]
+pub struct PartialRun {
+    /// The run's name.
+    pub run: String,
+    /// `run` (one of the report's runs) or `reference` (the forward-transfer reference).
+    pub role: &'static str,
+    /// Its units' progress, horizons and marker.
+    #[serde(flatten)]
+    pub completeness: Completeness,
+}
+
+impl PartialRun {
+    /// The header line: `tiny: PARTIAL: control/seed_3 2 of 4 epochs…`.
+    pub fn line(&self) -> String {
+        let who = match self.role {
+            "reference" => format!("reference {}", self.run),
+            _ => self.run.clone(),
+        };
+        format!("{who}: {}", self.completeness.marker)
+    }
+}
+
 /// The whole report.
 #[derive(Debug, Clone, Serialize)]
 pub struct Report {
@@ -185,6 +222,9 @@ pub struct Report {
     pub resamples: usize,
     /// Seed of the bootstrap streams.
     pub bootstrap_seed: u64,
+    /// The runs (and reference) not finished: measured over what ran (absent when none).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub partial: Vec<PartialRun>,
     /// Notes of every run.
     pub notes: Vec<String>,
     /// The tables.
@@ -462,11 +502,24 @@ pub fn build(runs: &[RunMetrics], reference: Option<&RunMetrics>) -> Result<Repo
     for r in runs {
         figures.extend(svg_files(&r.dir)?);
     }
+    let partial = runs
+        .iter()
+        .map(|r| (r, "run"))
+        .chain(reference.map(|r| (r, "reference")))
+        .filter_map(|(r, role)| {
+            Some(PartialRun {
+                run: r.run.clone(),
+                role,
+                completeness: r.partial.clone()?,
+            })
+        })
+        .collect();
     Ok(Report {
         runs: runs.iter().map(|r| r.run.clone()).collect(),
         reference: reference.map(|r| r.run.clone()),
         resamples: RESAMPLES,
         bootstrap_seed: BOOTSTRAP_SEED,
+        partial,
         notes: runs
             .iter()
             .flat_map(|r| r.notes.iter().map(move |n| format!("{}: {n}", r.run)))
@@ -551,10 +604,23 @@ fn better_text(b: Better) -> &'static str {
     }
 }
 
+/// The report's title: `— PARTIAL` at the end when a run is not finished.
+fn title(r: &Report) -> String {
+    let title = format!("Continual-learning report: {}", r.runs.join(", "));
+    if r.partial.is_empty() {
+        title
+    } else {
+        format!("{title} — PARTIAL")
+    }
+}
+
 /// The report as Markdown.
 pub fn markdown(r: &Report) -> String {
     let mut s = String::new();
-    let _ = writeln!(s, "# Continual-learning report: {}\n", r.runs.join(", "));
+    let _ = writeln!(s, "# {}\n", title(r));
+    for p in &r.partial {
+        let _ = writeln!(s, "> {}\n", p.line());
+    }
     let _ = writeln!(
         s,
         "Cells: mean over seeds [95 % percentile bootstrap interval, {} resamples of the \
@@ -671,6 +737,16 @@ pub fn csv(r: &Report) -> String {
     let mut s = String::from(
         "metric,kind,setting,agent,mean,ci90_lo,ci90_hi,ci95_lo,ci95_hi,seeds,verdict\n",
     );
+    for p in &r.partial {
+        let _ = writeln!(
+            s,
+            "partial,{},{},{},,,,,,,{}",
+            p.role,
+            csv_field(&p.completeness.counts),
+            csv_field(&p.run),
+            csv_field(&p.completeness.marker)
+        );
+    }
     let mut line = |metric: &str, kind: &str, setting: &str, agent: &str, c: &Cell, v: &str| {
         let f = [
             csv_field(metric),
@@ -725,7 +801,7 @@ fn escape(s: &str) -> String {
 pub fn html(r: &Report) -> Result<String> {
     let mut s =
         String::from("<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">\n<title>");
-    let title = format!("Continual-learning report: {}", r.runs.join(", "));
+    let title = title(r);
     let _ = write!(
         s,
         "{}</title>\n<style>body{{font-family:sans-serif;margin:2em;max-width:1250px}}\
@@ -739,6 +815,9 @@ pub fn html(r: &Report) -> Result<String> {
         r.resamples,
         r.bootstrap_seed
     );
+    for p in &r.partial {
+        let _ = writeln!(s, "<p><strong>{}</strong></p>", escape(&p.line()));
+    }
     if let Some(reference) = &r.reference {
         let _ = writeln!(
             s,
@@ -824,10 +903,36 @@ pub fn run(dirs: &[PathBuf], opts: &Options, format: Format) -> Result<String> {
             "expected at least one run directory",
         )
     })?;
+    // Refused before any directory is read (and so re-plotted) or written.
+    if let Some(out) = &opts.out
+        && out.exists()
+        && !out.is_dir()
+    {
+        return Err(Error::Invalid {
+            path: out.clone(),
+            message: "--out is a file, not a directory: it names the directory to write \
+                      report.md, report.csv, report.json (and report.html) into"
+                .into(),
+        });
+    }
     let checked = dirs
         .iter()
         .map(|d| report_kinds::check(d))
         .collect::<Result<Vec<_>>>()?;
+    let same = |d: &Path| std::fs::canonicalize(d).unwrap_or_else(|_| d.to_owned());
+    for (i, d) in dirs.iter().enumerate() {
+        if let Some(e) = dirs[..i].iter().find(|e| same(e) == same(d)) {
+            return Err(Error::Invalid {
+                path: d.clone(),
+                message: format!(
+                    "given twice (as '{}' and '{}'): a report compares different run \
+                     directories, and a run against itself differs by nothing; give each once",
+                    e.display(),
+                    d.display()
+                ),
+            });
+        }
+    }
     let reference = opts
         .reference
         .clone()
@@ -880,6 +985,7 @@ mod tests {
             metrics,
             curves,
             notes: vec![],
+            partial: None,
         }
     }
 
@@ -1008,6 +1114,57 @@ mod tests {
         assert_eq!(h.matches("<table>").count(), 1);
         assert_eq!(Format::Html, "html".parse().unwrap());
         assert!("xml".parse::<Format>().is_err());
+    }
+
+    #[test]
+    fn a_partial_run_is_marked_in_every_format_and_a_finished_one_in_none() {
+        use crate::experiment::partial::{Completeness, Counts, UnitProgress, UnitState};
+        let tmp = tempfile::tempdir().unwrap();
+        let finished = build(&[run(tmp.path(), r_metrics(), vec![])], None).unwrap();
+        for text in [
+            markdown(&finished),
+            csv(&finished),
+            html(&finished).unwrap(),
+        ] {
+            assert!(!text.contains("PARTIAL"), "{text}");
+        }
+        let json = serde_json::to_string(&finished).unwrap();
+        assert!(!json.contains("partial"), "{json}");
+
+        let mut me = run(tmp.path(), r_metrics(), vec![]);
+        me.partial = Completeness::of(
+            Counts::Epochs,
+            vec![UnitProgress {
+                unit: "a/seed_0".into(),
+                agent: "a".into(),
+                seed: 0,
+                done: 2,
+                total: 4,
+                state: UnitState::Partial,
+            }],
+        );
+        let r = build(&[me], None).unwrap();
+        let md = markdown(&r);
+        assert!(
+            md.starts_with(
+                "# Continual-learning report: r — PARTIAL\n\n> r: PARTIAL: a/seed_0 2 of 4 epochs\n"
+            ),
+            "{md}"
+        );
+        assert!(csv(&r).contains("\npartial,run,epochs,r,,,,,,,PARTIAL: a/seed_0 2 of 4 epochs\n"));
+        assert!(
+            html(&r)
+                .unwrap()
+                .contains("<p><strong>r: PARTIAL: a/seed_0 2 of 4 epochs</strong></p>")
+        );
+        let v = serde_json::to_value(&r).unwrap();
+        let p = &v["partial"][0];
+        assert_eq!(
+            (&p["run"], &p["role"], &p["counts"]),
+            (&"r".into(), &"run".into(), &"epochs".into())
+        );
+        assert_eq!(p["units"][0]["done"], 2);
+        assert_eq!(p["horizons"][0]["done"], 2);
     }
 
     #[test]

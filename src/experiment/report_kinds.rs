@@ -34,6 +34,18 @@
 //!   evaluations each policy's final evaluation return; the training curve is the
 //!   forward-transfer curve. No time to relearn: the training curve is binned at 50 points
 //!   over the run, too coarse for times within a task period.
+//!
+//! **A partial run** (some unit not finished: `summary.json`'s `partial` field, see
+//! [`super::partial`]) is measured over each agent's *horizon* only — the epochs (grid world,
+//! deep Q), training episodes (deep-Q curves) or steps (continual SAC, policy consolidation)
+//! that every included unit of the agents of its length ran — and over its included seeds
+//! only (a unit not started, or without a complete epoch, is left out and named in the
+//! notes). So an epoch that never ran is never "criterion never met" nor "never relearnt",
+//! and never a zero: final performance is the last epoch of each goal or task within the
+//! horizon (the notes say which epoch), the last evaluation in the step bins the horizon
+//! covers, or the last tenth (fifth, for curves) of the horizon; areas and averages are over
+//! the horizon; a time the criterion did not meet within a curve's horizon counts as the
+//! horizon's length. The report's header carries the run's marker ([`super::report`]).
 
 use std::path::Path;
 
@@ -42,6 +54,8 @@ use serde::de::DeserializeOwned;
 use super::config::{ExperimentConfig, Kind};
 use super::deep_q::{DeepQConfig, ReportKind};
 use super::gridworld::GridworldConfig;
+use super::partial::Completeness;
+use super::plot::thousands;
 use super::report::{AgentValues, Better, MetricValues, RunMetrics, SettingCurves};
 use super::rundir::run_dir;
 use super::stats::AcrossSeeds;
@@ -133,7 +147,8 @@ pub fn read(c: &Checked) -> Result<RunMetrics> {
 fn unsupported(cfg: &ExperimentConfig, dir: &Path) -> Error {
     let message = if matches!(cfg.kind(), Kind::SelfPlay(_)) {
         format!(
-            "'{}' is a self-play run: its forgetting is measured against its own past by              `cascade tournament`, not by report's tables",
+            "'{}' is a self-play run: its forgetting is measured against its own past by \
+             `cascade tournament`, not by report's tables",
             cfg.name
         )
     } else {
@@ -170,7 +185,25 @@ pub fn from_summary(cfg: &ExperimentConfig, dir: &Path) -> Result<RunMetrics> {
         metrics: Vec::new(),
         curves: Vec::new(),
         notes: Vec::new(),
+        partial: match summary.get("partial") {
+            None => None,
+            Some(v) => Some(
+                serde_json::from_value::<Completeness>(v.clone()).map_err(|e| Error::Invalid {
+                    path: path.clone(),
+                    message: format!("partial: {e}"),
+                })?,
+            ),
+        },
     };
+    if let Some(c) = &m.partial {
+        let out = c.excluded();
+        if !out.is_empty() {
+            m.notes.push(format!(
+                "PARTIAL: left out of every metric: {}",
+                out.join(", ")
+            ));
+        }
+    }
     match cfg.kind() {
         Kind::Gridworld(g) => gridworld(g, &agents(&path, &summary)?, &mut m),
         Kind::DeepQ(d) => deep_q(d, &agents(&path, &summary)?, &mut m),
@@ -199,6 +232,57 @@ fn agents<T: DeserializeOwned>(path: &Path, v: &serde_json::Value) -> Result<Vec
         path: path.to_owned(),
         message: format!("agents: {e}"),
     })
+}
+
+/// The per-seed series (`per_seed[i]` of seed `m.seeds[i]`) of `agent` that enter the metrics:
+/// all of them in a finished run; in a partial one, its included units' only.
+fn kept(m: &RunMetrics, agent: &str, per_seed: &[Vec<Option<f64>>]) -> Vec<Vec<Option<f64>>> {
+    match &m.partial {
+        None => per_seed.to_vec(),
+        Some(c) => per_seed
+            .iter()
+            .zip(&m.seeds)
+            .filter(|&(_, &seed)| c.included(agent, seed))
+            .map(|(v, _)| v.clone())
+            .collect(),
+    }
+}
+
+/// In a partial run, `agent`'s horizon and length (epochs, episodes or steps); `None` in a
+/// finished run.
+fn horizon(m: &RunMetrics, agent: &str) -> Option<(u64, u64)> {
+    let c = m.partial.as_ref()?;
+    Some(c.horizon(agent).map_or((0, 0), |h| (h.done, h.total)))
+}
+
+/// In a partial run, which step bins (centres `steps`) lie wholly within `agent`'s horizon
+/// (bins of equal width over its length); all of them in a finished run.
+fn bins_within(m: &RunMetrics, agent: &str, steps: &[f64]) -> Vec<bool> {
+    match horizon(m, agent) {
+        None => vec![true; steps.len()],
+        Some((h, total)) => {
+            let n = steps.len().max(1) as f64;
+            (0..steps.len())
+                .map(|b| (b as f64 + 1.0) * total as f64 / n <= h as f64 * (1.0 + 1e-12))
+                .collect()
+        }
+    }
+}
+
+/// A partial run's note on the agents' step horizons, e.g. `fifo: steps 0–800 of 1,400`.
+fn step_horizon_note(m: &RunMetrics, agents: &[&str], what: &str) -> Option<String> {
+    m.partial.as_ref()?;
+    let each: Vec<String> = agents
+        .iter()
+        .map(|a| {
+            let (h, total) = horizon(m, a).unwrap_or((0, 0));
+            format!("{a}: steps 0–{} of {}", thousands(h), thousands(total))
+        })
+        .collect();
+    Some(format!(
+        "PARTIAL: metrics over the steps every included unit ran ({}); {what}",
+        each.join(", ")
+    ))
 }
 
 /// Per seed, the mean of its values at `points` (absent ones left out and counted in
@@ -253,7 +337,18 @@ fn gridworld(g: &GridworldConfig, agents: &[gridworld_figures::AgentSummary], m:
                 .unwrap_or_default()
         })
         .collect();
-    let epochs = g.schedule.epochs as usize;
+    // A partial run: only the epochs every included unit completed (every agent has the
+    // same schedule, so one horizon).
+    let full = g.schedule.epochs as usize;
+    let epochs = match &m.partial {
+        None => full,
+        Some(c) => c
+            .horizons
+            .iter()
+            .map(|h| h.done as usize)
+            .min()
+            .unwrap_or(0),
+    };
     let goal_of = |e: usize| e % goals.len();
     // Each goal's first epoch (epoch 0 learns from scratch, the next ones start with a switch
     // to a goal not seen yet), its revisits (a switch back: relearning), and all revisits.
@@ -264,10 +359,14 @@ fn gridworld(g: &GridworldConfig, agents: &[gridworld_figures::AgentSummary], m:
         .map(|(k, g)| format!("first visit: {g} (epoch {k})"))
         .collect();
     time_settings.extend(goals.iter().map(|g| format!("revisits: {g}")));
-    time_settings.push(format!(
-        "all revisits (epochs {n}–{})",
-        epochs.saturating_sub(1)
-    ));
+    time_settings.push(if m.partial.is_some() && epochs <= n {
+        format!(
+            "all revisits (none in epochs 0–{})",
+            epochs.saturating_sub(1)
+        )
+    } else {
+        format!("all revisits (epochs {n}–{})", epochs.saturating_sub(1))
+    });
     let time_points: Vec<Vec<usize>> = (0..n)
         .map(|k| if k < epochs { vec![k] } else { vec![] })
         .chain((0..n).map(|k| (n..epochs).filter(|&e| goal_of(e) == k).collect()))
@@ -289,6 +388,26 @@ fn gridworld(g: &GridworldConfig, agents: &[gridworld_figures::AgentSummary], m:
     all_epochs.push((0..epochs).collect());
     let final_settings = goal_settings.clone();
     goal_settings.push("all epochs".into());
+    if m.partial.is_some() {
+        let finals: Vec<String> = goals
+            .iter()
+            .zip(&last_epoch)
+            .filter_map(|(g, e)| Some(format!("epoch {} for goal {g}", e.first()?)))
+            .collect();
+        m.notes.push(if epochs == 0 {
+            format!(
+                "PARTIAL: no epoch was completed by every included unit (of {full}), so no \
+                 metric is computed"
+            )
+        } else {
+            format!(
+                "PARTIAL: metrics over epochs 0–{} only ({epochs} of {full}), the epochs every \
+                 included unit completed; final performance at {}",
+                epochs - 1,
+                finals.join(", ")
+            )
+        });
+    }
     let mut first = metric(
         "time_to_first_reward",
         "Time to first reward (§3.3)",
@@ -325,8 +444,9 @@ fn gridworld(g: &GridworldConfig, agents: &[gridworld_figures::AgentSummary], m:
     let mut missing = 0;
     for a in agents {
         let pick = |c: &AcrossSeeds, pts: &[Vec<usize>], missing: &mut usize| -> Vec<Vec<f64>> {
+            let per_seed = kept(m, &a.name, &c.per_seed);
             pts.iter()
-                .map(|p| seed_means(&c.per_seed, p, missing))
+                .map(|p| seed_means(&per_seed, p, missing))
                 .collect()
         };
         first.agents.push(row(
@@ -397,17 +517,26 @@ fn deep_q(d: &DeepQConfig, agents: &[deep_q_figures::AgentSummary], m: &mut RunM
         &tasks,
     );
     let mut never = 0;
+    let mut cut = Vec::new();
     for a in agents {
         let mut times = Vec::new();
         let (mut finals, mut areas) = (Vec::new(), Vec::new());
+        let h = horizon(m, &a.name);
+        let mut last_epochs = Vec::new();
         for t in &a.tasks {
-            let n = t.epochs.len();
-            let censored: Vec<Vec<Option<f64>>> = t
-                .time_to_learn
-                .per_seed
+            // The task's epochs within the agent's horizon (all of them in a finished run).
+            let n = match h {
+                None => t.epochs.len(),
+                Some((h, _)) => t.epochs.iter().take_while(|&&e| e < h).count(),
+            };
+            if let Some(e) = n.checked_sub(1).map(|k| t.epochs[k]) {
+                last_epochs.push(format!("epoch {e} ({})", t.task));
+            }
+            let censored: Vec<Vec<Option<f64>>> = kept(m, &a.name, &t.time_to_learn.per_seed)
                 .iter()
                 .map(|s| {
                     s.iter()
+                        .take(n)
                         .map(|v| {
                             Some(v.unwrap_or_else(|| {
                                 never += 1;
@@ -418,15 +547,23 @@ fn deep_q(d: &DeepQConfig, agents: &[deep_q_figures::AgentSummary], m: &mut RunM
                 })
                 .collect();
             let mut ignored = 0;
-            times.push(seed_means(&censored, &[0], &mut ignored));
+            times.push(seed_means(
+                &censored,
+                &(0..n.min(1)).collect::<Vec<_>>(),
+                &mut ignored,
+            ));
             times.push(seed_means(
                 &censored,
                 &(1..n).collect::<Vec<_>>(),
                 &mut ignored,
             ));
-            let per = &t.mean_test_return.per_seed;
-            finals.push(seed_means(per, &[n.saturating_sub(1)], &mut ignored));
-            areas.push(seed_means(per, &(0..n).collect::<Vec<_>>(), &mut ignored));
+            let per = kept(m, &a.name, &t.mean_test_return.per_seed);
+            finals.push(seed_means(
+                &per,
+                &(n.saturating_sub(1)..n).collect::<Vec<_>>(),
+                &mut ignored,
+            ));
+            areas.push(seed_means(&per, &(0..n).collect::<Vec<_>>(), &mut ignored));
             m.curves.push(SettingCurves {
                 setting: t.task.clone(),
                 agent: a.name.clone(),
@@ -434,6 +571,7 @@ fn deep_q(d: &DeepQConfig, agents: &[deep_q_figures::AgentSummary], m: &mut RunM
                     .iter()
                     .map(|s| {
                         s.iter()
+                            .take(n)
                             .enumerate()
                             .filter_map(|(k, v)| Some((k as f64, (*v)?)))
                             .unzip()
@@ -441,9 +579,38 @@ fn deep_q(d: &DeepQConfig, agents: &[deep_q_figures::AgentSummary], m: &mut RunM
                     .collect(),
             });
         }
+        if let Some((h, total)) = h {
+            cut.push((
+                a.name.clone(),
+                if h == 0 {
+                    format!("no epoch (of {total})")
+                } else {
+                    format!(
+                        "epochs 0–{} of {total}, final performance at {}",
+                        h - 1,
+                        last_epochs.join(", ")
+                    )
+                },
+            ));
+        }
         ttl.agents.push(row(&a.name, times));
         fin.agents.push(row(&a.name, finals));
         area.agents.push(row(&a.name, areas));
+    }
+    if !cut.is_empty() {
+        // One line for all agents when they were cut alike.
+        let each = if cut.len() > 1 && cut.iter().all(|c| c.1 == cut[0].1) {
+            format!("every agent: {}", cut[0].1)
+        } else {
+            cut.iter()
+                .map(|(a, t)| format!("{a}: {t}"))
+                .collect::<Vec<_>>()
+                .join("; ")
+        };
+        m.notes.push(format!(
+            "PARTIAL: metrics over the epochs every included unit of the agent's length \
+             completed (\"never\" only within them) — {each}"
+        ));
     }
     m.metrics.extend([ttl, fin, area]);
     if never > 0 {
@@ -488,8 +655,24 @@ fn deep_q_curve(d: &DeepQConfig, agents: &[deep_q_figures::AgentSummary], m: &mu
         &settings,
     );
     let mut never = 0;
+    let mut cut = Vec::new();
     for a in agents {
         let Some(c) = &a.curve else { continue };
+        // A partial run's curves end where every included seed's tests do: "never" is
+        // counted as that length (a lower bound), not the run's.
+        let length = match horizon(m, &a.name) {
+            None => a.total_episodes as f64,
+            Some((_, total)) => {
+                let end = c.episodes.last().copied().unwrap_or(0.0);
+                cut.push(format!(
+                    "{}: to training episode {} of {}",
+                    a.name,
+                    thousands(end as u64),
+                    thousands(total)
+                ));
+                end
+            }
+        };
         let curves: Vec<(Vec<f64>, Vec<f64>)> = c
             .per_seed
             .iter()
@@ -507,7 +690,7 @@ fn deep_q_curve(d: &DeepQConfig, agents: &[deep_q_figures::AgentSummary], m: &mu
                 super::cl_metrics::time_to_threshold(curve, 0.0, 1, threshold).unwrap_or_else(
                     || {
                         never += 1;
-                        a.total_episodes as f64
+                        length
                     },
                 ),
             );
@@ -523,6 +706,13 @@ fn deep_q_curve(d: &DeepQConfig, agents: &[deep_q_figures::AgentSummary], m: &mu
         });
     }
     m.metrics.extend([fin, area, time]);
+    if !cut.is_empty() {
+        m.notes.push(format!(
+            "PARTIAL: the curves are over the test episodes every included seed ran ({}); \
+             final performance over their last fifth, and \"never\" counted as their length",
+            cut.join("; ")
+        ));
+    }
     if never > 0 {
         m.notes.push(format!(
             "{never} agent-seed curves never reach the threshold, counted as the run's length"
@@ -530,12 +720,13 @@ fn deep_q_curve(d: &DeepQConfig, agents: &[deep_q_figures::AgentSummary], m: &mu
     }
 }
 
-/// A seed's `(steps, values)` at the points it has.
-fn points(steps: &[f64], s: &[Option<f64>]) -> (Vec<f64>, Vec<f64>) {
+/// A seed's `(steps, values)` at the points it has among those `within` says.
+fn points_within(steps: &[f64], s: &[Option<f64>], within: &[bool]) -> (Vec<f64>, Vec<f64>) {
     steps
         .iter()
         .zip(s)
-        .filter_map(|(&x, v)| Some((x, (*v)?)))
+        .zip(within)
+        .filter_map(|((&x, v), &w)| Some((x, w.then_some(*v)??)))
         .unzip()
 }
 
@@ -581,11 +772,12 @@ fn continual_sac(agents: &[continual_sac_figures::AgentCurves], m: &mut RunMetri
     );
     for a in agents {
         let (mut f, mut g, mut u) = (Vec::new(), Vec::new(), Vec::new());
+        // A partial run: the included seeds' evaluations in the bins within the horizon.
+        let within = bins_within(m, &a.name, &a.eval_steps);
         for (gravity, c) in &a.eval_by_gravity {
-            let seeds: Vec<(Vec<f64>, Vec<f64>)> = c
-                .per_seed
+            let seeds: Vec<(Vec<f64>, Vec<f64>)> = kept(m, &a.name, &c.per_seed)
                 .iter()
-                .map(|s| points(&a.eval_steps, s))
+                .map(|s| points_within(&a.eval_steps, s, &within))
                 .filter(|(x, _)| !x.is_empty())
                 .collect();
             f.push(seeds.iter().map(|(_, y)| y[y.len() - 1]).collect());
@@ -626,6 +818,15 @@ fn continual_sac(agents: &[continual_sac_figures::AgentCurves], m: &mut RunMetri
         ));
     }
     m.metrics.extend([fin, forget, area, train]);
+    let names: Vec<&str> = agents.iter().map(|a| a.name.as_str()).collect();
+    if let Some(n) = step_horizon_note(
+        m,
+        &names,
+        "final, best and area over the evaluations in the step bins wholly within them, the \
+         final training return over their last tenth",
+    ) {
+        m.notes.push(n);
+    }
     m.notes.push(
         "time to relearn is not defined for continual SAC: gravity moves without discrete \
          switches"
@@ -697,33 +898,43 @@ fn policy_consolidation(
         avg.agents.push(row(&a.name, values));
         fin.agents
             .push(row(&a.name, vec![present(&a.final_return)]));
+        // A partial run: the included seeds' curves in the bins within the horizon (the
+        // means above are over the horizon already).
+        let within = bins_within(m, &a.name, &a.eval_steps);
         ev.agents.push(row(
             &a.name,
             policies
                 .iter()
                 .map(|p| match a.eval.iter().find(|e| &e.0 == p) {
                     None => Vec::new(),
-                    Some((_, c)) => c
-                        .per_seed
+                    Some((_, c)) => kept(m, &a.name, &c.per_seed)
                         .iter()
-                        .filter_map(|s| points(&a.eval_steps, s).1.last().copied())
+                        .filter_map(|s| points_within(&a.eval_steps, s, &within).1.last().copied())
                         .collect(),
                 })
                 .collect(),
         ));
+        let within = bins_within(m, &a.name, &a.steps);
         m.curves.push(SettingCurves {
             setting: "training return".into(),
             agent: a.name.clone(),
-            curves: a
-                .train_return
-                .per_seed
+            curves: kept(m, &a.name, &a.train_return.per_seed)
                 .iter()
-                .map(|s| points(&a.steps, s))
+                .map(|s| points_within(&a.steps, s, &within))
                 .filter(|(x, _)| !x.is_empty())
                 .collect(),
         });
     }
     m.metrics.extend([avg, fin]);
+    let names: Vec<&str> = agents.iter().map(|a| a.name.as_str()).collect();
+    if let Some(n) = step_horizon_note(
+        m,
+        &names,
+        "mean returns over them, the final training return over their last tenth, the final \
+         evaluation the last in the step bins wholly within them",
+    ) {
+        m.notes.push(n);
+    }
     if !policies.is_empty() {
         m.metrics.push(ev);
     }

@@ -11,8 +11,10 @@
 //! - `.lock` files while a process works on a unit (in its directory) or draws the figures (in
 //!   the run directory): [`rundir::Lock`]; `slurm/` with the scripts of `cascade submit`.
 //!
-//! Each unit's checkpoint is stamped with what it belongs to ([`rundir::Stamp`]) and checked on
-//! resume; `cascade status` ([`super::status`]) reads the stamps and locks.
+//! Each unit's checkpoint is stamped with what it belongs to ([`rundir::Stamp`]), checksummed
+//! over every byte ([`rundir`]'s docs) and checked on resume; `cascade status`
+//! ([`super::status`]) reads the stamps and locks, and shows a unit whose checkpoint fails the
+//! check as `damaged`.
 //!
 //! ## Shards
 //! With `--shard i/n` ([`Shard`], `i` 0-based) an invocation runs only the units (one agent ×
@@ -110,7 +112,15 @@ pub fn start(
     opts: &RunOptions,
 ) -> Result<PathBuf> {
     check_shard(cfg, opts)?;
-    let root = make_root(cfg, out, overwrite, opts.shard.is_some())?;
+    if overwrite && opts.shard.is_some() {
+        return Err(Error::config(
+            "<command line>",
+            "--overwrite",
+            "cannot be combined with --shard (it would delete the other shards' units): \
+             start the run again without --shard, or resume it",
+        ));
+    }
+    let (root, _hold) = make_root(cfg, out, overwrite, opts.shard.is_some())?;
     execute(cfg, &root, opts)?;
     Ok(root)
 }
@@ -119,26 +129,94 @@ pub fn start(
 /// submit`), or join it if it holds a run of the identical config; a different config is
 /// refused. Nothing runs.
 pub fn prepare(cfg: &ExperimentConfig, out: &Path) -> Result<PathBuf> {
-    make_root(cfg, out, false, true)
+    make_root(cfg, out, false, true).map(|(root, _)| root)
 }
 
 /// The run directory of `cfg` under `out`, made with its `config.toml` — or joined, where
-/// `join` and it holds a run of the identical config (shards; `submit`).
-fn make_root(cfg: &ExperimentConfig, out: &Path, overwrite: bool, join: bool) -> Result<PathBuf> {
+/// `join` and it holds a run of the identical config (shards; `submit`) — with this
+/// process's hold on it ([`rundir::RunLock`]: shared where `join`). The run directory is
+/// always the single component `<name>` strictly inside `out` ([`super::config::is_run_name`])
+/// and a real directory, never a link; if a check fails, a directory this call made is
+/// removed again, so a refused command leaves `out` as it was.
+fn make_root(
+    cfg: &ExperimentConfig,
+    out: &Path,
+    overwrite: bool,
+    join: bool,
+) -> Result<(PathBuf, rundir::RunLock)> {
     check_available(cfg)?;
+    if !super::config::is_run_name(&cfg.name) {
+        return Err(Error::config(
+            "<config>",
+            "name",
+            format!("{:?} cannot name a run directory inside --out", cfg.name),
+        ));
+    }
     let root = out.join(&cfg.name);
     let text = cfg.to_toml()?;
+    let made_out = std::fs::symlink_metadata(out).is_err();
+    std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
+    let made = std::fs::symlink_metadata(&root).is_err();
+    let held = rundir::real_dir(&root)
+        .and_then(|()| rundir::RunLock::acquire(&root, join, "run"))
+        .and_then(|hold| join_or_create(cfg, &root, &text, overwrite, join).map(|()| hold));
+    match held {
+        Ok(hold) => Ok((root, hold)),
+        Err(e) => {
+            // Only if still empty: nothing but what this call made is removed.
+            if made {
+                let _ = std::fs::remove_dir(&root);
+            }
+            if made_out {
+                let _ = std::fs::remove_dir(out);
+            }
+            Err(e)
+        }
+    }
+}
+
+/// Write `text` as the run directory's `config.toml`, after clearing the directory where
+/// `overwrite` (only a run directory of this experiment: its `config.toml` parses as a
+/// config named like `cfg`), or join a run of the identical config where `join`.
+fn join_or_create(
+    cfg: &ExperimentConfig,
+    root: &Path,
+    text: &str,
+    overwrite: bool,
+    join: bool,
+) -> Result<()> {
     let config = root.join(CONFIG_FILE);
     if overwrite && config.exists() {
-        std::fs::remove_dir_all(&root).map_err(|e| Error::io(&root, e))?;
-    } else if holds_anything(&root) && !config.exists() {
+        match ExperimentConfig::load(&config) {
+            Ok(old) if old.name == cfg.name => clear_run_dir(root)?,
+            Ok(old) => {
+                return Err(Error::Invalid {
+                    path: root.to_owned(),
+                    message: format!(
+                        "holds a run named '{}', not '{}': --overwrite deletes only a run \
+                         directory of the same experiment; move it away or choose another --out",
+                        old.name, cfg.name
+                    ),
+                });
+            }
+            Err(e) => {
+                return Err(Error::Invalid {
+                    path: root.to_owned(),
+                    message: format!(
+                        "holds a {CONFIG_FILE} that is not a run's config ({e}): --overwrite \
+                         deletes only a run directory; move it away or choose another --out"
+                    ),
+                });
+            }
+        }
+    } else if holds_anything(root) && !config.exists() {
         // Units (checkpoints) without the config they ran under: resuming them under this
         // one could mix settings, so nothing is started; and a directory that is not a run
         // directory is never deleted, not even with --overwrite. The contents are looked at
         // first: a shard starting beside this one writes config.toml before any unit, so
         // units seen here mean the config is there too unless it really is missing.
         return Err(Error::Invalid {
-            path: root,
+            path: root.to_owned(),
             message: format!(
                 "exists but holds no {CONFIG_FILE} (not a run directory, or one whose config \
                  was removed): move it away or choose another --out"
@@ -158,7 +236,7 @@ fn make_root(cfg: &ExperimentConfig, out: &Path, overwrite: bool, join: bool) ->
                 "a run of a different config"
             };
             return Err(Error::Invalid {
-                path: root,
+                path: root.to_owned(),
                 message: format!(
                     "already holds {what}: continue it with `cascade resume <dir>` (which \
                      skips finished units and draws the figures), or pass --overwrite to \
@@ -167,15 +245,39 @@ fn make_root(cfg: &ExperimentConfig, out: &Path, overwrite: bool, join: bool) ->
             });
         }
     }
-    Ok(root)
+    Ok(())
+}
+
+/// Delete everything in the run directory `root` but the lock file this process holds:
+/// entries are removed as they are (a link is removed, never followed), so nothing outside
+/// `root` is touched.
+fn clear_run_dir(root: &Path) -> Result<()> {
+    for e in std::fs::read_dir(root).map_err(|e| Error::io(root, e))? {
+        let e = e.map_err(|e| Error::io(root, e))?;
+        if e.file_name() == rundir::RUN_LOCK_FILE {
+            continue;
+        }
+        let path = e.path();
+        let real_dir = e.file_type().map_err(|e| Error::io(&path, e))?.is_dir();
+        if real_dir {
+            std::fs::remove_dir_all(&path)
+        } else {
+            std::fs::remove_file(&path)
+        }
+        .map_err(|e| Error::io(&path, e))?;
+    }
+    Ok(())
 }
 
 /// Whether `dir` exists and holds anything but temporary files (a shard starting at the
-/// same moment may be writing its `config.toml` through one).
+/// same moment may be writing its `config.toml` through one) and lock files (this
+/// process's own, [`rundir::RUN_LOCK_FILE`]).
 fn holds_anything(dir: &Path) -> bool {
     std::fs::read_dir(dir).is_ok_and(|d| {
-        d.flatten()
-            .any(|e| !e.file_name().to_string_lossy().ends_with(".tmp"))
+        d.flatten().any(|e| {
+            let name = e.file_name().to_string_lossy().into_owned();
+            !name.ends_with(".tmp") && name != rundir::RUN_LOCK_FILE && name != LOCK_FILE
+        })
     })
 }
 
@@ -289,6 +391,7 @@ pub fn resume(root: &Path, opts: &RunOptions) -> Result<()> {
     let cfg = load_run_config(root)?;
     check_available(&cfg)?;
     check_shard(&cfg, opts)?;
+    let _hold = rundir::RunLock::acquire(root, opts.shard.is_some(), "resume")?;
     execute(&cfg, root, opts)
 }
 
@@ -308,8 +411,11 @@ pub fn extend(
 ) -> Result<()> {
     let cfg = load_run_config(root)?;
     let longer = cfg.extended(scale, epochs)?;
+    // Everything a run of the longer config checks, before config.toml is rewritten.
+    longer.validate("<command line>")?;
     check_available(&longer)?;
     check_shard(&longer, opts)?;
+    let _hold = rundir::RunLock::acquire(root, opts.shard.is_some(), "extend")?;
     if longer != cfg {
         rundir::write_atomic(&root.join(CONFIG_FILE), longer.to_toml()?.as_bytes())?;
     }
@@ -317,9 +423,42 @@ pub fn extend(
 }
 
 /// Redraw the figures, `summary.json` and `report.*` of a run directory from its metrics files.
+/// A run not finished is drawn and reported as PARTIAL, measured over what ran
+/// ([`super::partial`]); a log holding a non-finite number in a column they read is refused
+/// ([`rundir::require_finite`]) before anything is written.
 pub fn replot(root: &Path) -> Result<()> {
     let cfg = load_run_config(root)?;
+    // A directory whose units hold no logs (not started, or a copy of the figures and
+    // summary.json only) has nothing to redraw: drawing it would replace its summary with an
+    // empty one.
+    if let Some(g) = grid(&cfg) {
+        let logged = g.agents.iter().any(|(agent, _)| {
+            cfg.seeds
+                .iter()
+                .any(|&seed| unit_has_logs(&run_dir(root, agent, seed)))
+        });
+        if !logged {
+            return Err(Error::Invalid {
+                path: root.to_owned(),
+                message: "no unit of this run has logged anything (not started yet, or a copy \
+                          without the units' logs): nothing to redraw, and summary.json is left \
+                          as it is; `cascade report` reads it"
+                    .into(),
+            });
+        }
+    }
+    let _hold = rundir::RunLock::acquire(root, true, "plot")?;
     report(&cfg, root)
+}
+
+/// Whether the unit directory `dir` holds a CSV log with at least one row.
+fn unit_has_logs(dir: &Path) -> bool {
+    std::fs::read_dir(dir).is_ok_and(|d| {
+        d.flatten().any(|e| {
+            let p = e.path();
+            p.extension().is_some_and(|x| x == "csv") && super::partial::has_rows(&p)
+        })
+    })
 }
 
 /// Draw the figures under the run directory's lock, so two invocations never write the same
@@ -443,13 +582,27 @@ fn run_grid(
     let settings: Vec<serde_json::Value> = (0..agents.len())
         .map(|a| cfg.unit_settings(a))
         .collect::<Result<_>>()?;
+    let identity = |a: usize, s: usize| Identity {
+        unit: format!("{}/seed_{}", agents[a].0, cfg.seeds[s]),
+        settings: settings[a].clone(),
+        version: env!("CARGO_PKG_VERSION").into(),
+        shard: opts.shard.map(|s| s.to_string()),
+        growable: growable.clone(),
+    };
+    // Every unit this process was given is checked before any runs, so a refusal leaves the
+    // whole run directory as it was.
+    for &(a, s) in &jobs {
+        preflight(root, &agents[a].0, cfg.seeds[s], &identity(a, s))?;
+    }
     let one = |a: usize, s: usize| -> Result<u64> {
         if interrupt::requested().is_some() {
             return Ok(0);
         }
         let seed = cfg.seeds[s];
         let dir = run_dir(root, &agents[a].0, seed);
-        std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
+        // Real directories, never links out of the run.
+        rundir::real_dir(&root.join(&agents[a].0))?;
+        rundir::real_dir(&dir)?;
         let rel = format!("{}/seed_{seed}", agents[a].0);
         let _lock = rundir::Lock::acquire(&dir.join(LOCK_FILE), &format!("unit {rel}"))?;
         // A checkpoint write cut by a kill: under the unit's lock nobody else writes here.
@@ -457,13 +610,7 @@ fn run_grid(
         let ctl = RunControl {
             stop_after: opts.stop_after,
             progress: Some(progress.clone()),
-            identity: Some(Identity {
-                unit: rel,
-                settings: settings[a].clone(),
-                version: env!("CARGO_PKG_VERSION").into(),
-                shard: opts.shard.map(|s| s.to_string()),
-                growable: growable.clone(),
-            }),
+            identity: Some(identity(a, s)),
             goal: Some(Goal {
                 total: agents[a].1,
                 counts: grid.counts,
@@ -497,6 +644,57 @@ fn run_grid(
 
 /// The lock file of a unit's directory, and of a run directory while its figures are drawn.
 pub const LOCK_FILE: &str = ".lock";
+
+/// The checkpoint's file name in a unit's directory (every kind's).
+pub const CHECKPOINT_FILE: &str = "checkpoint.safetensors";
+
+/// Check unit `<agent>/seed_<seed>` of `root` without changing anything, as far as it exists:
+/// its directories are real directories (no link out of the run), every file in it is a
+/// regular file of its own ([`rundir::check_own_file`]: no link, no shared hard link, no
+/// FIFO), and its checkpoint belongs to `want` and covers its logs as they are (lengths and
+/// CRC-32C). The same checks the unit makes when it starts, made for every unit first.
+fn preflight(root: &Path, agent: &str, seed: u64, want: &Identity) -> Result<()> {
+    let dir = run_dir(root, agent, seed);
+    for d in [root.join(agent), dir.clone()] {
+        match std::fs::symlink_metadata(&d) {
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+            Err(e) => return Err(Error::io(&d, e)),
+            Ok(m) if !m.file_type().is_dir() => return rundir::real_dir(&d),
+            Ok(_) => {}
+        }
+    }
+    if let Some(holder) = rundir::Lock::holder(&dir.join(LOCK_FILE)) {
+        return Err(Error::Invalid {
+            path: dir.join(LOCK_FILE),
+            message: format!(
+                "unit {agent}/seed_{seed} is in use by another cascade process ({holder}); wait \
+                 for it to end or stop it"
+            ),
+        });
+    }
+    let mut stack = vec![dir.clone()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).map_err(|e| Error::io(&d, e))? {
+            let p = e.map_err(|e| Error::io(&d, e))?.path();
+            match std::fs::symlink_metadata(&p) {
+                Ok(m) if m.file_type().is_dir() => stack.push(p),
+                _ => rundir::check_own_file(&p)?,
+            }
+        }
+    }
+    let path = dir.join(CHECKPOINT_FILE);
+    let head = rundir::read_checkpoint_head(&path).map_err(|e| match e {
+        Error::Invalid { path, message } => Error::Invalid {
+            path,
+            message: format!("unit {}: {message}; not resuming", want.unit),
+        },
+        e => e,
+    })?;
+    let Some(stamp) = head.and_then(|h| h.stamp) else {
+        return Ok(());
+    };
+    stamp.check(&dir, &path, Some(want))
+}
 
 fn progress_bar(quiet: bool, total: u64, name: &str, unit: &str) -> ProgressBar {
     if quiet {

@@ -208,8 +208,10 @@ pub struct Unit<const N: usize> {
 }
 
 impl<const N: usize> Unit<N> {
-    /// Read the checkpoint in `dir`, if any, and say how the unit starts. A checkpoint
-    /// stamped with another identity than `ctl.identity` (another unit, other settings,
+    /// Read the checkpoint in `dir`, if any, and say how the unit starts. A damaged
+    /// checkpoint (its checksum does not match, it is truncated or does not parse:
+    /// [`rundir::load`]) is refused before anything in it is used, in one line naming the
+    /// unit and the file. A checkpoint stamped with another identity than `ctl.identity` (another unit, other settings,
     /// another version: [`rundir::Identity::mismatch`]) is refused, and so is one whose logs are
     /// shorter than it recorded or whose recorded prefixes have changed (checksums): one line
     /// naming what differs. Nothing is opened yet, so a refusal (here or by the agent) leaves
@@ -223,38 +225,26 @@ impl<const N: usize> Unit<N> {
         ctl: &RunControl,
     ) -> Result<Start<S>> {
         let path = layout.checkpoint_path(dir);
-        let Some(mut ck) = rundir::load_checkpoint::<S>(&path)? else {
+        let loaded = rundir::load_checkpoint::<S>(&path).map_err(|e| match e {
+            Error::Invalid { path, message } => Error::Invalid {
+                path,
+                message: match &ctl.identity {
+                    Some(id) => format!("unit {}: {message}; not resuming", id.unit),
+                    None => format!("{message}; not resuming"),
+                },
+            },
+            e => e,
+        })?;
+        let Some(mut ck) = loaded else {
             return Ok(Start::Fresh);
         };
         let mut lengthened = false;
         if let Some(stamp) = &ck.stamp {
-            let refuse = |message: String| Error::Invalid {
-                path: path.clone(),
-                message: format!("{message}; not resuming"),
-            };
-            if let Some(why) = ctl
-                .identity
-                .as_ref()
-                .and_then(|want| want.mismatch(&stamp.identity))
-            {
-                return Err(refuse(why));
-            }
+            stamp.check(dir, &path, ctl.identity.as_ref())?;
             lengthened = ctl
                 .identity
                 .as_ref()
                 .is_some_and(|want| want.lengthened_since(&stamp.identity));
-            for c in &stamp.files {
-                let file = dir.join(&c.file);
-                rundir::check_len(&file, c.len, "log")?;
-                let crc = rundir::crc32c_prefix(&file, c.len)?;
-                if crc != c.crc32c {
-                    return Err(refuse(format!(
-                        "{}: its first {} bytes are not those the checkpoint covers (CRC-32C \
-                         {crc:08x}, recorded {:08x}): the log was altered",
-                        c.file, c.len, c.crc32c
-                    )));
-                }
-            }
         }
         let marks = ck.state.marks();
         let more = lengthened && ctl.goal.is_some_and(|g| marks.done < g.total);
@@ -288,6 +278,7 @@ impl<const N: usize> Unit<N> {
         let marks = state.marks();
         let rel = tb_relative(layout, Path::new(marks.tb_path.as_str()))?;
         // Every file checked before any is cut back, so a refusal leaves them all as they are.
+        rundir::real_dir(&dir.join(layout.tb_dir))?;
         for ((name, _), len) in layout.logs.iter().zip(&marks.csv_lens) {
             rundir::check_len(&dir.join(name), **len, "log")?;
         }

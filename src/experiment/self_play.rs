@@ -19,8 +19,9 @@
 //!   with its sparse reward, so it ends the return (no truncation to bootstrap).
 //! - **Snapshots** (Fig 4.3's history): π1 (its network, log-std and observation
 //!   normaliser) at the start and after every `snapshot_every` updates, each a safetensors
-//!   file `snapshots/update_<update>.safetensors` in the unit's directory;
-//!   [`crate::experiment::tournament`] plays them.
+//!   file `snapshots/update_<update>.safetensors` in the unit's directory, stamped with the
+//!   unit's identity and checksummed as checkpoints are ([`super::rundir::Role::Snapshot`]);
+//!   [`crate::experiment::tournament`] checks ([`checked_snapshots`]) and plays them.
 //! - **Metrics**: `episodes.csv` — every finished episode of player 0 (its score 1 / ½ / 0,
 //!   whether both fell, length, curriculum return, α); `updates.csv`, `cascade_kl.csv` and
 //!   TensorBoard as the single-agent experiments ([`super::policy_consolidation`]).
@@ -196,18 +197,105 @@ pub fn snapshots(dir: &Path) -> Result<Vec<(u64, std::path::PathBuf)>> {
     Ok(out)
 }
 
+/// The snapshots of the unit in `dir` ([`snapshots`]) as `cascade tournament` may play them:
+/// each checked whole ([`super::rundir::read_head`]: its checksum, header and tensors) and against
+/// its unit. Refused, in one line naming the file: a damaged snapshot; a checkpoint in place
+/// of one; a snapshot of another unit or of other settings than `want`'s (its stamp:
+/// [`super::rundir::Identity::foreign`]); one whose update is not the one its name says; and one past the
+/// unit's last update, its checkpoint's (which must be there and sound, and belong to the
+/// unit too). A snapshot of the format before checksums carries no identity and is accepted
+/// as it is (see [`super::rundir`]'s docs for how such a file is told apart).
+pub fn checked_snapshots(
+    dir: &Path,
+    want: &super::rundir::Identity,
+) -> Result<Vec<(u64, std::path::PathBuf)>> {
+    use super::rundir::{self, Format, Role};
+    let refuse = |path: &Path, why: String| Error::Invalid {
+        path: path.to_owned(),
+        message: format!("{why}; not playing unit {}", want.unit),
+    };
+    // A damaged file's own one line, with the unit.
+    let named = |e: Error| match e {
+        Error::Invalid { path, message } => refuse(&path, message),
+        e => e,
+    };
+    let snaps = snapshots(dir)?;
+    let ck = dir.join(files::CHECKPOINT);
+    let Some(head) = rundir::read_checkpoint_head(&ck).map_err(named)? else {
+        return Err(refuse(
+            &ck,
+            "no checkpoint yet: its snapshots cannot be checked against the unit's last \
+             update (resume the unit first)"
+                .into(),
+        ));
+    };
+    if let Some(why) = head.stamp.as_ref().and_then(|s| want.foreign(&s.identity)) {
+        return Err(refuse(&ck, format!("the checkpoint {why}")));
+    }
+    let last = head.state["update"].as_u64().ok_or_else(|| {
+        refuse(
+            &ck,
+            "the checkpoint records no update (not self-play's?)".into(),
+        )
+    })?;
+    for (update, path) in &snaps {
+        let h = rundir::read_head(path, Role::Snapshot)
+            .map_err(named)?
+            .ok_or_else(|| refuse(path, "the snapshot vanished while it was read".into()))?;
+        let meta: SnapshotMeta = serde_json::from_value(h.state.clone())
+            .map_err(|e| refuse(path, format!("snapshot run state: {e}")))?;
+        if meta.update != *update {
+            return Err(refuse(
+                path,
+                format!(
+                    "holds the snapshot of update {}, not of update {update} as its name says \
+                     (renamed, or copied over?)",
+                    meta.update
+                ),
+            ));
+        }
+        if meta.update > last {
+            return Err(refuse(
+                path,
+                format!(
+                    "is of update {}, past the unit's last checkpoint at update {last} (written \
+                     after it by a run that was killed? `cascade resume` writes it again)",
+                    meta.update
+                ),
+            ));
+        }
+        match (h.format, &h.stamp) {
+            (Format::Unchecked, _) => {}
+            (Format::Checked, None) => {
+                return Err(refuse(path, "the snapshot carries no identity".into()));
+            }
+            (Format::Checked, Some(s)) => {
+                if let Some(why) = want.foreign(&s.identity) {
+                    return Err(refuse(path, format!("the snapshot {why}")));
+                }
+            }
+        }
+    }
+    Ok(snaps)
+}
+
 /// Summarise every unit under `root` (`summary.json`) and draw `training.{png,svg}`: per
 /// agent, player 0's curriculum return and episode length over steps (episodes binned by
-/// the step they ended at), mean ± s.d. over seeds. Units not started are listed as such.
+/// the step they ended at), mean ± s.d. over seeds. Units not started are listed as such
+/// (with empty curves); a run not finished gets a `partial` field and its figure says so
+/// ([`super::partial`]). A non-finite value in a column read here is refused
+/// ([`super::rundir::require_finite`]).
 pub fn report(cfg: &SelfPlayConfig, scale: f64, seeds: &[u64], root: &Path) -> Result<()> {
-    use super::continual_sac_figures::{bin_centres, binned, bins_for};
+    use super::continual_sac_figures::{bin_centres, binned, bins_for, last_step};
     use super::gridworld_figures::scale_note;
+    use super::partial::{self, Completeness, Counts};
     use super::plot::{self, Figure, Panel, Series};
     use super::rundir::{self, run_dir};
     use super::stats::{self, AcrossSeeds};
 
     let total = cfg.total_steps(scale) as f64;
     let mut not_started = Vec::new();
+    let mut units = Vec::new();
     // Per agent: (bin centres, return, length, draw fraction) across seeds.
     let mut curves: Vec<(String, Vec<f64>, [AcrossSeeds; 3])> = Vec::new();
     for a in &cfg.agents {
@@ -215,11 +303,17 @@ pub fn report(cfg: &SelfPlayConfig, scale: f64, seeds: &[u64], root: &Path) -> R
         let mut bins = 1;
         for &seed in seeds {
             let dir = run_dir(root, &a.name, seed);
-            if !dir.join(files::EPISODES).exists() {
+            let unit =
+                |logged| partial::step_unit(&dir, &a.name, seed, logged, cfg.total_steps(scale));
+            let path = dir.join(files::EPISODES);
+            if !path.exists() {
                 not_started.push(format!("{}/seed_{seed}", a.name));
+                units.push(unit(None)?);
+                per.iter_mut().for_each(|p| p.push(Vec::new()));
                 continue;
             }
-            let t = rundir::read_csv(&dir.join(files::EPISODES))?;
+            let t = rundir::read_csv(&path)?;
+            rundir::require_finite(&path, &t, &[1, 3, 5, 6])?;
             // Columns: episode, step, env, score, both_out, length, return, alpha.
             let col = |c: usize| -> Vec<(f64, f64)> {
                 t.rows
@@ -232,6 +326,7 @@ pub fn report(cfg: &SelfPlayConfig, scale: f64, seeds: &[u64], root: &Path) -> R
                 .map(|(s, v)| (s, f64::from(u8::from(v == 0.5))))
                 .collect();
             bins = bins.max(bins_for(draws.len()));
+            units.push(unit(Some(last_step(&col(6))))?);
             for (k, rows) in [col(6), col(5), draws].iter().enumerate() {
                 per[k].push(binned(rows, total));
             }
@@ -239,41 +334,44 @@ pub fn report(cfg: &SelfPlayConfig, scale: f64, seeds: &[u64], root: &Path) -> R
         let [r, l, d] = per.map(stats::across_seeds);
         curves.push((a.name.clone(), bin_centres(bins, total), [r, l, d]));
     }
-    rundir::write_json_atomic(
-        &root.join("summary.json"),
-        &serde_json::json!({
-            "scale": scale,
-            "total_steps": total,
-            "seeds": seeds,
-            "units_not_started": not_started,
-            "definitions": "per agent and bin of environment steps (player 0's episodes, binned by the step they ended at): the curriculum return, the episode length and the fraction of draws (both out counted as a draw), mean and s.d. over seeds; tournament scores: `cascade tournament`",
-            "agents": curves.iter().map(|(n, x, [r, l, d])| serde_json::json!({
-                "name": n, "steps": x, "return": r, "length": l, "draw_fraction": d,
-            })).collect::<Vec<_>>(),
-        }),
-    )?;
-    let note = [
-        cfg.figure_note.clone(),
-        scale_note(
-            scale,
-            &format!("{} steps per run", plot::thousands(total as u64)),
-        ),
-    ]
-    .into_iter()
-    .flatten()
-    .reduce(|a, b| format!("{a} · {b}"));
+    let partial = Completeness::of(Counts::Steps, units);
+    let mut summary = serde_json::json!({
+        "scale": scale,
+        "total_steps": total,
+        "seeds": seeds,
+        "units_not_started": not_started,
+        "definitions": "per agent and bin of environment steps (player 0's episodes, binned by the step they ended at): the curriculum return, the episode length and the fraction of draws (both out counted as a draw), mean and s.d. over seeds; tournament scores: `cascade tournament`",
+        "agents": curves.iter().map(|(n, x, [r, l, d])| serde_json::json!({
+            "name": n, "steps": x, "return": r, "length": l, "draw_fraction": d,
+        })).collect::<Vec<_>>(),
+    });
+    if let Some(c) = &partial {
+        summary["partial"] = serde_json::to_value(c).expect("serialises");
+    }
+    rundir::write_json_atomic(&root.join("summary.json"), &summary)?;
+    let note = partial::notes(
+        partial.as_ref(),
+        [
+            cfg.figure_note.clone(),
+            scale_note(
+                scale,
+                &format!("{} steps per run", plot::thousands(total as u64)),
+            ),
+        ],
+    );
     let panel = |k: usize, title: &str, y: &str| Panel {
         title: title.into(),
         x_label: "environment steps (player 0)".into(),
         y_label: y.into(),
         series: curves
             .iter()
-            .filter(|c| !c.2[k].mean.is_empty())
-            .map(|(n, x, c)| Series {
-                label: n.clone(),
-                x: x.clone(),
-                y: c[k].mean.iter().map(|v| v.unwrap_or(f64::NAN)).collect(),
-                err: Some(c[k].sd.iter().map(|v| v.unwrap_or(f64::NAN)).collect()),
+            .map(|(n, x, c)| {
+                partial::drawable(Series {
+                    label: n.clone(),
+                    x: x.clone(),
+                    y: c[k].mean.iter().map(|v| v.unwrap_or(f64::NAN)).collect(),
+                    err: Some(c[k].sd.iter().map(|v| v.unwrap_or(f64::NAN)).collect()),
+                })
             })
             .collect(),
         log_x: false,
@@ -282,9 +380,12 @@ pub fn report(cfg: &SelfPlayConfig, scale: f64, seeds: &[u64], root: &Path) -> R
     plot::write_line_figure(
         &root.join("training"),
         &Figure {
-            title: format!(
-                "RoboSumo self-play training (mean ± s.d., {})",
-                plot::seeds(seeds.len())
+            title: partial::title(
+                partial.as_ref(),
+                format!(
+                    "RoboSumo self-play training (mean ± s.d., {})",
+                    plot::seeds(seeds.len())
+                ),
             ),
             note,
             rows: 3,
@@ -324,7 +425,7 @@ mod imp {
     use super::super::policy_consolidation::{
         Owned, PpoAgentSpec, agent_tensors, log_update, restore_agent, update_header,
     };
-    use super::super::rundir::{self, RunControl, Tensor};
+    use super::super::rundir::{self, Role, RunControl, Tensor};
     use super::super::runloop::{self, Layout, Marks, Resumable, Start, Unit};
     use super::{SelfPlayConfig, SnapshotMeta, files, snapshot_path};
     use crate::agent::ppo::{Ppo, PpoParams, RunningMeanStd};
@@ -491,7 +592,7 @@ mod imp {
                         .reset(Some(rng::derive_seed(seed, &format!("ring{e}"))));
                     agent.normalise_obs(&r.obs[0], true, &mut obs0[e]);
                 }
-                write_snapshot(dir, &agent, 0, 0)?;
+                write_snapshot(dir, &agent, 0, 0, ctl)?;
                 let st = RunState {
                     step: 0,
                     update: 0,
@@ -589,7 +690,7 @@ mod imp {
                 s,
             )?;
             if st.update.is_multiple_of(cfg.snapshot_every) {
-                write_snapshot(dir, &agent, st.update, st.step)?;
+                write_snapshot(dir, &agent, st.update, st.step, ctl)?;
             }
 
             let finished = st.step >= total;
@@ -601,7 +702,7 @@ mod imp {
                 || runloop::crossed(cfg.checkpoint_every, rollout_start.0, st.step)
             {
                 if finished && !st.update.is_multiple_of(cfg.snapshot_every) {
-                    write_snapshot(dir, &agent, st.update, st.step)?;
+                    write_snapshot(dir, &agent, st.update, st.step, ctl)?;
                 }
                 let mut tensors = state_tensors(&mut st, &agent, &rings);
                 tensors.push(("obs0_normalised".into(), Owned::F32(obs0.concat())));
@@ -641,8 +742,16 @@ mod imp {
         out
     }
 
-    /// Write π1 (network, log-std, observation normaliser) as snapshot `update`.
-    fn write_snapshot(dir: &Path, agent: &Ppo, update: u64, step: u64) -> Result<()> {
+    /// Write π1 (network, log-std, observation normaliser) as snapshot `update`, stamped with
+    /// the unit's identity (if `ctl` has one) and checksummed as checkpoints are
+    /// ([`rundir::save`]).
+    fn write_snapshot(
+        dir: &Path,
+        agent: &Ppo,
+        update: u64,
+        step: u64,
+        ctl: &RunControl,
+    ) -> Result<()> {
         let path = snapshot_path(dir, update);
         let parent = path.parent().expect("snapshot dir");
         std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
@@ -661,17 +770,25 @@ mod imp {
             step,
             finished: false,
         };
-        rundir::save_checkpoint(&path, &tensors, &meta, None)
+        let stamp = ctl.identity.as_ref().map(|identity| rundir::Stamp {
+            identity: identity.clone(),
+            files: Vec::new(),
+            progress: None,
+        });
+        rundir::save(&path, Role::Snapshot, &tensors, &meta, stamp.as_ref())
     }
 
     /// A player of snapshot `path` for an agent of `params`: an agent whose π1 is the
     /// snapshot's (the other networks of a cascade are not needed to play), with its
-    /// observation normaliser; `rng` drives its action sampling.
+    /// observation normaliser; `rng` drives its action sampling. The file is checked whole
+    /// first ([`rundir::load`]); whether it belongs to its unit is [`super::checked_snapshots`]'
+    /// concern.
     pub fn load_snapshot(path: &Path, params: &PpoParams, rng: Rng) -> Result<(Ppo, SnapshotMeta)> {
-        let ck = rundir::load_checkpoint::<SnapshotMeta>(path)?.ok_or_else(|| Error::Invalid {
-            path: path.to_owned(),
-            message: "no such snapshot".into(),
-        })?;
+        let ck =
+            rundir::load::<SnapshotMeta>(path, Role::Snapshot)?.ok_or_else(|| Error::Invalid {
+                path: path.to_owned(),
+                message: "no such snapshot".into(),
+            })?;
         let bad = |m: String| Error::Invalid {
             path: path.to_owned(),
             message: m,

@@ -1,12 +1,15 @@
 //! `cascade status <run dir>`: where every unit of a run directory stands — steps (or
-//! episodes) done of its total, finished / running / stopped / not started, when its last
-//! checkpoint was taken — and the grid's overall progress and ETA, however the directory was
-//! run (one process, `--shard`s on several machines, a scheduler's job array).
+//! episodes) done of its total, finished / running / stopped / damaged / not started, when
+//! its last checkpoint was taken — and the grid's overall progress and ETA, however the
+//! directory was run (one process, `--shard`s on several machines, a scheduler's job array).
 //!
 //! Everything comes from the directory itself: each checkpoint's stamp (progress, time, rate:
-//! [`rundir::Progress`]), read from its header only, and each unit's lock file (held: running,
-//! with the holder's pid and host). Checkpoints of versions before stamps show their progress
-//! from the run state's `step` or `episode` field where they have one.
+//! [`rundir::Progress`]) and each unit's lock file (held: running, with the holder's pid and
+//! host). Every checkpoint is read whole and checked as `cascade resume` checks it
+//! ([`rundir::read_checkpoint_head`]: its checksum over every byte, its header, that its
+//! tensors are all there): one that fails is shown as `damaged`, with the reason, since
+//! `resume` would refuse it. Checkpoints of versions before stamps show their progress from
+//! the run state's `step` or `episode` field where they have one.
 
 use std::path::Path;
 
@@ -26,6 +29,9 @@ pub enum State {
     Stopped,
     /// Its last checkpoint is its final one.
     Finished,
+    /// Its checkpoint fails the check `cascade resume` makes (bad checksum, truncated,
+    /// unparsable), and nobody is running it: why, in one line.
+    Damaged(String),
 }
 
 /// One unit's line of the report.
@@ -37,7 +43,7 @@ pub struct UnitStatus {
     pub total: u64,
     /// Steps or episodes done at the last checkpoint, if known.
     pub done: Option<u64>,
-    /// Finished, running, stopped or not started.
+    /// Finished, running, stopped, damaged or not started.
     pub state: State,
     /// When the last checkpoint was taken (seconds since the Unix epoch), if known.
     pub checkpoint_time: Option<u64>,
@@ -61,7 +67,12 @@ pub fn units(root: &Path) -> Result<(Vec<UnitStatus>, &'static str)> {
         for &seed in &cfg.seeds {
             let dir = run_dir(root, agent, seed);
             let unit = format!("{agent}/seed_{seed}");
-            let head = rundir::read_checkpoint_head(&dir.join("checkpoint.safetensors"))?;
+            let (head, damage) =
+                match rundir::read_checkpoint_head(&dir.join("checkpoint.safetensors")) {
+                    Ok(head) => (head, None),
+                    Err(Error::Invalid { message, .. }) => (None, Some(message)),
+                    Err(e) => (None, Some(e.to_string())),
+                };
             let holder = Lock::holder(&dir.join(LOCK_FILE));
             let (mut done, mut time, mut rate, mut finished) = (None, None, None, false);
             if let Some(h) = &head {
@@ -74,7 +85,7 @@ pub fn units(root: &Path) -> Result<(Vec<UnitStatus>, &'static str)> {
             }
             let state = match (holder, &head) {
                 (Some(h), _) => State::Running(h),
-                (None, None) => State::NotStarted,
+                (None, None) => damage.map_or(State::NotStarted, State::Damaged),
                 (None, Some(_)) if finished && !(growable && done.is_some_and(|d| d < *total)) => {
                     State::Finished
                 }
@@ -94,18 +105,19 @@ pub fn units(root: &Path) -> Result<(Vec<UnitStatus>, &'static str)> {
 }
 
 /// The same as JSON (`cascade status --json`): `{"run", "counts", "units": [{"unit", "total",
-/// "done", "state" ("not_started" | "running" | "stopped" | "finished"), "holder" (running:
-/// `pid N on host H`), "checkpoint_time" (Unix seconds), "rate" (per second)}]}`, absent
-/// values as `null`.
+/// "done", "state" ("not_started" | "running" | "stopped" | "finished" | "damaged"), "holder"
+/// (running: `pid N on host H`), "reason" (damaged: why), "checkpoint_time" (Unix seconds),
+/// "rate" (per second)}]}`, absent values as `null`.
 pub fn json(name: &str, units: &[UnitStatus], counts: &str) -> serde_json::Value {
     let units: Vec<serde_json::Value> = units
         .iter()
         .map(|u| {
-            let (state, holder) = match &u.state {
-                State::NotStarted => ("not_started", None),
-                State::Running(h) => ("running", Some(h.as_str())),
-                State::Stopped => ("stopped", None),
-                State::Finished => ("finished", None),
+            let (state, holder, reason) = match &u.state {
+                State::NotStarted => ("not_started", None, None),
+                State::Running(h) => ("running", Some(h.as_str()), None),
+                State::Stopped => ("stopped", None, None),
+                State::Finished => ("finished", None, None),
+                State::Damaged(why) => ("damaged", None, Some(why.as_str())),
             };
             serde_json::json!({
                 "unit": u.unit,
@@ -113,6 +125,7 @@ pub fn json(name: &str, units: &[UnitStatus], counts: &str) -> serde_json::Value
                 "done": u.done,
                 "state": state,
                 "holder": holder,
+                "reason": reason,
                 "checkpoint_time": u.checkpoint_time,
                 "rate": u.rate,
             })
@@ -134,7 +147,7 @@ pub fn report(name: &str, units: &[UnitStatus], counts: &str, now: u64) -> Strin
         "state"
     ));
     let (mut done_all, mut total_all, mut left, mut rate_all) = (0u64, 0u64, 0u64, 0.0);
-    let mut by_state = [0usize; 4];
+    let mut by_state = [0usize; 5];
     for u in units {
         let done = if u.state == State::Finished {
             u.done.unwrap_or(u.total).max(u.total)
@@ -158,6 +171,7 @@ pub fn report(name: &str, units: &[UnitStatus], counts: &str, now: u64) -> Strin
             State::Running(h) => (format!("running ({h})"), 1),
             State::Stopped => ("stopped".to_string(), 2),
             State::Finished => ("finished".to_string(), 3),
+            State::Damaged(_) => ("damaged".to_string(), 4),
         };
         by_state[k] += 1;
         if u.state != State::Finished {
@@ -166,9 +180,10 @@ pub fn report(name: &str, units: &[UnitStatus], counts: &str, now: u64) -> Strin
         if let (State::Running(_), Some(r)) = (&u.state, u.rate) {
             rate_all += r;
         }
-        let when = match u.checkpoint_time {
-            None => String::new(),
-            Some(t) => {
+        let when = match (&u.state, u.checkpoint_time) {
+            (State::Damaged(why), _) => why.clone(),
+            (_, None) => String::new(),
+            (_, Some(t)) => {
                 let rate = u
                     .rate
                     .filter(|_| matches!(u.state, State::Running(_)))
@@ -194,9 +209,14 @@ pub fn report(name: &str, units: &[UnitStatus], counts: &str, now: u64) -> Strin
     } else {
         "no ETA: nothing is running".to_string()
     };
+    // Damaged units are counted only where there are any, so the line reads as before.
+    let damaged = match by_state[4] {
+        0 => String::new(),
+        n => format!(", {n} damaged"),
+    };
     out.push_str(&format!(
-        "overall: {} finished, {} running, {} stopped, {} not started; {} of {} {counts} \
-         ({:.1} %); {eta}\n",
+        "overall: {} finished, {} running, {} stopped{damaged}, {} not started; {} of {} \
+         {counts} ({:.1} %); {eta}\n",
         by_state[3],
         by_state[1],
         by_state[2],
@@ -271,6 +291,33 @@ mod tests {
         let fresh = report("grid", &fresh, "steps", 160);
         assert!(fresh.contains("no ETA yet"), "{fresh}");
         assert!(report("grid", &units[..1], "steps", 160).contains("; done"));
+    }
+
+    #[test]
+    fn a_damaged_unit_is_shown_with_its_reason_and_counted() {
+        let why = "damaged checkpoint: truncated: its tensors take 96 bytes after the header, 40 are there";
+        let units = [
+            unit("a/seed_0", Some(1000), State::Finished, None),
+            unit("b/seed_0", None, State::Damaged(why.into()), None),
+        ];
+        let text = report("grid", &units, "steps", 160);
+        let line = text.lines().find(|l| l.starts_with("b/seed_0")).unwrap();
+        assert!(line.contains("damaged") && line.contains(why), "{line}");
+        assert!(
+            text.contains("1 finished, 0 running, 0 stopped, 1 damaged, 0 not started"),
+            "{text}"
+        );
+        assert!(!text.contains("; done"), "{text}");
+        let j = json("grid", &units, "steps");
+        assert_eq!(j["units"][1]["state"], "damaged");
+        assert_eq!(j["units"][1]["reason"], why);
+        assert_eq!(j["units"][0]["reason"], serde_json::Value::Null);
+        // Without damaged units the line reads as it always has.
+        let fine = report("grid", &units[..1], "steps", 160);
+        assert!(
+            fine.contains("1 finished, 0 running, 0 stopped, 0 not started"),
+            "{fine}"
+        );
     }
 
     #[test]

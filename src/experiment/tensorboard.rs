@@ -147,7 +147,11 @@ impl EventWriter {
     /// name already exists (two writers started in the same second), `.1`, `.2`, … is
     /// appended. The file_version record is flushed before this returns.
     pub fn create(dir: &Path) -> Result<Self> {
-        std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+        if let Some(parent) = dir.parent().filter(|p| !p.as_os_str().is_empty()) {
+            std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
+        }
+        // Never through a link into another directory.
+        super::rundir::real_dir(dir)?;
         let wall_time = now();
         let base = format!("events.out.tfevents.{}.{}", wall_time as u64, hostname());
         let mut suffix = 0u32;
@@ -185,11 +189,7 @@ impl EventWriter {
     /// file_version record; it is an error if they are not, or if the file is shorter than
     /// `len` (data the checkpoint relies on has been lost).
     pub fn resume(path: &Path, len: u64) -> Result<Self> {
-        let mut file = OpenOptions::new()
-            .read(true)
-            .write(true)
-            .open(path)
-            .map_err(|e| Error::io(path, e))?;
+        let mut file = super::rundir::open_own(path, OpenOptions::new().read(true).write(true))?;
         let actual = file.metadata().map_err(|e| Error::io(path, e))?.len();
         if actual < len {
             return Err(Error::Invalid {

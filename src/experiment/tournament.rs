@@ -12,6 +12,11 @@
 //! neither has the start's side to itself. Match `i` of a pairing is seeded from the
 //! pairing's names and `i`, so the tournament is the same at any thread count.
 //!
+//! Every snapshot is checked before any match is played
+//! ([`self_play::checked_snapshots`]): a damaged one, a checkpoint in its place, one of
+//! another unit (copied in) and one past its unit's last checkpoint are refused in one line
+//! naming the file.
+//!
 //! `max_snapshots` plays at most that many snapshots per unit (evenly spaced over its
 //! history, the first and the last always included) to bound a tournament's cost; it is
 //! recorded in `tournament.json` beside the scores. The figure plots the scores with a
@@ -21,11 +26,11 @@ use std::path::Path;
 
 use serde::Serialize;
 
-use super::config::Kind;
+use super::config::{ExperimentConfig, Kind};
 use super::gridworld_figures::scale_note;
 use super::plot::{self, Figure, Panel, Series};
 use super::run::load_run_config;
-use super::rundir::{self, run_dir};
+use super::rundir::{self, Identity, run_dir};
 use super::self_play::{self, SelfPlayConfig};
 use crate::agent::ppo::Objective;
 use crate::error::{Error, Result};
@@ -94,19 +99,29 @@ impl Curve {
 /// A snapshot: the updates before it and its file.
 type Snapshot = (u64, std::path::PathBuf);
 
-/// Snapshots of every unit of `cfg` under `root` that has any: `(agent index, seed,
-/// snapshots)`.
+/// Snapshots of every unit of `sp` (the self-play section of `cfg`) under `root` that has
+/// any: `(agent index, seed, snapshots)`, each checked whole and against its unit
+/// ([`self_play::checked_snapshots`]) before any is played.
 fn units(
-    cfg: &SelfPlayConfig,
-    seeds: &[u64],
+    cfg: &ExperimentConfig,
+    sp: &SelfPlayConfig,
     root: &Path,
 ) -> Result<Vec<(usize, u64, Vec<Snapshot>)>> {
     let mut out = Vec::new();
-    for (a, spec) in cfg.agents.iter().enumerate() {
-        for &seed in seeds {
+    let growable = cfg.growable_lengths();
+    for (a, spec) in sp.agents.iter().enumerate() {
+        let settings = cfg.unit_settings(a)?;
+        for &seed in &cfg.seeds {
             let dir = run_dir(root, &spec.name, seed);
             if dir.join(self_play::files::SNAPSHOTS).is_dir() {
-                let snaps = self_play::snapshots(&dir)?;
+                let want = Identity {
+                    unit: format!("{}/seed_{seed}", spec.name),
+                    settings: settings.clone(),
+                    version: env!("CARGO_PKG_VERSION").into(),
+                    shard: None,
+                    growable: growable.clone(),
+                };
+                let snaps = self_play::checked_snapshots(&dir, &want)?;
                 if !snaps.is_empty() {
                     out.push((a, seed, snaps));
                 }
@@ -160,7 +175,7 @@ pub fn run(root: &Path, opts: &Options) -> Result<(Vec<Curve>, Vec<Curve>)> {
             "must be at least 1",
         ));
     }
-    let units = units(sp, &cfg.seeds, root)?;
+    let units = units(&cfg, sp, root)?;
     if units.is_empty() {
         return Err(Error::Invalid {
             path: root.to_owned(),

@@ -267,3 +267,40 @@ pub fn metrics_files(root: &Path) -> Vec<(String, Vec<u8>)> {
     out.sort();
     out
 }
+
+/// The table of `metric` in a `report.json` value.
+pub fn table<'a>(report: &'a serde_json::Value, metric: &str) -> &'a serde_json::Value {
+    report["tables"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|t| t["metric"] == metric)
+        .unwrap_or_else(|| panic!("no {metric} table"))
+}
+
+/// The cell of `agent` in `setting` of a report table (`Value::Null`: not defined).
+pub fn cell<'a>(t: &'a serde_json::Value, agent: &str, setting: &str) -> &'a serde_json::Value {
+    let s = t["settings"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .position(|x| x == setting)
+        .unwrap_or_else(|| panic!("no setting {setting} in {}", t["settings"]));
+    let row = t["rows"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|r| r["agent"] == agent)
+        .unwrap_or_else(|| panic!("no agent {agent}"));
+    &row["cells"][s]
+}
+
+/// `text` (a config) with only the agents of `[[<section>.agents]]` named in `keep`.
+pub fn with_agents(text: &str, section: &str, keep: &[&str]) -> String {
+    let marker = format!("[[{section}.agents]]");
+    let mut parts = text.split(marker.as_str());
+    let head = parts.next().unwrap().to_string();
+    parts
+        .filter(|a| keep.iter().any(|k| a.contains(&format!("name = \"{k}\""))))
+        .fold(head, |acc, a| acc + &marker + a)
+}
