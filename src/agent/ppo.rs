@@ -53,7 +53,7 @@ use rand::seq::SliceRandom;
 use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 
-use crate::memory::policy::{CascadeParams, Gaussian, KlDirection};
+use crate::memory::policy::{CascadeParams, Gaussian, KlDirection, variances};
 use crate::nn::init::orthogonal_mlp;
 use crate::nn::{Adam, AdamParams, Mlp, Workspace};
 use crate::rng::Rng;
@@ -827,21 +827,16 @@ impl Ppo {
             })
             .collect();
         let old_log_std: Vec<Vec<f32>> = self.nets.iter().map(|n| n.log_std.clone()).collect();
+        let old_var: Vec<Vec<f64>> = old_log_std.iter().map(|l| variances(l)).collect();
+        let olds = Olds {
+            means: &old_means,
+            log_std: &old_log_std,
+            var: &old_var,
+        };
         let neighbour_kl = (0..n.saturating_sub(1))
             .map(|k| {
                 (0..t_len)
-                    .map(|t| {
-                        crate::memory::policy::kl(
-                            Gaussian {
-                                mean: &old_means[k][t * a..(t + 1) * a],
-                                log_std: &old_log_std[k],
-                            },
-                            Gaussian {
-                                mean: &old_means[k + 1][t * a..(t + 1) * a],
-                                log_std: &old_log_std[k + 1],
-                            },
-                        )
-                    })
+                    .map(|t| crate::memory::policy::kl(olds.at(k, t, a), olds.at(k + 1, t, a)))
                     .sum::<f64>()
                     / t_len as f64
             })
@@ -859,6 +854,9 @@ impl Ppo {
         let mut own_kl_sum = 0.0;
         let mut n_mb = 0usize;
         let mut clipped = 0usize;
+        // Per-minibatch buffers, reused across networks and minibatches.
+        let (mut out, mut g_out, mut g_ls) = (Vec::new(), Vec::new(), Vec::new());
+        let (mut values, mut g_v) = (Vec::new(), Vec::new());
         for _ in 0..self.params.epochs {
             perm.shuffle(&mut self.rng);
             for idx in perm.chunks_exact(mb_size) {
@@ -872,25 +870,30 @@ impl Ppo {
                     normalise(&mut mb_adv);
                 }
                 let mb = Minibatch { idx, adv: &mb_adv };
-                let olds: Olds = (&old_means[..], &old_log_std[..]);
                 for k0 in 0..n {
                     let net = &mut self.nets[k0];
                     net.zero_grad();
-                    let out = net.mlp.forward(&x, mb_size, 0, &mut net.ws).to_vec();
-                    let mut g_out = vec![0.0f32; out.len()];
-                    let mut g_ls = vec![0.0f32; a];
+                    refill(&mut out, net.mlp.forward(&x, mb_size, 0, &mut net.ws));
+                    zeros(&mut g_out, out.len());
+                    zeros(&mut g_ls, a);
+                    let var = variances(&net.log_std);
                     if k0 == 0 {
-                        let values = match &net.value {
-                            Some(v) => v.forward(&x, mb_size, 0, &mut net.ws_value).to_vec(),
-                            None => out.chunks_exact(a + 1).map(|r| r[a]).collect(),
-                        };
-                        let mut g_v = vec![0.0f32; mb_size];
+                        match &net.value {
+                            Some(v) => {
+                                refill(&mut values, v.forward(&x, mb_size, 0, &mut net.ws_value))
+                            }
+                            None => {
+                                values.clear();
+                                values.extend(out.chunks_exact(a + 1).map(|r| r[a]));
+                            }
+                        }
+                        zeros(&mut g_v, mb_size);
                         let h = visible_head(
                             &self.params,
                             &self.cascade,
                             self.beta,
                             &out,
-                            &net.log_std,
+                            (&net.log_std, &var),
                             &values,
                             &mb,
                             &self.roll,
@@ -916,7 +919,7 @@ impl Ppo {
                             &self.cascade,
                             k0,
                             &out,
-                            &net.log_std,
+                            (&net.log_std, &var),
                             &mb,
                             olds,
                             (&mut g_out, &mut g_ls),
@@ -964,6 +967,18 @@ impl Ppo {
     }
 }
 
+/// `buf = src`, reusing `buf`'s allocation.
+fn refill(buf: &mut Vec<f32>, src: &[f32]) {
+    buf.clear();
+    buf.extend_from_slice(src);
+}
+
+/// `buf = [0; len]`, reusing `buf`'s allocation.
+fn zeros(buf: &mut Vec<f32>, len: usize) {
+    buf.clear();
+    buf.resize(len, 0.0);
+}
+
 /// What the visible head computed on one minibatch.
 #[derive(Debug, Default)]
 struct HeadOut {
@@ -975,15 +990,30 @@ struct HeadOut {
     clipped: usize,
 }
 
-/// `(old means per policy [T × A], old log-stds per policy)`.
-type Olds<'a> = (&'a [Vec<f32>], &'a [Vec<f32>]);
+/// Every policy's old version `π_k^old`, fixed for one iteration: means per policy (`T × A`),
+/// log-stds and variances per policy.
+#[derive(Clone, Copy)]
+struct Olds<'a> {
+    means: &'a [Vec<f32>],
+    log_std: &'a [Vec<f32>],
+    var: &'a [Vec<f64>],
+}
 
-fn olds_at<'a>(olds: Olds<'a>, i: usize, a: usize, buf: &mut Vec<Gaussian<'a>>) {
-    buf.clear();
-    buf.extend(olds.0.iter().zip(olds.1).map(|(m, l)| Gaussian {
-        mean: &m[i * a..(i + 1) * a],
-        log_std: l,
-    }));
+impl<'a> Olds<'a> {
+    /// `π_(k0+1)^old` at rollout state `i` (`a` action dimensions).
+    fn at(&self, k0: usize, i: usize, a: usize) -> Gaussian<'a> {
+        Gaussian {
+            mean: &self.means[k0][i * a..(i + 1) * a],
+            log_std: &self.log_std[k0],
+            var: &self.var[k0],
+        }
+    }
+
+    /// Every policy's old version at state `i`, into `buf`.
+    fn all_at(&self, i: usize, a: usize, buf: &mut Vec<Gaussian<'a>>) {
+        buf.clear();
+        buf.extend((0..self.means.len()).map(|k0| self.at(k0, i, a)));
+    }
 }
 
 /// π1's loss head on a minibatch: the surrogate (clipped, or `r Â` plus the KL terms of
@@ -995,7 +1025,7 @@ fn visible_head(
     cascade: &CascadeParams,
     beta: f64,
     out: &[f32],
-    log_std: &[f32],
+    (log_std, var): (&[f32], &[f64]),
     values: &[f32],
     mb: &Minibatch<'_>,
     roll: &Rollout,
@@ -1009,7 +1039,7 @@ fn visible_head(
     let m = mb.idx.len() as f64;
     let eps = f64::from(p.clip_range);
     let mut h = HeadOut::default();
-    let mut buf = Vec::with_capacity(olds.0.len());
+    let mut buf = Vec::with_capacity(olds.means.len());
     let inv_var: Vec<f64> = log_std
         .iter()
         .map(|&l| (-2.0 * f64::from(l)).exp())
@@ -1048,8 +1078,8 @@ fn visible_head(
             g_ls[q] += (dlogp * (diff * diff * inv_var[q] - 1.0) / m) as f32;
         }
         if p.objective != Objective::Clip {
-            olds_at(olds, i, a, &mut buf);
-            let new = Gaussian { mean, log_std };
+            olds.all_at(i, a, &mut buf);
+            let new = Gaussian { mean, log_std, var };
             let (gm, gl) = (&mut g_out[j * w..j * w + a], &mut *g_ls);
             h.kl_loss += cascade.policy_terms(0, beta, new, &buf, 1.0 / m, gm, gl);
             h.own_kl += match cascade.own_direction {
@@ -1078,7 +1108,7 @@ fn hidden_head(
     cascade: &CascadeParams,
     k0: usize,
     out: &[f32],
-    log_std: &[f32],
+    (log_std, var): (&[f32], &[f64]),
     mb: &Minibatch<'_>,
     olds: Olds<'_>,
     g: (&mut [f32], &mut [f32]),
@@ -1087,13 +1117,14 @@ fn hidden_head(
     let a = log_std.len();
     let w = out.len() / mb.idx.len();
     let m = mb.idx.len() as f64;
-    let mut buf = Vec::with_capacity(olds.0.len());
+    let mut buf = Vec::with_capacity(olds.means.len());
     let mut total = 0.0;
     for (j, &i) in mb.idx.iter().enumerate() {
-        olds_at(olds, i, a, &mut buf);
+        olds.all_at(i, a, &mut buf);
         let new = Gaussian {
             mean: &out[j * w..j * w + a],
             log_std,
+            var,
         };
         total += cascade.policy_terms(
             k0,

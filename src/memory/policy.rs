@@ -32,13 +32,24 @@ pub enum KlDirection {
     OldNew,
 }
 
-/// A diagonal Gaussian for one state: per-dimension mean and log-standard-deviation.
+/// A diagonal Gaussian for one state: per-dimension mean, log-standard-deviation and variance.
 #[derive(Debug, Clone, Copy)]
 pub struct Gaussian<'a> {
     /// Means.
     pub mean: &'a [f32],
     /// Log-standard-deviations.
     pub log_std: &'a [f32],
+    /// Variances `σ² = exp(2 log σ)`, from [`variances`]: the policies' log-σ do not depend on
+    /// the state, so a minibatch computes them once per policy, not once per state and term.
+    pub var: &'a [f64],
+}
+
+/// `σ² = exp(2 log σ)` per dimension, in f64 (the [`Gaussian::var`] of `log_std`).
+pub fn variances(log_std: &[f32]) -> Vec<f64> {
+    log_std
+        .iter()
+        .map(|&l| (2.0 * f64::from(l)).exp())
+        .collect()
 }
 
 /// `D_KL(p ‖ q) = Σ_i log σq − log σp + (σp² + (μp − μq)²) / (2 σq²) − ½`.
@@ -47,7 +58,7 @@ pub fn kl(p: Gaussian<'_>, q: Gaussian<'_>) -> f64 {
     for i in 0..p.mean.len() {
         let (lp, lq) = (f64::from(p.log_std[i]), f64::from(q.log_std[i]));
         let dm = f64::from(p.mean[i]) - f64::from(q.mean[i]);
-        let (vp, vq) = ((2.0 * lp).exp(), (2.0 * lq).exp());
+        let (vp, vq) = (p.var[i], q.var[i]);
         d += lq - lp + (vp + dm * dm) / (2.0 * vq) - 0.5;
     }
     d
@@ -70,7 +81,7 @@ pub fn kl_grad(
     for i in 0..new.mean.len() {
         let (l, lo) = (f64::from(new.log_std[i]), f64::from(old.log_std[i]));
         let dm = f64::from(new.mean[i]) - f64::from(old.mean[i]);
-        let (v, vo) = ((2.0 * l).exp(), (2.0 * lo).exp());
+        let (v, vo) = (new.var[i], old.var[i]);
         let (dd, gm, gl) = match dir {
             KlDirection::NewOld => (
                 lo - l + (v + dm * dm) / (2.0 * vo) - 0.5,
@@ -215,10 +226,12 @@ impl CascadeParams {
 mod tests {
     use super::*;
 
+    /// A Gaussian over test data; its variances are leaked (a few bytes per test).
     fn g<'a>(m: &'a [f32], l: &'a [f32]) -> Gaussian<'a> {
         Gaussian {
             mean: m,
             log_std: l,
+            var: Vec::leak(variances(l)),
         }
     }
 
