@@ -1200,6 +1200,12 @@ mod tests {
         };
         let old_means: Vec<Vec<f32>> = (0..n).map(|_| rnd(&mut rng, m * a, 0.5)).collect();
         let old_ls: Vec<Vec<f32>> = (0..n).map(|_| rnd(&mut rng, a, 0.2)).collect();
+        let old_var: Vec<Vec<f64>> = old_ls.iter().map(|l| variances(l)).collect();
+        let olds = Olds {
+            means: &old_means,
+            log_std: &old_ls,
+            var: &old_var,
+        };
         let values = rnd(&mut rng, m, 1.0);
         for (objective, dir) in [
             (Objective::Clip, KlDirection::NewOld),
@@ -1238,12 +1244,12 @@ mod tests {
                     &casc,
                     p.beta,
                     out,
-                    ls,
+                    (ls, &variances(ls)),
                     &vals,
                     &mb,
                     &roll,
                     &ret,
-                    (&old_means, &old_ls),
+                    olds,
                     (&mut g1, &mut g2, &mut g3),
                 );
                 h.policy_loss + h.kl_loss + p.value_coef * h.value_loss
@@ -1256,12 +1262,12 @@ mod tests {
                 &casc,
                 p.beta,
                 &out,
-                &ls,
+                (&ls, &variances(&ls)),
                 &vals,
                 &mb,
                 &roll,
                 &ret,
-                (&old_means, &old_ls),
+                olds,
                 (&mut g_out, &mut g_ls, &mut g_v),
             );
             for (row, gv) in g_out.chunks_exact_mut(w).zip(&g_v) {
@@ -1298,9 +1304,9 @@ mod tests {
                             &casc,
                             k0,
                             out,
-                            ls,
+                            (ls, &variances(ls)),
                             &mb,
-                            (&old_means, &old_ls),
+                            olds,
                             (&mut g1, &mut g2),
                         )
                     };
@@ -1309,9 +1315,9 @@ mod tests {
                         &casc,
                         k0,
                         &out,
-                        &ls,
+                        (&ls, &variances(&ls)),
                         &mb,
-                        (&old_means, &old_ls),
+                        olds,
                         (&mut g1, &mut g2),
                     );
                     for e in (0..out.len()).filter(|e| e % w < a) {
