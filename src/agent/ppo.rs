@@ -53,7 +53,7 @@ use rand::seq::SliceRandom;
 use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 
-use crate::memory::policy::{CascadeParams, Gaussian, KlDirection, variances};
+use crate::memory::policy::{CascadeParams, Gaussian, KlDirection, Variances};
 use crate::nn::init::orthogonal_mlp;
 use crate::nn::{Adam, AdamParams, Mlp, Workspace};
 use crate::rng::Rng;
@@ -403,10 +403,9 @@ impl PolicyNet {
     /// Clip the gradient to a global norm of `max` (over the MLP, log-std and value), then
     /// one Adam step; returns the norm before clipping.
     fn step(&mut self, max: f64) -> f64 {
-        let sq = |g: &[f32]| g.iter().map(|&x| f64::from(x) * f64::from(x)).sum::<f64>();
-        let mut n2 = sq(self.mlp.grads()) + sq(&self.g_log_std);
+        let mut n2 = sum_sq(self.mlp.grads()) + sum_sq(&self.g_log_std);
         if let Some(v) = &self.value {
-            n2 += sq(v.grads());
+            n2 += sum_sq(v.grads());
         }
         let norm = n2.sqrt();
         if norm > max {
@@ -827,7 +826,7 @@ impl Ppo {
             })
             .collect();
         let old_log_std: Vec<Vec<f32>> = self.nets.iter().map(|n| n.log_std.clone()).collect();
-        let old_var: Vec<Vec<f64>> = old_log_std.iter().map(|l| variances(l)).collect();
+        let old_var: Vec<Variances> = old_log_std.iter().map(|l| Variances::of(l)).collect();
         let olds = Olds {
             means: &old_means,
             log_std: &old_log_std,
@@ -876,7 +875,7 @@ impl Ppo {
                     refill(&mut out, net.mlp.forward(&x, mb_size, 0, &mut net.ws));
                     zeros(&mut g_out, out.len());
                     zeros(&mut g_ls, a);
-                    let var = variances(&net.log_std);
+                    let var = Variances::of(&net.log_std);
                     if k0 == 0 {
                         match &net.value {
                             Some(v) => {
@@ -967,6 +966,24 @@ impl Ppo {
     }
 }
 
+/// `Σ x²` in f64, over four interleaved partial sums: one running sum is a chain of
+/// dependent additions (latency-bound, ≈ 4 cycles an element), four are one vector register.
+fn sum_sq(g: &[f32]) -> f64 {
+    let mut acc = [0.0f64; 4];
+    let chunks = g.chunks_exact(4);
+    let rest = chunks.remainder();
+    for c in chunks {
+        for (a, &x) in acc.iter_mut().zip(c) {
+            *a += f64::from(x) * f64::from(x);
+        }
+    }
+    let mut total = (acc[0] + acc[1]) + (acc[2] + acc[3]);
+    for &x in rest {
+        total += f64::from(x) * f64::from(x);
+    }
+    total
+}
+
 /// `buf = src`, reusing `buf`'s allocation.
 fn refill(buf: &mut Vec<f32>, src: &[f32]) {
     buf.clear();
@@ -996,7 +1013,7 @@ struct HeadOut {
 struct Olds<'a> {
     means: &'a [Vec<f32>],
     log_std: &'a [Vec<f32>],
-    var: &'a [Vec<f64>],
+    var: &'a [Variances],
 }
 
 impl<'a> Olds<'a> {
@@ -1025,7 +1042,7 @@ fn visible_head(
     cascade: &CascadeParams,
     beta: f64,
     out: &[f32],
-    (log_std, var): (&[f32], &[f64]),
+    (log_std, var): (&[f32], &Variances),
     values: &[f32],
     mb: &Minibatch<'_>,
     roll: &Rollout,
@@ -1108,7 +1125,7 @@ fn hidden_head(
     cascade: &CascadeParams,
     k0: usize,
     out: &[f32],
-    (log_std, var): (&[f32], &[f64]),
+    (log_std, var): (&[f32], &Variances),
     mb: &Minibatch<'_>,
     olds: Olds<'_>,
     g: (&mut [f32], &mut [f32]),
@@ -1200,7 +1217,7 @@ mod tests {
         };
         let old_means: Vec<Vec<f32>> = (0..n).map(|_| rnd(&mut rng, m * a, 0.5)).collect();
         let old_ls: Vec<Vec<f32>> = (0..n).map(|_| rnd(&mut rng, a, 0.2)).collect();
-        let old_var: Vec<Vec<f64>> = old_ls.iter().map(|l| variances(l)).collect();
+        let old_var: Vec<Variances> = old_ls.iter().map(|l| Variances::of(l)).collect();
         let olds = Olds {
             means: &old_means,
             log_std: &old_ls,
@@ -1244,7 +1261,7 @@ mod tests {
                     &casc,
                     p.beta,
                     out,
-                    (ls, &variances(ls)),
+                    (ls, &Variances::of(ls)),
                     &vals,
                     &mb,
                     &roll,
@@ -1262,7 +1279,7 @@ mod tests {
                 &casc,
                 p.beta,
                 &out,
-                (&ls, &variances(&ls)),
+                (&ls, &Variances::of(&ls)),
                 &vals,
                 &mb,
                 &roll,
@@ -1304,7 +1321,7 @@ mod tests {
                             &casc,
                             k0,
                             out,
-                            (ls, &variances(ls)),
+                            (ls, &Variances::of(ls)),
                             &mb,
                             olds,
                             (&mut g1, &mut g2),
@@ -1315,7 +1332,7 @@ mod tests {
                         &casc,
                         k0,
                         &out,
-                        (&ls, &variances(&ls)),
+                        (&ls, &Variances::of(&ls)),
                         &mb,
                         olds,
                         (&mut g1, &mut g2),

@@ -32,24 +32,38 @@ pub enum KlDirection {
     OldNew,
 }
 
-/// A diagonal Gaussian for one state: per-dimension mean, log-standard-deviation and variance.
+/// A diagonal Gaussian for one state: per-dimension mean, log-standard-deviation and its
+/// variances.
 #[derive(Debug, Clone, Copy)]
 pub struct Gaussian<'a> {
     /// Means.
     pub mean: &'a [f32],
     /// Log-standard-deviations.
     pub log_std: &'a [f32],
-    /// Variances `σ² = exp(2 log σ)`, from [`variances`]: the policies' log-σ do not depend on
-    /// the state, so a minibatch computes them once per policy, not once per state and term.
-    pub var: &'a [f64],
+    /// `σ²` and `σ⁻²` of `log_std`: the policies' log-σ do not depend on the state, so a
+    /// minibatch computes them once per policy, not once per state and term.
+    pub var: &'a Variances,
 }
 
-/// `σ² = exp(2 log σ)` per dimension, in f64 (the [`Gaussian::var`] of `log_std`).
-pub fn variances(log_std: &[f32]) -> Vec<f64> {
-    log_std
-        .iter()
-        .map(|&l| (2.0 * f64::from(l)).exp())
-        .collect()
+/// `σ² = exp(2 log σ)` and `σ⁻² = 1 / σ²` per dimension, in f64 (a [`Gaussian::var`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Variances {
+    /// `σ²`.
+    pub var: Vec<f64>,
+    /// `σ⁻²`.
+    pub inv: Vec<f64>,
+}
+
+impl Variances {
+    /// The variances of `log_std`.
+    pub fn of(log_std: &[f32]) -> Self {
+        let var: Vec<f64> = log_std
+            .iter()
+            .map(|&l| (2.0 * f64::from(l)).exp())
+            .collect();
+        let inv = var.iter().map(|v| 1.0 / v).collect();
+        Self { var, inv }
+    }
 }
 
 /// `D_KL(p ‖ q) = Σ_i log σq − log σp + (σp² + (μp − μq)²) / (2 σq²) − ½`.
@@ -58,8 +72,8 @@ pub fn kl(p: Gaussian<'_>, q: Gaussian<'_>) -> f64 {
     for i in 0..p.mean.len() {
         let (lp, lq) = (f64::from(p.log_std[i]), f64::from(q.log_std[i]));
         let dm = f64::from(p.mean[i]) - f64::from(q.mean[i]);
-        let (vp, vq) = (p.var[i], q.var[i]);
-        d += lq - lp + (vp + dm * dm) / (2.0 * vq) - 0.5;
+        let (vp, ivq) = (p.var.var[i], q.var.inv[i]);
+        d += lq - lp + 0.5 * (vp + dm * dm) * ivq - 0.5;
     }
     d
 }
@@ -81,18 +95,21 @@ pub fn kl_grad(
     for i in 0..new.mean.len() {
         let (l, lo) = (f64::from(new.log_std[i]), f64::from(old.log_std[i]));
         let dm = f64::from(new.mean[i]) - f64::from(old.mean[i]);
-        let (v, vo) = (new.var[i], old.var[i]);
+        // Products with σ⁻² in place of quotients: a division costs ≈ 10× a multiplication.
         let (dd, gm, gl) = match dir {
-            KlDirection::NewOld => (
-                lo - l + (v + dm * dm) / (2.0 * vo) - 0.5,
-                dm / vo,
-                v / vo - 1.0,
-            ),
-            KlDirection::OldNew => (
-                l - lo + (vo + dm * dm) / (2.0 * v) - 0.5,
-                dm / v,
-                1.0 - (vo + dm * dm) / v,
-            ),
+            KlDirection::NewOld => {
+                let (v, ivo) = (new.var.var[i], old.var.inv[i]);
+                (
+                    lo - l + 0.5 * (v + dm * dm) * ivo - 0.5,
+                    dm * ivo,
+                    v * ivo - 1.0,
+                )
+            }
+            KlDirection::OldNew => {
+                let (vo, iv) = (old.var.var[i], new.var.inv[i]);
+                let q = (vo + dm * dm) * iv;
+                (l - lo + 0.5 * q - 0.5, dm * iv, 1.0 - q)
+            }
         };
         d += dd;
         g_mean[i] += (c * gm) as f32;
@@ -231,7 +248,7 @@ mod tests {
         Gaussian {
             mean: m,
             log_std: l,
-            var: Vec::leak(variances(l)),
+            var: Box::leak(Box::new(Variances::of(l))),
         }
     }
 
