@@ -488,6 +488,33 @@ fn a_stopped_policy_consolidation_run_averages_only_the_steps_that_ran() {
 }
 
 #[test]
+fn an_agent_with_no_unit_run_yet_is_named_excluded_and_left_out_of_the_horizon_note() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = write(
+        tmp.path(),
+        "pc.toml",
+        &common::with_agents(common::TINY_PC, "policy_consolidation", &["pc", "clip"]),
+    );
+    let out = tmp.path().join("out");
+    // Shard 0 of 2 is pc's one unit: clip's is never started.
+    ok(&[
+        "run",
+        path(&cfg),
+        "--out",
+        path(&out),
+        "-q",
+        "--shard",
+        "0/2",
+    ]);
+    let root = out.join("pc_tiny");
+    ok(&["plot", path(&root)]);
+    let md = fs::read_to_string(root.join("report.md")).unwrap();
+    assert!(md.contains("clip/seed_3 (not started)"), "{md}");
+    assert!(md.contains("pc: steps 0–2,560 of 2,560"), "{md}");
+    assert!(!md.contains("clip: steps"), "{md}");
+}
+
+#[test]
 fn a_run_given_twice_and_an_out_that_is_a_file_are_refused_before_anything_is_read() {
     let tmp = tempfile::tempdir().unwrap();
     let root = common::tiny_gridworld_run(tmp.path(), None);

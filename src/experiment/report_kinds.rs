@@ -269,14 +269,19 @@ fn bins_within(m: &RunMetrics, agent: &str, steps: &[f64]) -> Vec<bool> {
     }
 }
 
-/// A partial run's note on the agents' step horizons, e.g. `fifo: steps 0–800 of 1,400`.
+/// A partial run's note on the agents' step horizons, e.g. `fifo: steps 0–800 of 1,400`;
+/// agents with no unit in the metrics yet are left out (the excluded units are named apart).
 fn step_horizon_note(m: &RunMetrics, agents: &[&str], what: &str) -> Option<String> {
-    m.partial.as_ref()?;
+    let c = m.partial.as_ref()?;
     let each: Vec<String> = agents
         .iter()
-        .map(|a| {
-            let (h, total) = horizon(m, a).unwrap_or((0, 0));
-            format!("{a}: steps 0–{} of {}", thousands(h), thousands(total))
+        .filter_map(|a| c.horizon(a).filter(|h| !h.seeds.is_empty()).map(|h| (a, h)))
+        .map(|(a, h)| {
+            format!(
+                "{a}: steps 0–{} of {}",
+                thousands(h.done),
+                thousands(h.total)
+            )
         })
         .collect();
     Some(format!(
