@@ -1057,6 +1057,9 @@ fn visible_head(
     let eps = f64::from(p.clip_range);
     let mut h = HeadOut::default();
     let mut buf = Vec::with_capacity(olds.means.len());
+    // The likelihood ratio's σ⁻² as `exp(−2 log σ)`, not `var.inv` (`1 / exp(2 log σ)`, which
+    // the KL terms use): the two differ in the last bit, and this one is what every committed
+    // PPO-clip result was computed with.
     let inv_var: Vec<f64> = log_std
         .iter()
         .map(|&l| (-2.0 * f64::from(l)).exp())
