@@ -113,18 +113,16 @@ fn nan_is_refused(tmp: &Path, root: &Path, log: &str, row: usize, column: &str) 
 
 /// `cfg` run into `dir/out` stopped after `stop` episodes of each unit; the run directory.
 fn stopped_run(dir: &Path, name: &str, text: &str, stop: u64) -> PathBuf {
+    run_with(dir, name, text, &["--stop-after", &stop.to_string()])
+}
+
+/// `cfg` run quietly into `dir/out` with the extra arguments `args`; the run directory.
+fn run_with(dir: &Path, name: &str, text: &str, args: &[&str]) -> PathBuf {
     let cfg = write(dir, &format!("{name}.toml"), text);
     let out = dir.join("out");
-    let n = stop.to_string();
-    ok(&[
-        "run",
-        path(&cfg),
-        "--out",
-        path(&out),
-        "-q",
-        "--stop-after",
-        &n,
-    ]);
+    let mut argv = vec!["run", path(&cfg), "--out", path(&out), "-q"];
+    argv.extend_from_slice(args);
+    ok(&argv);
     let toml: toml::Table = text.parse().unwrap();
     out.join(toml["name"].as_str().unwrap())
 }
@@ -490,23 +488,13 @@ fn a_stopped_policy_consolidation_run_averages_only_the_steps_that_ran() {
 #[test]
 fn an_agent_with_no_unit_run_yet_is_named_excluded_and_left_out_of_the_horizon_note() {
     let tmp = tempfile::tempdir().unwrap();
-    let cfg = write(
-        tmp.path(),
-        "pc.toml",
-        &common::with_agents(common::TINY_PC, "policy_consolidation", &["pc", "clip"]),
-    );
-    let out = tmp.path().join("out");
     // Shard 0 of 2 is pc's one unit: clip's is never started.
-    ok(&[
-        "run",
-        path(&cfg),
-        "--out",
-        path(&out),
-        "-q",
-        "--shard",
-        "0/2",
-    ]);
-    let root = out.join("pc_tiny");
+    let root = run_with(
+        tmp.path(),
+        "pc",
+        &common::with_agents(common::TINY_PC, "policy_consolidation", &["pc", "clip"]),
+        &["--shard", "0/2"],
+    );
     ok(&["plot", path(&root)]);
     let md = fs::read_to_string(root.join("report.md")).unwrap();
     assert!(md.contains("clip/seed_3 (not started)"), "{md}");
