@@ -392,14 +392,6 @@ pub struct PolicyNet {
 }
 
 impl PolicyNet {
-    fn zero_grad(&mut self) {
-        self.mlp.zero_grad();
-        self.g_log_std.fill(0.0);
-        if let Some(v) = &mut self.value {
-            v.zero_grad();
-        }
-    }
-
     /// Clip the gradient to a global norm of `max` (over the MLP, log-std and value), then
     /// one Adam step; returns the norm before clipping.
     fn step(&mut self, max: f64) -> f64 {
@@ -871,7 +863,6 @@ impl Ppo {
                 let mb = Minibatch { idx, adv: &mb_adv };
                 for k0 in 0..n {
                     let net = &mut self.nets[k0];
-                    net.zero_grad();
                     refill(&mut out, net.mlp.forward(&x, mb_size, 0, &mut net.ws));
                     zeros(&mut g_out, out.len());
                     zeros(&mut g_ls, a);
@@ -911,7 +902,7 @@ impl Ppo {
                                 row[a] = *gv;
                             }
                         } else if let Some(v) = &mut net.value {
-                            v.backward(&g_v, 0, &mut net.ws_value);
+                            v.backward_fresh(&g_v, 0, &mut net.ws_value);
                         }
                     } else {
                         hidden_head(
@@ -924,7 +915,8 @@ impl Ppo {
                             (&mut g_out, &mut g_ls),
                         );
                     }
-                    net.mlp.backward(&g_out, 0, &mut net.ws);
+                    // Every gradient of the net (MLP, log-σ, value) is written afresh here.
+                    net.mlp.backward_fresh(&g_out, 0, &mut net.ws);
                     net.g_log_std.copy_from_slice(&g_ls);
                     let norm = net.step(self.params.max_grad_norm);
                     if k0 == 0 {

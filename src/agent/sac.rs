@@ -567,21 +567,17 @@ impl Sac {
             let (lambda, ad) = (params.lambda_irm, *act_dim);
             rayon::join(
                 || {
-                    q1.zero_grad();
-                    q1.backward(d1, 0, ws_q1);
-                    q2.zero_grad();
-                    q2.backward(d2, 0, ws_q2);
+                    q1.backward_fresh(d1, 0, ws_q1);
+                    q2.backward_fresh(d2, 0, ws_q2);
                 },
                 || {
-                    pi.zero_grad();
-                    pi.backward(d_pi, 0, ws_pi);
+                    pi.backward_fresh(d_pi, 0, ws_pi);
                     // eq. 5.12: the IRM penalty, one batch per cascade sub-buffer.
                     if !irm.is_empty() {
                         stats.irm_penalty =
                             irm_penalty_grad(pi, rng, ad, lambda, irm, alpha, irm_scratch);
                     }
-                    v.zero_grad();
-                    v.backward(d_v, 0, ws_v);
+                    v.backward_fresh(d_v, 0, ws_v);
                 },
             );
         }
