@@ -415,34 +415,25 @@ impl Sac {
         let mut scratch = std::mem::take(&mut self.scratch);
         let s = &mut scratch;
 
-        // Fresh reparameterised actions ã ~ π(·|s).
-        let pi_out = self.pi.forward(batch.obs, n, 0, &mut s.ws_pi);
-        s.eps.clear();
-        for _ in 0..n * ad {
-            s.eps.push(StandardNormal.sample(&mut self.rng));
-        }
-        s.draws.clear();
-        s.logp.clear();
-        s.sa_pi.clear();
-        for b in 0..n {
-            let row = &pi_out[b * 2 * ad..(b + 1) * 2 * ad];
-            let mut lp = 0.0;
-            s.sa_pi.extend_from_slice(&batch.obs[b * od..(b + 1) * od]);
-            for j in 0..ad {
-                let d = draw(row[j], row[ad + j], s.eps[b * ad + j]);
-                lp += d.log_prob;
-                s.sa_pi.push(d.a);
-                s.draws.push(d);
-            }
-            s.logp.push(lp);
-        }
-        let far = self.behaviour_terms(batch, behaviour, pi_out, &mut s.corr);
         concat_rows(&mut s.sa, batch.obs, od, batch.action, ad);
-
-        // Forward passes with the pre-update parameters, on two threads.
+        let inv_n = 1.0 / n as f32;
+        // Every forward pass uses the pre-update parameters; they run on two threads in two
+        // phases of equal work (one network pass each side, then two):
+        // 1. π(s) and fresh reparameterised actions ã ~ π(·|s), then Q1(s, a)
+        //    | Q2(s, a), V_target(s');
+        // 2. Q1(s, ã) and its input gradient ∂Q1/∂ã (for eq. 5.4) | Q2(s, ã), V(s).
         {
-            let (q1n, q2n, vn, vtn) = (&self.q1, &self.q2, &self.v, &self.v_target);
+            let Sac {
+                pi,
+                q1,
+                q2,
+                v,
+                v_target,
+                rng,
+                ..
+            } = &mut *self;
             let Scratch {
+                ws_pi,
                 ws_q1,
                 ws_q2,
                 ws_q1_pi,
@@ -451,27 +442,41 @@ impl Sac {
                 ws_vt,
                 sa,
                 sa_pi,
+                eps,
+                draws,
+                logp,
                 ..
             } = &mut *s;
-            let (sa, sa_pi) = (&*sa, &*sa_pi);
+            let sa = &*sa;
             rayon::join(
                 || {
-                    q1n.forward(sa, n, 0, ws_q1);
-                    q1n.forward(sa_pi, n, 0, ws_q1_pi);
-                    vn.forward(batch.obs, n, 0, ws_v);
+                    let pi_out = pi.forward(batch.obs, n, 0, ws_pi);
+                    sample_actions(pi_out, batch.obs, od, rng, eps, draws, logp, sa_pi);
+                    q1.forward(sa, n, 0, ws_q1);
                 },
                 || {
-                    q2n.forward(sa, n, 0, ws_q2);
-                    q2n.forward(sa_pi, n, 0, ws_q2_pi);
-                    vtn.forward(batch.next_obs, n, 0, ws_vt);
+                    q2.forward(sa, n, 0, ws_q2);
+                    v_target.forward(batch.next_obs, n, 0, ws_vt);
+                },
+            );
+            let sa_pi = &*sa_pi;
+            rayon::join(
+                || {
+                    q1.forward(sa_pi, n, 0, ws_q1_pi);
+                    // eq. 5.4's −∂Q1/∂ã, per sample / n.
+                    q1.input_grad(&vec![-inv_n; n], 0, ws_q1_pi);
+                },
+                || {
+                    q2.forward(sa_pi, n, 0, ws_q2_pi);
+                    v.forward(batch.obs, n, 0, ws_v);
                 },
             );
         }
+        let far = self.behaviour_terms(batch, behaviour, s.ws_pi.output(), &mut s.corr);
         let (q1, q2) = (s.ws_q1.output(), s.ws_q2.output());
         let (q1_pi, q2_pi) = (s.ws_q1_pi.output(), s.ws_q2_pi.output());
         let (v, v_next) = (s.ws_v.output(), s.ws_vt.output());
 
-        let inv_n = 1.0 / n as f32;
         let mut stats = SacStats {
             alpha,
             is_weight_max: s.corr.w_value.iter().copied().fold(f32::MIN, f32::max),
@@ -504,8 +509,6 @@ impl Sac {
         }
 
         // eq. 5.4: ∂J_π/∂(μ, ls) = α ∂logp/∂(μ, ls) − ∂Q1/∂a · ∂a/∂(μ, ls), per sample / n.
-        let d_q1_pi = vec![-inv_n; n];
-        self.q1.input_grad(&d_q1_pi, 0, &mut s.ws_q1_pi);
         let dq_da = s.ws_q1_pi.input_grad();
         s.d_pi.clear();
         s.d_pi.resize(n * 2 * ad, 0.0);
@@ -540,7 +543,7 @@ impl Sac {
         } else {
             1.0
         };
-        // Backward passes, on two threads: [Q1, Q2] and [π (+ IRM), V].
+        // Backward passes, on two threads: [π (+ IRM), Q1] and [Q2, V].
         {
             let Sac {
                 q1,
@@ -567,16 +570,16 @@ impl Sac {
             let (lambda, ad) = (params.lambda_irm, *act_dim);
             rayon::join(
                 || {
-                    q1.backward_fresh(d1, 0, ws_q1);
-                    q2.backward_fresh(d2, 0, ws_q2);
-                },
-                || {
                     pi.backward_fresh(d_pi, 0, ws_pi);
                     // eq. 5.12: the IRM penalty, one batch per cascade sub-buffer.
                     if !irm.is_empty() {
                         stats.irm_penalty =
                             irm_penalty_grad(pi, rng, ad, lambda, irm, alpha, irm_scratch);
                     }
+                    q1.backward_fresh(d1, 0, ws_q1);
+                },
+                || {
+                    q2.backward_fresh(d2, 0, ws_q2);
                     v.backward_fresh(d_v, 0, ws_v);
                 },
             );
@@ -861,6 +864,43 @@ pub fn scale_action(a: &[f32], low: &[f64], high: &[f64]) -> Vec<f64> {
         .zip(low.iter().zip(high))
         .map(|(&a, (&lo, &hi))| lo + (a as f64 + 1.0) * 0.5 * (hi - lo))
         .collect()
+}
+
+/// Fresh reparameterised actions `ã ~ π(·|s)` from the policy outputs `pi_out`
+/// (`n × 2 act`): the unit-normal draws in `eps`, each dimension's draw in `draws`, each
+/// sample's `log π(ã|s)` in `logp`, and the rows `[s | ã]` in `sa_pi`.
+#[allow(clippy::too_many_arguments)]
+fn sample_actions(
+    pi_out: &[f32],
+    obs: &[f32],
+    od: usize,
+    rng: &mut Rng,
+    eps: &mut Vec<f32>,
+    draws: &mut Vec<squashed_gaussian::Draw>,
+    logp: &mut Vec<f32>,
+    sa_pi: &mut Vec<f32>,
+) {
+    let ad = pi_out.len() / (obs.len() / od) / 2;
+    eps.clear();
+    eps.extend((0..pi_out.len() / 2).map(|_| -> f32 { StandardNormal.sample(&mut *rng) }));
+    draws.clear();
+    logp.clear();
+    sa_pi.clear();
+    for ((row, s), e) in pi_out
+        .chunks_exact(2 * ad)
+        .zip(obs.chunks_exact(od))
+        .zip(eps.chunks_exact(ad))
+    {
+        let mut lp = 0.0;
+        sa_pi.extend_from_slice(s);
+        for j in 0..ad {
+            let d = draw(row[j], row[ad + j], e[j]);
+            lp += d.log_prob;
+            sa_pi.push(d.a);
+            draws.push(d);
+        }
+        logp.push(lp);
+    }
 }
 
 /// Row-wise concatenation `[x | y]` into `out`.
