@@ -381,7 +381,7 @@ def main() -> int:
     torch_1 = [r["torch_gemm_s"] for r in sb3.get("SB3 torch 1 thread", []) if "torch_gemm_s" in r]
     if ours:
         print()
-        print("sgemm_256 ceiling, single thread: the gemm crate (AVX-512 kernels, as nn/ uses it), "
+        print("sgemm_256 ceiling, single thread: the gemm crate (its kernels for this CPU, as nn/ uses it), "
               "measured in the same cargo bench runs"
               + (", and torch's a @ b (MKL/oneDNN) in the SB3 1-thread runs" if torch_1 else "")
               + "; the better of the two is the ceiling, times the threads used:")
