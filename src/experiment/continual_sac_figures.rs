@@ -18,15 +18,12 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use super::continual_sac::{ContinualSacConfig, files};
-use super::gridworld_figures::scale_note;
+use super::curves::{bin_centres, binned, bins_for, last_step, last_tenth, up_to};
 use super::partial::{self, Completeness, Counts};
-use super::plot::{self, Figure, Panel, Series};
+use super::plot::{self, Figure, Panel, Series, scale_note};
 use super::rundir::{self, run_dir};
 use super::stats::{self, AcrossSeeds};
 use crate::error::Result;
-
-/// Step bins per curve.
-const BINS: usize = 50;
 
 /// One agent's curves.
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -49,43 +46,6 @@ pub struct AgentCurves {
     pub final_eval: Vec<Option<f64>>,
 }
 
-/// Mean of `value` per step bin, for rows `(step, value)`: [`BINS`] bins, or one per row
-/// when there are fewer rows (so sparse evaluations do not leave empty bins).
-pub(crate) fn binned(rows: &[(f64, f64)], total: f64) -> Vec<Option<f64>> {
-    let bins = bins_for(rows.len());
-    let mut sum = vec![0.0; bins];
-    let mut n = vec![0usize; bins];
-    for &(step, v) in rows {
-        let b = (((step - 1.0).max(0.0) / total) * bins as f64) as usize;
-        let b = b.min(bins - 1);
-        sum[b] += v;
-        n[b] += 1;
-    }
-    sum.iter()
-        .zip(&n)
-        .map(|(s, &k)| (k > 0).then(|| s / k as f64))
-        .collect()
-}
-
-pub(crate) fn bins_for(rows: usize) -> usize {
-    rows.clamp(1, BINS)
-}
-
-pub(crate) fn bin_centres(bins: usize, total: f64) -> Vec<f64> {
-    (0..bins)
-        .map(|b| (b as f64 + 0.5) * total / bins as f64)
-        .collect()
-}
-
-pub(crate) fn last_tenth(rows: &[(f64, f64)], total: f64) -> Option<f64> {
-    let tail: Vec<f64> = rows
-        .iter()
-        .filter(|(s, _)| *s > 0.9 * total)
-        .map(|&(_, v)| v)
-        .collect();
-    (!tail.is_empty()).then(|| tail.iter().sum::<f64>() / tail.len() as f64)
-}
-
 /// Standard error of the mean of the values present (`sd / √n`; `None` if none is).
 fn std_error(values: &[Option<f64>]) -> Option<f64> {
     let m = stats::mean_sd(values);
@@ -102,16 +62,6 @@ fn curve_std_error(c: &AcrossSeeds) -> Vec<f64> {
             sd.map(|sd| sd / n.sqrt()).unwrap_or(f64::NAN)
         })
         .collect()
-}
-
-/// A seed's `(step, value)` rows up to step `h`.
-pub(crate) fn up_to(rows: &[(f64, f64)], h: f64) -> Vec<(f64, f64)> {
-    rows.iter().filter(|r| r.0 <= h).copied().collect()
-}
-
-/// The step of the last of `rows` (`(step, value)`), 0 for none.
-pub(crate) fn last_step(rows: &[(f64, f64)]) -> u64 {
-    rows.iter().map(|r| r.0).fold(0.0, f64::max) as u64
 }
 
 /// Summarise every run under `root` and draw the figures.
@@ -146,30 +96,19 @@ pub fn report(cfg: &ContinualSacConfig, scale: f64, seeds: &[u64], root: &Path) 
                 agent_raw.push(None);
                 continue;
             }
-            let ep = rundir::read_csv(&ep_path)?;
-            rundir::require_finite(&ep_path, &ep, &[1, 2])?;
-            let rows: Vec<(f64, f64)> = ep
-                .rows
+            let rows: Vec<(f64, f64)> = rundir::read_columns(&ep_path, &["step", "return"])?
                 .iter()
-                .filter_map(|r| Some((r.get(1).copied()??, r.get(2).copied()??)))
+                .filter_map(|r| Some((r[0]?, r[1]?)))
                 .collect();
             train_bins = train_bins.max(bins_for(rows.len()));
             train.push(binned(&rows, total));
             final_train.push(last_tenth(&rows, total));
             let ev_path = dir.join(files::EVALS);
-            let ev = rundir::read_csv(&ev_path)?;
-            rundir::require_finite(&ev_path, &ev, &[1, 2, 3])?;
-            let erows: Vec<(f64, f64, f64)> = ev
-                .rows
-                .iter()
-                .filter_map(|r| {
-                    Some((
-                        r.get(1).copied()??,
-                        r.get(2).copied()??,
-                        r.get(3).copied()??,
-                    ))
-                })
-                .collect();
+            let erows: Vec<(f64, f64, f64)> =
+                rundir::read_columns(&ev_path, &["step", "gravity", "return"])?
+                    .iter()
+                    .filter_map(|r| Some((r[0]?, r[1]?, r[2]?)))
+                    .collect();
             // Mean over gravities per evaluation point (rows sharing a step).
             let mut by_step: Vec<(f64, f64, usize)> = Vec::new();
             for &(step, g, ret) in &erows {

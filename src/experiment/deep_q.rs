@@ -1321,18 +1321,21 @@ pub struct EpochSeries {
 /// column read here is refused ([`rundir::require_finite`]).
 pub fn read_epochs(dir: &Path) -> Result<EpochSeries> {
     let path = dir.join(files::EPOCHS);
-    let table = rundir::read_csv(&path)?;
-    rundir::require_finite(&path, &table, &[1, 2, 3, 4])?;
-    let rows = table.rows;
-    let col = |i: usize| rows.iter().map(|r| r.get(i).copied().flatten()).collect();
+    let rows = rundir::read_columns(
+        &path,
+        &[
+            "task",
+            "time_to_learn",
+            "mean_train_return",
+            "mean_test_return",
+        ],
+    )?;
+    let col = |i: usize| rows.iter().map(|r| r[i]).collect();
     Ok(EpochSeries {
-        task: rows
-            .iter()
-            .map(|r| r.get(1).copied().flatten().unwrap_or(0.0) as usize)
-            .collect(),
-        time_to_learn: col(2),
-        mean_train_return: col(3),
-        mean_test_return: col(4),
+        task: rows.iter().map(|r| r[0].unwrap_or(0.0) as usize).collect(),
+        time_to_learn: col(1),
+        mean_train_return: col(2),
+        mean_test_return: col(3),
     })
 }
 
@@ -1351,16 +1354,14 @@ pub struct TestEpisode {
 /// ([`rundir::require_finite`]).
 pub fn read_tests(dir: &Path) -> Result<Vec<TestEpisode>> {
     let path = dir.join(files::TESTS);
-    let table = rundir::read_csv(&path)?;
-    rundir::require_finite(&path, &table, &[0, 4, 5])?;
-    let rows = table.rows;
+    let rows = rundir::read_columns(&path, &["episode", "length", "return"])?;
     Ok(rows
         .iter()
         .filter_map(|r| {
             Some(TestEpisode {
-                episode: r.first().copied().flatten()?,
-                length: r.get(4).copied().flatten()?,
-                ret: r.get(5).copied().flatten()?,
+                episode: r[0]?,
+                length: r[1]?,
+                ret: r[2]?,
             })
         })
         .collect())

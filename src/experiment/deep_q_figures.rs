@@ -23,8 +23,8 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use super::deep_q::{self, DeepQConfig, ReportKind, RewardMeasure, ScaleMode, TaskKind, files};
-use super::gridworld_figures::scale_note;
 use super::partial::{self, Completeness, Counts, UnitState};
+use super::plot::scale_note;
 use super::plot::{self, Figure, Panel, Series};
 use super::rundir;
 use super::stats::{self, AcrossSeeds};

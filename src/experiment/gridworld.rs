@@ -672,13 +672,14 @@ pub struct EpochSeries {
 /// column read here is refused ([`rundir::require_finite`]).
 pub fn read_epochs(dir: &Path) -> Result<EpochSeries> {
     let path = dir.join(files::EPOCHS);
-    let table = rundir::read_csv(&path)?;
-    rundir::require_finite(&path, &table, &[2, 3, 4])?;
-    let rows = table.rows;
-    let col = |i: usize| rows.iter().map(|r| r.get(i).copied().flatten()).collect();
+    let rows = rundir::read_columns(
+        &path,
+        &["time_to_first_reward", "time_to_good_policy", "mean_length"],
+    )?;
+    let col = |i: usize| rows.iter().map(|r| r[i]).collect();
     Ok(EpochSeries {
-        time_to_first_reward: col(2),
-        time_to_good_policy: col(3),
-        mean_length: col(4),
+        time_to_first_reward: col(0),
+        time_to_good_policy: col(1),
+        mean_length: col(2),
     })
 }

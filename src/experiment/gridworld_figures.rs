@@ -10,7 +10,7 @@ use serde::{Deserialize, Serialize};
 
 use super::gridworld::{self, GridworldConfig, ValueSnapshot, files};
 use super::partial::{self, Completeness, Counts};
-use super::plot::{self, Figure, HeatMap, Panel, Series};
+use super::plot::{self, Figure, HeatMap, Panel, Series, scale_note};
 use super::rundir::{self, run_dir};
 use super::stats::{self, AcrossSeeds};
 use crate::error::{Error, Result};
@@ -108,11 +108,6 @@ pub fn report(
     plot_fig3_2(cfg, &summary, root)?;
     plot_fig3_3(cfg, scale, seeds[0], root, summary.partial.as_ref())?;
     Ok(summary)
-}
-
-/// A note for figures made below full scale.
-pub fn scale_note(scale: f64, what: &str) -> Option<String> {
-    (scale != 1.0).then(|| format!("REDUCED SCALE {scale}: {what}"))
 }
 
 fn series(label: &str, a: &AcrossSeeds) -> Series {

@@ -21,7 +21,8 @@
 //! | [`cl_metrics`] | continual-learning metrics over evaluation curves, bootstrap intervals over seeds |
 //! | [`partial`] | how far each unit of an unfinished run got; what its figures and reports measure |
 //! | [`report`], [`report_kinds`] | `cascade report`: the metrics' tables (Markdown, CSV, JSON, HTML), per experiment kind |
-//! | [`plot`] | PNG + SVG figures |
+//! | [`plot`] | PNG + SVG figures, the reduced-scale note |
+//! | [`curves`] | step-indexed learning curves: binning, last tenth, horizons |
 //! | [`tensorboard`] | TensorBoard scalar event files |
 
 pub mod catalog;
@@ -29,6 +30,7 @@ pub mod cl_metrics;
 pub mod config;
 pub mod continual_sac;
 pub mod continual_sac_figures;
+pub mod curves;
 pub mod deep_q;
 pub mod deep_q_figures;
 pub mod effective_lr;

@@ -1119,6 +1119,11 @@ pub fn thousands(n: u64) -> String {
     out
 }
 
+/// The note a figure made below the thesis' scale carries (`scale` 1 gives none).
+pub fn scale_note(scale: f64, what: &str) -> Option<String> {
+    (scale != 1.0).then(|| format!("REDUCED SCALE {scale}: {what}"))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

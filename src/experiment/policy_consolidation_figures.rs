@@ -18,10 +18,9 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use super::continual_sac_figures::{bin_centres, binned, bins_for, last_tenth};
-use super::continual_sac_figures::{last_step, up_to};
-use super::gridworld_figures::scale_note;
+use super::curves::{bin_centres, binned, bins_for, last_step, last_tenth, up_to};
 use super::partial::{self, Completeness, Counts};
+use super::plot::scale_note;
 use super::plot::{self, Figure, Panel, Series};
 use super::policy_consolidation::{PolicyConsolidationConfig, files};
 use super::rundir::{self, run_dir};
@@ -94,20 +93,11 @@ pub fn report(
                 continue;
             }
             let ep_path = dir.join(files::EPISODES);
-            let ep = rundir::read_csv(&ep_path)?;
-            rundir::require_finite(&ep_path, &ep, &[1, 2, 3])?;
-            // (step, task, return)
-            let rows: Vec<(f64, f64, f64)> = ep
-                .rows
-                .iter()
-                .filter_map(|r| {
-                    Some((
-                        r.get(1).copied()??,
-                        r.get(2).copied()??,
-                        r.get(3).copied()??,
-                    ))
-                })
-                .collect();
+            let rows: Vec<(f64, f64, f64)> =
+                rundir::read_columns(&ep_path, &["step", "task", "return"])?
+                    .iter()
+                    .filter_map(|r| Some((r[0]?, r[1]?, r[2]?)))
+                    .collect();
             let sr: Vec<(f64, f64)> = rows.iter().map(|r| (r.0, r.2)).collect();
             bins = bins.max(bins_for(sr.len()));
             curves.push(binned(&sr, total));
@@ -125,19 +115,11 @@ pub fn report(
             agent_raw.push(Some(rows));
             if cfg.eval.is_some() {
                 let ev_path = dir.join(files::EVALS);
-                let ev = rundir::read_csv(&ev_path)?;
-                rundir::require_finite(&ev_path, &ev, &[0, 1, 2])?;
-                let erows: Vec<(f64, usize, f64)> = ev
-                    .rows
-                    .iter()
-                    .filter_map(|r| {
-                        Some((
-                            r.first().copied()??,
-                            r.get(1).copied()?? as usize,
-                            r.get(2).copied()??,
-                        ))
-                    })
-                    .collect();
+                let erows: Vec<(f64, usize, f64)> =
+                    rundir::read_columns(&ev_path, &["step", "policy", "return"])?
+                        .iter()
+                        .filter_map(|r| Some((r[0]?, r[1]? as usize, r[2]?)))
+                        .collect();
                 let n_pol = erows.iter().map(|r| r.1).max().unwrap_or(0);
                 for k in 1..=n_pol {
                     let rows: Vec<(f64, f64)> = erows

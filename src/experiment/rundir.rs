@@ -914,6 +914,35 @@ pub fn require_finite(path: &Path, t: &Table, columns: &[usize]) -> Result<()> {
     Ok(())
 }
 
+/// The columns `names` of the CSV at `path` (a [`CsvLog`]), by header name: each row's values
+/// in the order of `names`. A name the header lacks is an error naming the file, the column
+/// and the header; a non-finite value in any of these columns is refused as by
+/// [`require_finite`].
+pub fn read_columns(path: &Path, names: &[&str]) -> Result<Vec<Vec<Option<f64>>>> {
+    let t = read_csv(path)?;
+    let cols = names
+        .iter()
+        .map(|&name| {
+            t.header
+                .iter()
+                .position(|h| h == name)
+                .ok_or_else(|| Error::Invalid {
+                    path: path.to_owned(),
+                    message: format!(
+                        "no column '{name}' (the header is '{}'): this log was not written by \
+                         this version of cascade",
+                        t.header.join(",")
+                    ),
+                })
+        })
+        .collect::<Result<Vec<_>>>()?;
+    require_finite(path, &t, &cols)?;
+    Ok(t.rows
+        .iter()
+        .map(|r| cols.iter().map(|&c| r[c]).collect())
+        .collect())
+}
+
 /// A tensor to store in a checkpoint.
 #[derive(Debug, Clone, Copy)]
 pub enum Tensor<'a> {

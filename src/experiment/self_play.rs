@@ -286,9 +286,9 @@ pub fn checked_snapshots(
 /// ([`super::partial`]). A non-finite value in a column read here is refused
 /// ([`super::rundir::require_finite`]).
 pub fn report(cfg: &SelfPlayConfig, scale: f64, seeds: &[u64], root: &Path) -> Result<()> {
-    use super::continual_sac_figures::{bin_centres, binned, bins_for, last_step};
-    use super::gridworld_figures::scale_note;
+    use super::curves::{bin_centres, binned, bins_for, last_step};
     use super::partial::{self, Completeness, Counts};
+    use super::plot::scale_note;
     use super::plot::{self, Figure, Panel, Series};
     use super::rundir::{self, run_dir};
     use super::stats::{self, AcrossSeeds};
@@ -312,22 +312,19 @@ pub fn report(cfg: &SelfPlayConfig, scale: f64, seeds: &[u64], root: &Path) -> R
                 per.iter_mut().for_each(|p| p.push(Vec::new()));
                 continue;
             }
-            let t = rundir::read_csv(&path)?;
-            rundir::require_finite(&path, &t, &[1, 3, 5, 6])?;
-            // Columns: episode, step, env, score, both_out, length, return, alpha.
+            let rows = rundir::read_columns(&path, &["step", "score", "length", "return"])?;
+            // (step, value) of each row with both, for column c of `rows`.
             let col = |c: usize| -> Vec<(f64, f64)> {
-                t.rows
-                    .iter()
-                    .filter_map(|r| Some((r.get(1).copied()??, r.get(c).copied()??)))
-                    .collect()
+                rows.iter().filter_map(|r| Some((r[0]?, r[c]?))).collect()
             };
-            let draws: Vec<(f64, f64)> = col(3)
+            let (score, length, ret) = (col(1), col(2), col(3));
+            let draws: Vec<(f64, f64)> = score
                 .into_iter()
                 .map(|(s, v)| (s, f64::from(u8::from(v == 0.5))))
                 .collect();
             bins = bins.max(bins_for(draws.len()));
-            units.push(unit(Some(last_step(&col(6))))?);
-            for (k, rows) in [col(6), col(5), draws].iter().enumerate() {
+            units.push(unit(Some(last_step(&ret)))?);
+            for (k, rows) in [ret, length, draws].iter().enumerate() {
                 per[k].push(binned(rows, total));
             }
         }

@@ -27,7 +27,7 @@ use std::path::Path;
 use serde::Serialize;
 
 use super::config::{ExperimentConfig, Kind};
-use super::gridworld_figures::scale_note;
+use super::plot::scale_note;
 use super::plot::{self, Figure, Panel, Series};
 use super::run::load_run_config;
 use super::rundir::{self, Identity, run_dir};
