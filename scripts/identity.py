@@ -8,12 +8,12 @@ file the run writes that a refactor must not change, and compare two such record
 
 Configs: every `experiments/*.toml` and every `config.toml` under `docs/results/` (resolved
 configs of committed runs). Each is copied with its kind's `checkpoint_every` rewritten so that
-the smoke run writes at least two checkpoints, then run with `--scale` from SMOKE (the kind's
+the smoke run writes at least two checkpoints, then run with `--scale` from `smoke()` (the kind's
 smoke length), `--seeds 0`, `--threads 1`. Hashed: every metrics CSV, `summary.json`,
 `report.*`, the figures (PNG and SVG) and `config.toml`; not hashed: `timing.json` (wall
 clock), TensorBoard event files (named by the clock) and checkpoints (their stamp names the
 event file). The binary needs `--features mujoco` for the MuJoCo configs; `--only SUBSTR`
-runs the configs whose path contains SUBSTR. A run that fails is recorded with its exit
+runs the configs whose path contains SUBSTR; `--jobs N` runs N at a time (one thread each). A run that fails is recorded with its exit
 status and the end of its stderr, and compares equal only to the same failure.
 """
 
@@ -28,6 +28,7 @@ import subprocess
 import sys
 import time
 import tomllib
+from concurrent.futures import ThreadPoolExecutor, as_completed
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
@@ -37,14 +38,14 @@ REPO = Path(__file__).resolve().parent.parent
 
 def smoke(kind: str, sec: dict) -> tuple[float, int | None]:
     if kind == "policy_consolidation":
-        # 4 PPO iterations of Table 4.1's horizon 2048, a checkpoint after each.
-        return 8192 / sec.get("total_steps", 20_000_000), 2048
+        # 2 PPO iterations of Table 4.1's horizon 2048, a checkpoint after each.
+        return 4096 / sec.get("total_steps", 20_000_000), 2048
     if kind == "continual_sac":
-        return 600 / sec.get("total_steps", 5_000_000), 200
+        return 400 / sec.get("total_steps", 5_000_000), 150
     if kind == "self_play":
         return 2 * 16 * 256 / sec.get("total_steps", 600_000_000), 4096
     if kind == "deep_q":
-        return 0.001, 5
+        return 0.0005, 5
     if kind == "gridworld":
         return 0.002, 5
     return 0.001, None
@@ -92,38 +93,47 @@ def configs(only: str | None) -> list[Path]:
     return [p for p in found if only is None or only in str(p.relative_to(REPO))]
 
 
+def record_one(args, out: Path, cfg_path: Path) -> tuple[str, dict, float]:
+    rel = cfg_path.relative_to(REPO).as_posix()
+    key = re.sub(r"[^A-Za-z0-9_.-]", "+", rel)
+    text = cfg_path.read_text()
+    cfg = tomllib.loads(text)
+    kind = kind_of(cfg)
+    scale, every = smoke(kind, cfg[kind])
+    if every is not None:
+        text = with_checkpoint_every(text, kind, every)
+    work = out / "runs" / key
+    work.mkdir(parents=True, exist_ok=True)
+    smoke_cfg = work / cfg_path.name
+    smoke_cfg.write_text(text)
+    cmd = [str(args.cascade), "run", str(smoke_cfg), "--scale", repr(scale), "--seeds", "0",
+           "--threads", "1", "--quiet", "--overwrite", "--out", str(work / "out")]
+    t0 = time.perf_counter()
+    p = subprocess.run(cmd, capture_output=True, text=True,
+                       env={**os.environ, "RAYON_NUM_THREADS": "1"})
+    wall = time.perf_counter() - t0
+    entry = {"kind": kind, "scale": scale, "rc": p.returncode}
+    if p.returncode == 0:
+        runs = [d for d in (work / "out").iterdir() if d.is_dir()]
+        entry["files"] = digest(runs[0]) if len(runs) == 1 else {}
+    else:
+        entry["stderr"] = p.stderr.strip().splitlines()[-3:]
+    return rel, entry, wall
+
+
 def record(args) -> int:
     out = Path(args.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
     manifest = {}
-    for cfg_path in configs(args.only):
-        rel = cfg_path.relative_to(REPO).as_posix()
-        key = re.sub(r"[^A-Za-z0-9_.-]", "+", rel)
-        text = cfg_path.read_text()
-        cfg = tomllib.loads(text)
-        kind = kind_of(cfg)
-        scale, every = smoke(kind, cfg[kind])
-        if every is not None:
-            text = with_checkpoint_every(text, kind, every)
-        work = out / "runs" / key
-        work.mkdir(parents=True, exist_ok=True)
-        smoke_cfg = work / cfg_path.name
-        smoke_cfg.write_text(text)
-        cmd = [str(args.cascade), "run", str(smoke_cfg), "--scale", repr(scale), "--seeds", "0",
-               "--threads", "1", "--quiet", "--overwrite", "--out", str(work / "out")]
-        t0 = time.perf_counter()
-        p = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, "RAYON_NUM_THREADS": "1"})
-        wall = time.perf_counter() - t0
-        entry = {"kind": kind, "scale": scale, "rc": p.returncode}
-        if p.returncode == 0:
-            runs = [d for d in (work / "out").iterdir() if d.is_dir()]
-            entry["files"] = digest(runs[0]) if len(runs) == 1 else {}
-        else:
-            entry["stderr"] = p.stderr.strip().splitlines()[-3:]
-        manifest[rel] = entry
-        status = f"{len(entry.get('files', {}))} files" if p.returncode == 0 else f"exit {p.returncode}"
-        print(f"{wall:7.1f} s  {rel}: {status}", flush=True)
-        (out / "manifest.json").write_text(json.dumps(manifest, indent=1, sort_keys=True))
+    with ThreadPoolExecutor(max_workers=args.jobs) as pool:
+        todo = [pool.submit(record_one, args, out, c) for c in configs(args.only)]
+        for done in as_completed(todo):
+            rel, entry, wall = done.result()
+            manifest[rel] = entry
+            files = entry.get("files", {})
+            status = f"{len(files)} files" if entry["rc"] == 0 else f"exit {entry['rc']}"
+            print(f"{wall:7.1f} s  {rel}: {status}", flush=True)
+            (out / "manifest.json").write_text(json.dumps(manifest, indent=1, sort_keys=True))
     return 0
 
 
@@ -157,6 +167,7 @@ def main() -> int:
     r.add_argument("--cascade", type=Path, required=True, help="the binary (with --features mujoco)")
     r.add_argument("--out", required=True, help="working folder; manifest.json is written there")
     r.add_argument("--only", help="only configs whose path contains this")
+    r.add_argument("--jobs", type=int, default=1, help="runs at a time (one thread each)")
     c = sub.add_parser("compare", help="compare two manifests")
     c.add_argument("a")
     c.add_argument("b")
