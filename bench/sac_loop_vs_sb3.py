@@ -35,7 +35,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import statistics
 import subprocess
 import sys
@@ -46,22 +45,9 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parent.parent
 CONFIG = "bench/sac_halfcheetah.toml"
 CONFIG_STEPS = 100_000  # total_steps of CONFIG, the base of --scale
-ONE_THREAD = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1",
-              "RAYON_NUM_THREADS": "1"}
 
-
-def one_thread_env() -> dict:
-    env = dict(os.environ)
-    env.update(ONE_THREAD)
-    env.pop("OMP_WAIT_POLICY", None)
-    return env
-
-
-def cpu_model() -> str:
-    for line in Path("/proc/cpuinfo").read_text().splitlines():
-        if line.startswith("model name"):
-            return line.split(":", 1)[1].strip()
-    return "?"
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from ppo_vs_sb3 import cpu_model, one_thread_env  # noqa: E402  (the same helpers as there)
 
 
 def sb3_worker(steps: int, seed: int, out: Path) -> None:
