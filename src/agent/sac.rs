@@ -418,7 +418,7 @@ impl Sac {
         concat_rows(&mut s.sa, batch.obs, od, batch.action, ad);
         let inv_n = 1.0 / n as f32;
         // Every forward pass uses the pre-update parameters; they run on two threads in two
-        // phases of equal work (one network pass each side, then two):
+        // phases of equal work (two network passes on each side in each phase):
         // 1. π(s) and fresh reparameterised actions ã ~ π(·|s), then Q1(s, a)
         //    | Q2(s, a), V_target(s');
         // 2. Q1(s, ã) and its input gradient ∂Q1/∂ã (for eq. 5.4) | Q2(s, ã), V(s).
