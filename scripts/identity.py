@@ -8,13 +8,21 @@ file the run writes that a refactor must not change, and compare two such record
 
 Configs: every `experiments/*.toml` and every `config.toml` under `docs/results/` (resolved
 configs of committed runs). Each is copied with its kind's `checkpoint_every` rewritten so that
-the smoke run writes at least two checkpoints, then run with `--scale` from `smoke()` (the kind's
+the smoke run writes at least two checkpoints besides its last, then run with `--scale` from `smoke()` (the kind's
 smoke length), `--seeds 0`, `--threads 1`. Hashed: every metrics CSV, `summary.json`,
 `report.*`, the figures (PNG and SVG) and `config.toml`; not hashed: `timing.json` (wall
 clock), TensorBoard event files (named by the clock) and checkpoints (their stamp names the
 event file). The binary needs `--features mujoco` for the MuJoCo configs; `--only SUBSTR`
 runs the configs whose path contains SUBSTR; `--jobs N` runs N at a time (one thread each). A run that fails is recorded with its exit
 status and the end of its stderr, and compares equal only to the same failure.
+
+The checkpoint test (a unit checkpointed by the old binary and resumed by the new one must
+end in the same files as the new binary's own run):
+
+    python3 scripts/identity.py record --cascade OLD --resume-with NEW --out /tmp/id_resumed
+    python3 scripts/identity.py compare /tmp/id_new/manifest.json /tmp/id_resumed/manifest.json
+
+(kinds without checkpoints, effective LR and replay ages, are run straight by OLD there).
 """
 
 from __future__ import annotations
@@ -32,23 +40,27 @@ from concurrent.futures import ThreadPoolExecutor, as_completed
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
-# Per kind: how to size a smoke run from the config section `sec` -> (scale, checkpoint_every).
-# None for checkpoint_every: the kind has no checkpoint cadence to set.
+# Per kind: how to size a smoke run from the config section `sec`: (scale, checkpoint_every,
+# stop_after). checkpoint_every None: the kind has no checkpoint cadence to set; stop_after is
+# where `--resume-with` stops the first binary (the hidden `--stop-after`, which counts
+# episodes, or updates for self-play), after its first checkpoint, None: not resumable.
 
 
-def smoke(kind: str, sec: dict) -> tuple[float, int | None]:
+def smoke(kind: str, sec: dict) -> tuple[float, int | None, int | None]:
     if kind == "policy_consolidation":
-        # 2 PPO iterations of Table 4.1's horizon 2048, a checkpoint after each.
-        return 4096 / sec.get("total_steps", 20_000_000), 2048
+        # 4 PPO iterations of Table 4.1's horizon 2048, a checkpoint after each.
+        return 8192 / sec.get("total_steps", 20_000_000), 2048, 5
     if kind == "continual_sac":
-        return 400 / sec.get("total_steps", 5_000_000), 150
+        # Checkpoints come at episode ends: Pendulum's are 200 steps, MuJoCo's 1,000.
+        steps = 600 if sec.get("env") == "Pendulum-v1" else 2100
+        return steps / sec.get("total_steps", 5_000_000), steps // 3, 2
     if kind == "self_play":
-        return 2 * 16 * 256 / sec.get("total_steps", 600_000_000), 4096
+        return 2 * 16 * 256 / sec.get("total_steps", 600_000_000), 4096, 1
     if kind == "deep_q":
-        return 0.0005, 5
+        return 0.0005, 5, 7
     if kind == "gridworld":
-        return 0.002, 5
-    return 0.001, None
+        return 0.002, 5, 7
+    return 0.001, None, None
 
 
 def kind_of(cfg: dict) -> str:
@@ -99,7 +111,7 @@ def record_one(args, out: Path, cfg_path: Path) -> tuple[str, dict, float]:
     text = cfg_path.read_text()
     cfg = tomllib.loads(text)
     kind = kind_of(cfg)
-    scale, every = smoke(kind, cfg[kind])
+    scale, every, stop = smoke(kind, cfg[kind])
     if every is not None:
         text = with_checkpoint_every(text, kind, every)
     work = out / "runs" / key
@@ -108,9 +120,15 @@ def record_one(args, out: Path, cfg_path: Path) -> tuple[str, dict, float]:
     smoke_cfg.write_text(text)
     cmd = [str(args.cascade), "run", str(smoke_cfg), "--scale", repr(scale), "--seeds", "0",
            "--threads", "1", "--quiet", "--overwrite", "--out", str(work / "out")]
+    env = {**os.environ, "RAYON_NUM_THREADS": "1"}
     t0 = time.perf_counter()
-    p = subprocess.run(cmd, capture_output=True, text=True,
-                       env={**os.environ, "RAYON_NUM_THREADS": "1"})
+    if args.resume_with and stop is not None:
+        # Stopped as if killed after its first checkpoint, then resumed by the other binary.
+        subprocess.run(cmd + ["--stop-after", str(stop)], capture_output=True, env=env)
+        name = tomllib.loads(text)["name"]
+        cmd = [str(args.resume_with), "resume", str(work / "out" / name), "--threads", "1",
+               "--quiet"]
+    p = subprocess.run(cmd, capture_output=True, text=True, env=env)
     wall = time.perf_counter() - t0
     entry = {"kind": kind, "scale": scale, "rc": p.returncode}
     if p.returncode == 0:
@@ -168,6 +186,9 @@ def main() -> int:
     r.add_argument("--out", required=True, help="working folder; manifest.json is written there")
     r.add_argument("--only", help="only configs whose path contains this")
     r.add_argument("--jobs", type=int, default=1, help="runs at a time (one thread each)")
+    r.add_argument("--resume-with", type=Path, help="stop each run of --cascade after its "
+                   "first checkpoint and let this binary resume it (compare with a plain record "
+                   "of this binary)")
     c = sub.add_parser("compare", help="compare two manifests")
     c.add_argument("a")
     c.add_argument("b")
