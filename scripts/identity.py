@@ -125,8 +125,7 @@ def record_one(args, out: Path, cfg_path: Path) -> tuple[str, dict, float]:
     if args.resume_with and stop is not None:
         # Stopped as if killed after its first checkpoint, then resumed by the other binary.
         subprocess.run(cmd + ["--stop-after", str(stop)], capture_output=True, env=env)
-        name = tomllib.loads(text)["name"]
-        cmd = [str(args.resume_with), "resume", str(work / "out" / name), "--threads", "1",
+        cmd = [str(args.resume_with), "resume", str(work / "out" / cfg["name"]), "--threads", "1",
                "--quiet"]
     p = subprocess.run(cmd, capture_output=True, text=True, env=env)
     wall = time.perf_counter() - t0

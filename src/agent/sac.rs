@@ -253,17 +253,27 @@ struct Scratch {
     ws_vt: Workspace,
     ws_act: Workspace,
     sa: Vec<f32>,
-    sa_pi: Vec<f32>,
-    eps: Vec<f32>,
-    draws: Vec<squashed_gaussian::Draw>,
+    fresh: FreshActions,
     d_pi: Vec<f32>,
     d1: Vec<f32>,
     d2: Vec<f32>,
     d_v: Vec<f32>,
     q_target: Vec<f32>,
-    logp: Vec<f32>,
     corr: Corrections,
     irm: IrmScratch,
+}
+
+/// Fresh reparameterised actions `ã ~ π(·|s)` for one batch.
+#[derive(Debug, Clone, Default)]
+struct FreshActions {
+    /// The unit-normal draws, `n × act`.
+    eps: Vec<f32>,
+    /// Each dimension's draw, `n × act`.
+    draws: Vec<squashed_gaussian::Draw>,
+    /// Each sample's `log π(ã|s)`.
+    logp: Vec<f32>,
+    /// The rows `[s | ã]`, `n × (obs + act)`.
+    sa_pi: Vec<f32>,
 }
 
 /// Per-sample terms of §5.8's corrections for one update.
@@ -441,17 +451,14 @@ impl Sac {
                 ws_v,
                 ws_vt,
                 sa,
-                sa_pi,
-                eps,
-                draws,
-                logp,
+                fresh,
                 ..
             } = &mut *s;
             let sa = &*sa;
             rayon::join(
                 || {
                     let pi_out = pi.forward(batch.obs, n, 0, ws_pi);
-                    sample_actions(pi_out, batch.obs, od, rng, eps, draws, logp, sa_pi);
+                    fresh.sample(pi_out, batch.obs, od, rng);
                     q1.forward(sa, n, 0, ws_q1);
                 },
                 || {
@@ -459,7 +466,7 @@ impl Sac {
                     v_target.forward(batch.next_obs, n, 0, ws_vt);
                 },
             );
-            let sa_pi = &*sa_pi;
+            let sa_pi = &*fresh.sa_pi;
             rayon::join(
                 || {
                     q1.forward(sa_pi, n, 0, ws_q1_pi);
@@ -498,12 +505,14 @@ impl Sac {
             s.d2.push((q2[b] - target) * w);
             stats.q_loss += 0.25 * ((q1[b] - target).powi(2) + (q2[b] - target).powi(2)) * w;
             // eq. 5.1, with BRAC's value penalty (eq. 5.19)
-            let v_target = q1_pi[b].min(q2_pi[b]) - alpha * s.logp[b] - brac * s.corr.brac_kl[b];
+            let v_target =
+                q1_pi[b].min(q2_pi[b]) - alpha * s.fresh.logp[b] - brac * s.corr.brac_kl[b];
             s.d_v.push((v[b] - v_target) * w);
             stats.v_loss += 0.5 * (v[b] - v_target).powi(2) * w;
-            stats.policy_loss += (alpha * s.logp[b] - q1_pi[b] + brac * s.corr.brac_kl[b]) * inv_n;
+            stats.policy_loss +=
+                (alpha * s.fresh.logp[b] - q1_pi[b] + brac * s.corr.brac_kl[b]) * inv_n;
             stats.brac_kl += s.corr.brac_kl[b] * inv_n;
-            stats.entropy -= s.logp[b] * inv_n;
+            stats.entropy -= s.fresh.logp[b] * inv_n;
             stats.q_mean += q1[b] * inv_n;
             stats.v_mean += v[b] * inv_n;
         }
@@ -516,7 +525,7 @@ impl Sac {
             // ReF-ER (eq. 5.16): β for near-policy samples, 0 for far ones (1 without it).
             let wp = s.corr.w_policy[b];
             for j in 0..ad {
-                let d = s.draws[b * ad + j];
+                let d = s.fresh.draws[b * ad + j];
                 // dq_da already carries −1/n.
                 let g = dq_da[b * (od + ad) + od + j];
                 let (im, il) = (b * 2 * ad + j, b * 2 * ad + ad + j);
@@ -586,7 +595,7 @@ impl Sac {
         }
 
         // Entropy coefficient: ∂/∂logα of −E[logα (logp + H)] = −E[logp + H].
-        let g_alpha = -s.logp.iter().map(|lp| lp + h).sum::<f32>() * inv_n;
+        let g_alpha = -s.fresh.logp.iter().map(|lp| lp + h).sum::<f32>() * inv_n;
 
         // Apply every step, on two threads.
         {
@@ -866,40 +875,32 @@ pub fn scale_action(a: &[f32], low: &[f64], high: &[f64]) -> Vec<f64> {
         .collect()
 }
 
-/// Fresh reparameterised actions `ã ~ π(·|s)` from the policy outputs `pi_out`
-/// (`n × 2 act`): the unit-normal draws in `eps`, each dimension's draw in `draws`, each
-/// sample's `log π(ã|s)` in `logp`, and the rows `[s | ã]` in `sa_pi`.
-#[allow(clippy::too_many_arguments)]
-fn sample_actions(
-    pi_out: &[f32],
-    obs: &[f32],
-    od: usize,
-    rng: &mut Rng,
-    eps: &mut Vec<f32>,
-    draws: &mut Vec<squashed_gaussian::Draw>,
-    logp: &mut Vec<f32>,
-    sa_pi: &mut Vec<f32>,
-) {
-    let ad = pi_out.len() / (obs.len() / od) / 2;
-    eps.clear();
-    eps.extend((0..pi_out.len() / 2).map(|_| -> f32 { StandardNormal.sample(&mut *rng) }));
-    draws.clear();
-    logp.clear();
-    sa_pi.clear();
-    for ((row, s), e) in pi_out
-        .chunks_exact(2 * ad)
-        .zip(obs.chunks_exact(od))
-        .zip(eps.chunks_exact(ad))
-    {
-        let mut lp = 0.0;
-        sa_pi.extend_from_slice(s);
-        for j in 0..ad {
-            let d = draw(row[j], row[ad + j], e[j]);
-            lp += d.log_prob;
-            sa_pi.push(d.a);
-            draws.push(d);
+impl FreshActions {
+    /// Draw `ã ~ π(·|s)` for the states `obs` (`n × od`) from the policy outputs `pi_out`
+    /// (`n × 2 act`: pre-squash means, then raw log-stds).
+    fn sample(&mut self, pi_out: &[f32], obs: &[f32], od: usize, rng: &mut Rng) {
+        let ad = pi_out.len() / (obs.len() / od) / 2;
+        self.eps.clear();
+        self.eps
+            .extend((0..pi_out.len() / 2).map(|_| -> f32 { StandardNormal.sample(&mut *rng) }));
+        self.draws.clear();
+        self.logp.clear();
+        self.sa_pi.clear();
+        for ((row, s), e) in pi_out
+            .chunks_exact(2 * ad)
+            .zip(obs.chunks_exact(od))
+            .zip(self.eps.chunks_exact(ad))
+        {
+            let mut lp = 0.0;
+            self.sa_pi.extend_from_slice(s);
+            for j in 0..ad {
+                let d = draw(row[j], row[ad + j], e[j]);
+                lp += d.log_prob;
+                self.sa_pi.push(d.a);
+                self.draws.push(d);
+            }
+            self.logp.push(lp);
         }
-        logp.push(lp);
     }
 }
 

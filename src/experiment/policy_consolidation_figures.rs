@@ -20,8 +20,7 @@ use serde::{Deserialize, Serialize};
 
 use super::curves::{bin_centres, binned, bins_for, last_step, last_tenth, up_to};
 use super::partial::{self, Completeness, Counts};
-use super::plot::scale_note;
-use super::plot::{self, Figure, Panel, Series};
+use super::plot::{self, Figure, Panel, Series, scale_note};
 use super::policy_consolidation::{PolicyConsolidationConfig, files};
 use super::rundir::{self, run_dir};
 use super::stats::{self, AcrossSeeds, MeanSd};

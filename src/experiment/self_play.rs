@@ -288,8 +288,7 @@ pub fn checked_snapshots(
 pub fn report(cfg: &SelfPlayConfig, scale: f64, seeds: &[u64], root: &Path) -> Result<()> {
     use super::curves::{bin_centres, binned, bins_for, last_step};
     use super::partial::{self, Completeness, Counts};
-    use super::plot::scale_note;
-    use super::plot::{self, Figure, Panel, Series};
+    use super::plot::{self, Figure, Panel, Series, scale_note};
     use super::rundir::{self, run_dir};
     use super::stats::{self, AcrossSeeds};
 
