@@ -189,8 +189,8 @@ fn robosumo(c: &mut Criterion) {
 fn self_play_loop(c: &mut Criterion) {
     use cascade_rl::agent::ppo::{Objective, PpoParams};
     use cascade_rl::experiment::policy_consolidation::PpoAgentSpec;
-    use cascade_rl::experiment::rundir::RunControl;
     use cascade_rl::experiment::self_play::{SelfPlayConfig, run_one};
+    use cascade_rl::run::rundir::RunControl;
     const ROLLOUT: u64 = 16 * 256;
     let cfg = SelfPlayConfig {
         total_steps: ROLLOUT,

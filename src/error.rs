@@ -40,10 +40,10 @@ pub enum Error {
     #[error("{0}")]
     Env(String),
     /// The run stopped on SIGINT or SIGTERM after checkpointing every running unit
-    /// ([`crate::experiment::interrupt`]).
+    /// ([`crate::run::interrupt`]).
     #[error(
         "stopped by {}: every running unit wrote a checkpoint; `cascade resume {}` continues",
-        crate::experiment::interrupt::name(*signal),
+        crate::run::interrupt::name(*signal),
         root.display()
     )]
     Interrupted {

@@ -19,11 +19,13 @@
 #![warn(missing_docs)]
 
 pub mod agent;
+pub mod analysis;
 pub mod env;
 pub mod error;
 pub mod experiment;
 pub mod memory;
 pub mod nn;
 pub mod rng;
+pub mod run;
 
 pub use error::{Error, Result};

@@ -5,9 +5,14 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use cascade_rl::Error;
-use cascade_rl::experiment::run::{self, RunOptions};
-use cascade_rl::experiment::slurm::{self, SlurmOptions};
-use cascade_rl::experiment::{ExperimentConfig, catalog, interrupt, report, status, tournament};
+use cascade_rl::analysis::report;
+use cascade_rl::experiment::ExperimentConfig;
+use cascade_rl::experiment::self_play::tournament;
+use cascade_rl::run::catalog;
+use cascade_rl::run::interrupt;
+use cascade_rl::run::slurm::{self, SlurmOptions};
+use cascade_rl::run::status;
+use cascade_rl::run::{self, RunOptions};
 use clap::{Args, Parser, Subcommand};
 
 /// Continual reinforcement learning with memory at multiple timescales (Kaplanis, 2020).

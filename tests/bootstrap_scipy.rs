@@ -9,7 +9,7 @@
 //! test first checks that 1 % is at least 5 standard errors of that difference, so it
 //! cannot pass by luck; the largest error seen is printed (`--nocapture`).
 
-use cascade_rl::experiment::cl_metrics::{self, Interval};
+use cascade_rl::analysis::cl_metrics::{self, Interval};
 use cascade_rl::rng;
 use serde::Deserialize;
 

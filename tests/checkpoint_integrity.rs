@@ -13,7 +13,7 @@ mod integrity;
 use std::fs;
 use std::path::Path;
 
-use cascade_rl::experiment::rundir::{self, Format, Role};
+use cascade_rl::run::rundir::{self, Format, Role};
 use common::{TINY_DEEP_Q, TINY_GRIDWORLD, TINY_PC, TINY_SAC, ok, path, write};
 
 /// Run `cfg_text` (an experiment of one unit, `unit`, named `name`) under `tmp`, stopped

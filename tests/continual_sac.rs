@@ -232,7 +232,7 @@ fn mujoco_envs_without_the_feature_are_a_clear_error() {
 #[cfg(feature = "mujoco")]
 #[test]
 fn every_chapter_5_figure_runs_at_tiny_scale() {
-    use cascade_rl::experiment::catalog;
+    use cascade_rl::run::catalog;
     let tmp = tempfile::tempdir().unwrap();
     let figures = [
         "fig5.4", "fig5.5", "fig5.6", "fig5.7", "fig5.8", "fig5.9", "fig5.10", "fig5.11", "fig5.12",

@@ -370,7 +370,7 @@ fn diverging_run_stops_with_a_message_and_keeps_its_last_good_checkpoint() {
     let ck = tmp
         .path()
         .join("tiny_deep/control/seed_5/checkpoint.safetensors");
-    let loaded = cascade_rl::experiment::rundir::load_checkpoint::<serde_json::Value>(&ck)
+    let loaded = cascade_rl::run::rundir::load_checkpoint::<serde_json::Value>(&ck)
         .unwrap()
         .expect("a checkpoint was kept");
     let episode = loaded.state["episode"].as_u64().unwrap();

@@ -393,7 +393,7 @@ fn a_unit_in_use_is_refused_naming_the_holder_and_a_stale_lock_is_taken_over() {
     let tmp = tempfile::tempdir().unwrap();
     let root = common::tiny_gridworld_run(tmp.path(), Some(30));
     let lock = root.join("control/seed_3/.lock");
-    let held = cascade_rl::experiment::rundir::Lock::acquire(&lock, "test").unwrap();
+    let held = cascade_rl::run::rundir::Lock::acquire(&lock, "test").unwrap();
     let files = snapshot(&root);
     refused(
         &root,
@@ -445,8 +445,7 @@ fn status_reports_each_unit_and_the_grid() {
     let tmp = tempfile::tempdir().unwrap();
     let root = common::tiny_gridworld_run(tmp.path(), Some(30));
     let held =
-        cascade_rl::experiment::rundir::Lock::acquire(&root.join("control/seed_4/.lock"), "test")
-            .unwrap();
+        cascade_rl::run::rundir::Lock::acquire(&root.join("control/seed_4/.lock"), "test").unwrap();
     let text = ok(&["status", root.to_str().unwrap()]);
     // 3 agents × 2 seeds of 160 episodes, each stopped after 30 of this invocation.
     assert!(text.contains("tiny: 6 units"), "{text}");

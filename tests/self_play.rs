@@ -10,7 +10,7 @@
 mod common;
 mod integrity;
 
-use cascade_rl::experiment::rundir::{self, Format, Role};
+use cascade_rl::run::rundir::{self, Format, Role};
 use common::{assert_has, metrics_files, ok, path, write};
 use std::fs;
 use std::path::Path;

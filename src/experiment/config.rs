@@ -10,14 +10,14 @@ use std::path::Path;
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 
-use super::continual_sac::ContinualSacConfig;
-use super::deep_q::{DeepQConfig, ScaleMode};
-use super::effective_lr::EffectiveLrConfig;
-use super::gridworld::GridworldConfig;
-use super::policy_consolidation::PolicyConsolidationConfig;
-use super::replay_ages::ReplayAgesConfig;
-use super::self_play::SelfPlayConfig;
 use crate::error::{Error, Result};
+use crate::experiment::continual_sac::ContinualSacConfig;
+use crate::experiment::deep_q::{DeepQConfig, ScaleMode};
+use crate::experiment::effective_lr::EffectiveLrConfig;
+use crate::experiment::gridworld::GridworldConfig;
+use crate::experiment::policy_consolidation::PolicyConsolidationConfig;
+use crate::experiment::replay_ages::ReplayAgesConfig;
+use crate::experiment::self_play::SelfPlayConfig;
 
 /// A whole experiment file.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -236,7 +236,7 @@ impl ExperimentConfig {
     }
 
     /// Every setting the numbers of unit `agent` (an index into the section's agents)
-    /// depend on ([`super::rundir::Identity::settings`]): the config as JSON without the
+    /// depend on ([`crate::run::rundir::Identity::settings`]): the config as JSON without the
     /// run's name, its seed list, its reference run, the other agents' entries and whatever
     /// only draws the figures — the `report` table (which figure, its files, its title) and
     /// the agent's legend `label` and panel `group` — so that a figure may be retitled or

@@ -1,5 +1,5 @@
 //! The self-play tournaments of Fig 4.3 (§4.4.2), played between the snapshots a self-play
-//! run directory holds ([`super::self_play`]):
+//! run directory holds ([`crate::experiment::self_play`]):
 //! - **(a) history**: each unit's final policy (its last snapshot: the final one once the unit
 //!   has finished, the latest so far while it runs) against each of its own snapshots;
 //! - **(b) versus baselines**: each policy-consolidation unit against each baseline unit at
@@ -26,14 +26,14 @@ use std::path::Path;
 
 use serde::Serialize;
 
-use super::config::{ExperimentConfig, Kind};
-use super::plot::scale_note;
-use super::plot::{self, Figure, Panel, Series};
-use super::run::load_run_config;
-use super::rundir::{self, Identity, run_dir};
-use super::self_play::{self, SelfPlayConfig};
 use crate::agent::ppo::Objective;
+use crate::analysis::plot::scale_note;
+use crate::analysis::plot::{self, Figure, Panel, Series};
 use crate::error::{Error, Result};
+use crate::experiment::config::{ExperimentConfig, Kind};
+use crate::experiment::self_play::{self, SelfPlayConfig};
+use crate::run::load_run_config;
+use crate::run::rundir::{self, Identity, run_dir};
 
 /// How a tournament is played.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -360,9 +360,9 @@ fn versus_by_baseline(versus: &[Curve], smooth: usize) -> Vec<Series> {
                     .map(|c| c.points.iter().find(|p| p.step == s).map(|p| p.score))
                     .collect()
             };
-            let ms: Vec<super::stats::MeanSd> = steps
+            let ms: Vec<crate::analysis::stats::MeanSd> = steps
                 .iter()
-                .map(|&s| super::stats::mean_sd(&at(s)))
+                .map(|&s| crate::analysis::stats::mean_sd(&at(s)))
                 .collect();
             let mean: Vec<f64> = ms.iter().map(|m| m.mean.unwrap_or(f64::NAN)).collect();
             Series {

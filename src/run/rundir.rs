@@ -50,8 +50,8 @@ use safetensors::tensor::Dtype;
 use serde::Serialize;
 use serde::de::DeserializeOwned;
 
-use super::config::ExperimentConfig;
 use crate::error::{Error, Result};
+use crate::experiment::config::ExperimentConfig;
 
 /// The directory of one agent's run with one seed: `<root>/<agent>/seed_<seed>`.
 pub fn run_dir(root: &Path, agent: &str, seed: u64) -> PathBuf {

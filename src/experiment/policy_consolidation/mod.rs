@@ -22,19 +22,21 @@
 //!   integration state mid-episode and every random stream, so a resumed run continues bit
 //!   for bit.
 
+pub mod figures;
+
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use super::config::Check;
-use super::rundir::{RunControl, Tensor};
-use super::runloop::{self, Layout, Marks, Resumable, Start, Unit};
 use crate::agent::ppo::{Objective, Ppo, PpoParams, RunningMeanStd, Truncation, UpdateStats};
 use crate::env::{Env, Pendulum, Space, TimeLimit};
 use crate::error::{Error, Result};
+use crate::experiment::config::Check;
 use crate::memory::policy::KlDirection;
 use crate::nn::Adam;
 use crate::rng::{self, Rng};
+use crate::run::rundir::{RunControl, Tensor};
+use crate::run::runloop::{self, Layout, Marks, Resumable, Start, Unit};
 
 /// One agent of the grid: a name and what it changes of the shared `[ppo]` parameters.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -20,25 +20,27 @@
 //! - **Snapshots** (Fig 4.3's history): π1 (its network, log-std and observation
 //!   normaliser) at the start and after every `snapshot_every` updates, each a safetensors
 //!   file `snapshots/update_<update>.safetensors` in the unit's directory, stamped with the
-//!   unit's identity and checksummed as checkpoints are ([`super::rundir::Role::Snapshot`]);
-//!   [`crate::experiment::tournament`] checks ([`checked_snapshots`]) and plays them.
+//!   unit's identity and checksummed as checkpoints are ([`crate::run::rundir::Role::Snapshot`]);
+//!   [`crate::experiment::self_play::tournament`] checks ([`checked_snapshots`]) and plays them.
 //! - **Metrics**: `episodes.csv` — every finished episode of player 0 (its score 1 / ½ / 0,
 //!   whether both fell, length, curriculum return, α); `updates.csv`, `cascade_kl.csv` and
-//!   TensorBoard as the single-agent experiments ([`super::policy_consolidation`]).
+//!   TensorBoard as the single-agent experiments ([`crate::experiment::policy_consolidation`]).
 //! - **Checkpoints**: every network, Adam moment and normaliser, every ring's physics
 //!   mid-episode and every random stream, at the first update boundary after every
 //!   `checkpoint_every` steps and on SIGINT / SIGTERM: a resumed run continues bit for bit.
 //! - **Scale**: `--scale` runs that fraction of `total_steps` (Table 4.1: 600 M), with the
 //!   curriculum and the snapshot cadence as configured.
 
+pub mod tournament;
+
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use super::config::Check;
-use super::policy_consolidation::PpoAgentSpec;
 use crate::agent::ppo::PpoParams;
 use crate::error::{Error, Result};
+use crate::experiment::config::Check;
+use crate::experiment::policy_consolidation::PpoAgentSpec;
 
 /// The `[self_play]` section.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -105,7 +107,7 @@ impl SelfPlayConfig {
             u64::from(self.episode_steps),
             1,
         )?;
-        super::policy_consolidation::check_agents(c, s, &self.ppo, &self.agents)?;
+        crate::experiment::policy_consolidation::check_agents(c, s, &self.ppo, &self.agents)?;
         for (i, a) in self.agents.iter().enumerate() {
             c.ensure(
                 a.switch_every.is_none(),
@@ -198,18 +200,18 @@ pub fn snapshots(dir: &Path) -> Result<Vec<(u64, std::path::PathBuf)>> {
 }
 
 /// The snapshots of the unit in `dir` ([`snapshots`]) as `cascade tournament` may play them:
-/// each checked whole ([`super::rundir::read_head`]: its checksum, header and tensors) and against
+/// each checked whole ([`crate::run::rundir::read_head`]: its checksum, header and tensors) and against
 /// its unit. Refused, in one line naming the file: a damaged snapshot; a checkpoint in place
 /// of one; a snapshot of another unit or of other settings than `want`'s (its stamp:
-/// [`super::rundir::Identity::foreign`]); one whose update is not the one its name says; and one past the
+/// [`crate::run::rundir::Identity::foreign`]); one whose update is not the one its name says; and one past the
 /// unit's last update, its checkpoint's (which must be there and sound, and belong to the
 /// unit too). A snapshot of the format before checksums carries no identity and is accepted
-/// as it is (see [`super::rundir`]'s docs for how such a file is told apart).
+/// as it is (see [`crate::run::rundir`]'s docs for how such a file is told apart).
 pub fn checked_snapshots(
     dir: &Path,
-    want: &super::rundir::Identity,
+    want: &crate::run::rundir::Identity,
 ) -> Result<Vec<(u64, std::path::PathBuf)>> {
-    use super::rundir::{self, Format, Role};
+    use crate::run::rundir::{self, Format, Role};
     let refuse = |path: &Path, why: String| Error::Invalid {
         path: path.to_owned(),
         message: format!("{why}; not playing unit {}", want.unit),
@@ -283,14 +285,14 @@ pub fn checked_snapshots(
 /// agent, player 0's curriculum return and episode length over steps (episodes binned by
 /// the step they ended at), mean ± s.d. over seeds. Units not started are listed as such
 /// (with empty curves); a run not finished gets a `partial` field and its figure says so
-/// ([`super::partial`]). A non-finite value in a column read here is refused
-/// ([`super::rundir::require_finite`]).
+/// ([`crate::analysis::partial`]). A non-finite value in a column read here is refused
+/// ([`crate::run::rundir::require_finite`]).
 pub fn report(cfg: &SelfPlayConfig, scale: f64, seeds: &[u64], root: &Path) -> Result<()> {
-    use super::curves::{bin_centres, binned, bins_for, last_step};
-    use super::partial::{self, Completeness, Counts};
-    use super::plot::{self, Figure, Panel, Series, scale_note};
-    use super::rundir::{self, run_dir};
-    use super::stats::{self, AcrossSeeds};
+    use crate::analysis::curves::{bin_centres, binned, bins_for, last_step};
+    use crate::analysis::partial::{self, Completeness, Counts};
+    use crate::analysis::plot::{self, Figure, Panel, Series, scale_note};
+    use crate::analysis::stats::{self, AcrossSeeds};
+    use crate::run::rundir::{self, run_dir};
 
     let total = cfg.total_steps(scale) as f64;
     let mut not_started = Vec::new();
@@ -406,7 +408,7 @@ pub fn run_one(
     _spec: &PpoAgentSpec,
     _seed: u64,
     _dir: &Path,
-    _ctl: &super::rundir::RunControl,
+    _ctl: &crate::run::rundir::RunControl,
 ) -> Result<u64> {
     cfg.check_available().map(|_| 0)
 }
@@ -418,16 +420,16 @@ mod imp {
     use rayon::prelude::*;
     use serde::{Deserialize, Serialize};
 
-    use super::super::policy_consolidation::{
-        Owned, PpoAgentSpec, agent_tensors, log_update, restore_agent, update_header,
-    };
-    use super::super::rundir::{self, Role, RunControl, Tensor};
-    use super::super::runloop::{self, Layout, Marks, Resumable, Start, Unit};
     use super::{SelfPlayConfig, SnapshotMeta, files, snapshot_path};
     use crate::agent::ppo::{Ppo, PpoParams, RunningMeanStd};
     use crate::env::robosumo::{ACT_DIM, OBS_DIM, Outcome, RoboSumo, SumoStep};
     use crate::error::{Error, Result};
+    use crate::experiment::policy_consolidation::{
+        Owned, PpoAgentSpec, agent_tensors, log_update, restore_agent, update_header,
+    };
     use crate::rng::{self, Rng};
+    use crate::run::rundir::{self, Role, RunControl, Tensor};
+    use crate::run::runloop::{self, Layout, Marks, Resumable, Start, Unit};
 
     /// The update log's header: the update and its step, then the diagnostics.
     const UPDATE_HEADER: [&str; 11] = update_header(&["update", "step"]);
@@ -777,7 +779,7 @@ mod imp {
     /// A player of snapshot `path` for an agent of `params`: an agent whose π1 is the
     /// snapshot's (the other networks of a cascade are not needed to play), with its
     /// observation normaliser; `rng` drives its action sampling. The file is checked whole
-    /// first ([`rundir::load`]); whether it belongs to its unit is [`super::checked_snapshots`]'
+    /// first ([`rundir::load`]); whether it belongs to its unit is [`crate::experiment::self_play::checked_snapshots`]'
     /// concern.
     pub fn load_snapshot(path: &Path, params: &PpoParams, rng: Rng) -> Result<(Ppo, SnapshotMeta)> {
         let ck =

@@ -12,7 +12,7 @@
 //! counted as infinite, so a point is drawn at ∞ (▲) when most runs never relearnt within
 //! the epoch; `summary.json` has every run's value and the count that relearnt.
 //!
-//! A run not finished ([`super::partial`]) gets [`DeepQSummary::partial`] and its figures
+//! A run not finished ([`crate::analysis::partial`]) gets [`DeepQSummary::partial`] and its figures
 //! say so: each task's epochs are those some seed completed, each epoch's median is over the
 //! seeds that completed it (an epoch a seed never ran is not "never relearnt"), and a unit
 //! without logs is not started. The learning curve is over the seeds that have test
@@ -22,14 +22,16 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use super::deep_q::{self, DeepQConfig, ReportKind, RewardMeasure, ScaleMode, TaskKind, files};
-use super::partial::{self, Completeness, Counts, UnitState};
-use super::plot::scale_note;
-use super::plot::{self, Figure, Panel, Series};
-use super::rundir;
-use super::stats::{self, AcrossSeeds};
 use crate::agent::soft_q::TargetUpdate;
+use crate::analysis::partial::{self, Completeness, Counts, UnitState};
+use crate::analysis::plot::scale_note;
+use crate::analysis::plot::{self, Figure, Panel, Series};
+use crate::analysis::stats::{self, AcrossSeeds};
 use crate::error::Result;
+use crate::experiment::deep_q::{
+    self, DeepQConfig, ReportKind, RewardMeasure, ScaleMode, TaskKind, files,
+};
+use crate::run::rundir;
 
 /// One task's per-epoch results for one agent (the epochs where the task was trained).
 #[derive(Debug, Clone, Serialize, Deserialize)]

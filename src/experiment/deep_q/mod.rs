@@ -79,22 +79,24 @@
 //! due) stops with an error naming the agent, seed and episode; its last checkpoint, which
 //! was finite, stays in place.
 
+pub mod figures;
+
 use std::collections::VecDeque;
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use super::config::Check;
-use super::rundir::{self, RunControl, Tensor};
-use super::runloop::{self, Layout, Marks, Resumable, Start, Unit};
-use super::tensorboard::EventWriter;
 use crate::agent::soft_q::{
     ChainSpec, Consolidation, Diverged, SoftQ, SoftQParams, SoftQState, TargetUpdate, TrainEvery,
     TrainStats,
 };
 use crate::env::{CartPole, Catcher, Env, Step, TimeLimit, cart_pole, catcher};
 use crate::error::{Error, Result};
+use crate::experiment::config::Check;
 use crate::rng::{self, Rng};
+use crate::run::rundir::{self, RunControl, Tensor};
+use crate::run::runloop::{self, Layout, Marks, Resumable, Start, Unit};
+use crate::run::tensorboard::EventWriter;
 
 /// A task of the rotation.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]

@@ -45,8 +45,8 @@ use plotters::prelude::*;
 use plotters::style::FontStyle;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 
-use super::rundir;
 use crate::error::{Error, Result};
+use crate::run::rundir;
 
 /// Width of every figure, in pixels.
 const WIDTH: u32 = 1200;

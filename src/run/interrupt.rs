@@ -3,7 +3,7 @@
 //! A run that receives SIGINT (Ctrl-C) or SIGTERM (what Slurm and most schedulers send before
 //! a kill) does not die in the middle of a write: [`install`]'s handler only records the
 //! signal, each running unit sees it at the next point where it could checkpoint
-//! ([`runloop::Unit::interrupted`](super::runloop::Unit::interrupted)), writes its checkpoint
+//! ([`runloop::Unit::interrupted`](crate::run::runloop::Unit::interrupted)), writes its checkpoint
 //! there and returns, units not yet started are not started, and the command ends with
 //! [`Error::Interrupted`](crate::error::Error::Interrupted) — exit status 128 + the signal's
 //! number (130 for SIGINT, 143 for SIGTERM), the shell's convention for "killed by". `cascade

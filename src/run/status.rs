@@ -13,10 +13,10 @@
 
 use std::path::Path;
 
-use super::plot::thousands;
-use super::run::{self, LOCK_FILE};
-use super::rundir::{self, Lock, run_dir};
+use crate::analysis::plot::thousands;
 use crate::error::{Error, Result};
+use crate::run::rundir::{self, Lock, run_dir};
+use crate::run::{self, LOCK_FILE};
 
 /// Where one unit stands.
 #[derive(Debug, Clone, PartialEq)]

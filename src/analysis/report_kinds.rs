@@ -1,6 +1,6 @@
 //! The continual-learning metrics of each experiment kind, from the per-seed series of a run
 //! directory's `summary.json` (what `cascade plot` extracts from the units' metrics files),
-//! as [`super::report::MetricValues`] for [`super::report`] to tabulate.
+//! as [`crate::analysis::report::MetricValues`] for [`crate::analysis::report`] to tabulate.
 //!
 //! [`read`] first refreshes `summary.json` (and the figures) from the units' metrics files
 //! exactly as `cascade plot` does, when the directory holds them; a directory without them —
@@ -36,7 +36,7 @@
 //!   over the run, too coarse for times within a task period.
 //!
 //! **A partial run** (some unit not finished: `summary.json`'s `partial` field, see
-//! [`super::partial`]) is measured over each agent's *horizon* only — the epochs (grid world,
+//! [`crate::analysis::partial`]) is measured over each agent's *horizon* only — the epochs (grid world,
 //! deep Q), training episodes (deep-Q curves) or steps (continual SAC, policy consolidation)
 //! that every included unit of the agents of its length ran — and over its included seeds
 //! only (a unit not started, or without a complete epoch, is left out and named in the
@@ -45,24 +45,23 @@
 //! horizon (the notes say which epoch), the last evaluation in the step bins the horizon
 //! covers, or the last tenth (fifth, for curves) of the horizon; areas and averages are over
 //! the horizon; a time the criterion did not meet within a curve's horizon counts as the
-//! horizon's length. The report's header carries the run's marker ([`super::report`]).
+//! horizon's length. The report's header carries the run's marker ([`crate::analysis::report`]).
 
 use std::path::Path;
 
 use serde::de::DeserializeOwned;
 
-use super::config::{ExperimentConfig, Kind};
-use super::deep_q::{DeepQConfig, ReportKind};
-use super::gridworld::GridworldConfig;
-use super::partial::Completeness;
-use super::plot::thousands;
-use super::report::{AgentValues, Better, MetricValues, RunMetrics, SettingCurves};
-use super::rundir::run_dir;
-use super::stats::AcrossSeeds;
-use super::{
-    continual_sac_figures, deep_q_figures, gridworld_figures, policy_consolidation_figures, run,
-};
+use crate::analysis::partial::Completeness;
+use crate::analysis::plot::thousands;
+use crate::analysis::report::{AgentValues, Better, MetricValues, RunMetrics, SettingCurves};
+use crate::analysis::stats::AcrossSeeds;
 use crate::error::{Error, Result};
+use crate::experiment::config::{ExperimentConfig, Kind};
+use crate::experiment::deep_q::{DeepQConfig, ReportKind};
+use crate::experiment::gridworld::GridworldConfig;
+use crate::experiment::{continual_sac, deep_q, gridworld, policy_consolidation};
+use crate::run;
+use crate::run::rundir::run_dir;
 
 /// Whether `cfg`'s kind has continual-learning metrics (the effective-learning-rate and
 /// replay-age experiments have none; self-play's are its tournaments, `cascade tournament`).
@@ -330,7 +329,7 @@ fn row(agent: &str, values: Vec<Vec<f64>>) -> AgentValues {
     }
 }
 
-fn gridworld(g: &GridworldConfig, agents: &[gridworld_figures::AgentSummary], m: &mut RunMetrics) {
+fn gridworld(g: &GridworldConfig, agents: &[gridworld::figures::AgentSummary], m: &mut RunMetrics) {
     let goals: Vec<String> = g
         .schedule
         .goals
@@ -486,7 +485,7 @@ fn gridworld(g: &GridworldConfig, agents: &[gridworld_figures::AgentSummary], m:
     );
 }
 
-fn deep_q(d: &DeepQConfig, agents: &[deep_q_figures::AgentSummary], m: &mut RunMetrics) {
+fn deep_q(d: &DeepQConfig, agents: &[deep_q::figures::AgentSummary], m: &mut RunMetrics) {
     if d.report.kind == ReportKind::Curve {
         return deep_q_curve(d, agents, m);
     }
@@ -629,7 +628,7 @@ fn deep_q(d: &DeepQConfig, agents: &[deep_q_figures::AgentSummary], m: &mut RunM
     );
 }
 
-fn deep_q_curve(d: &DeepQConfig, agents: &[deep_q_figures::AgentSummary], m: &mut RunMetrics) {
+fn deep_q_curve(d: &DeepQConfig, agents: &[deep_q::figures::AgentSummary], m: &mut RunMetrics) {
     let settings = vec!["test curve".to_string()];
     let threshold = d
         .tasks
@@ -685,19 +684,22 @@ fn deep_q_curve(d: &DeepQConfig, agents: &[deep_q_figures::AgentSummary], m: &mu
             .collect();
         let (mut areas, mut times) = (Vec::new(), Vec::new());
         for (x, y) in &curves {
-            let Ok(curve) = super::cl_metrics::Curve::new(x, y) else {
+            let Ok(curve) = crate::analysis::cl_metrics::Curve::new(x, y) else {
                 continue;
             };
             if x.len() >= 2 {
-                areas.push(super::cl_metrics::auc(curve, x[0], x[x.len() - 1]));
+                areas.push(crate::analysis::cl_metrics::auc(
+                    curve,
+                    x[0],
+                    x[x.len() - 1],
+                ));
             }
             times.push(
-                super::cl_metrics::time_to_threshold(curve, 0.0, 1, threshold).unwrap_or_else(
-                    || {
+                crate::analysis::cl_metrics::time_to_threshold(curve, 0.0, 1, threshold)
+                    .unwrap_or_else(|| {
                         never += 1;
                         length
-                    },
-                ),
+                    }),
             );
         }
         fin.agents
@@ -735,7 +737,7 @@ fn points_within(steps: &[f64], s: &[Option<f64>], within: &[bool]) -> (Vec<f64>
         .unzip()
 }
 
-fn continual_sac(agents: &[continual_sac_figures::AgentCurves], m: &mut RunMetrics) {
+fn continual_sac(agents: &[continual_sac::figures::AgentCurves], m: &mut RunMetrics) {
     let gravities: Vec<f64> = agents
         .first()
         .map(|a| a.eval_by_gravity.iter().map(|g| g.0).collect())
@@ -797,8 +799,8 @@ fn continual_sac(agents: &[continual_sac_figures::AgentCurves], m: &mut RunMetri
                     .iter()
                     .filter(|(x, _)| x.len() >= 2)
                     .filter_map(|(x, y)| {
-                        let c = super::cl_metrics::Curve::new(x, y).ok()?;
-                        Some(super::cl_metrics::auc(c, x[0], x[x.len() - 1]))
+                        let c = crate::analysis::cl_metrics::Curve::new(x, y).ok()?;
+                        Some(crate::analysis::cl_metrics::auc(c, x[0], x[x.len() - 1]))
                     })
                     .collect(),
             );
@@ -853,7 +855,7 @@ fn across_columns(v: &[Vec<f64>]) -> Vec<f64> {
 
 fn policy_consolidation(
     tasks: &[String],
-    agents: &[policy_consolidation_figures::AgentSummary],
+    agents: &[policy_consolidation::figures::AgentSummary],
     m: &mut RunMetrics,
 ) {
     // Numbered: the same env may be two tasks (e.g. two copies in a test).

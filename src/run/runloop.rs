@@ -19,8 +19,8 @@
 //! ```
 //! use std::path::Path;
 //! use cascade_rl::error::Result;
-//! use cascade_rl::experiment::rundir::{RunControl, Tensor};
-//! use cascade_rl::experiment::runloop::{self, Layout, Marks, Resumable, Start, Unit};
+//! use crate::run::rundir::{RunControl, Tensor};
+//! use crate::run::runloop::{self, Layout, Marks, Resumable, Start, Unit};
 //! use serde::{Deserialize, Serialize};
 //!
 //! const LAYOUT: Layout<2> = Layout {
@@ -127,10 +127,10 @@ use std::path::{Path, PathBuf};
 use serde::Serialize;
 use serde::de::DeserializeOwned;
 
-use super::interrupt;
-use super::rundir::{self, Covered, CsvLog, Loaded, Progress, RunControl, Stamp, Tensor};
-use super::tensorboard::EventWriter;
 use crate::error::{Error, Result};
+use crate::run::interrupt;
+use crate::run::rundir::{self, Covered, CsvLog, Loaded, Progress, RunControl, Stamp, Tensor};
+use crate::run::tensorboard::EventWriter;
 
 /// The files of one unit's run directory: `N` CSV logs, a TensorBoard directory and a
 /// checkpoint, named relative to the directory.
@@ -565,7 +565,7 @@ mod tests {
         let unit = Unit::resume(&new, &LAYOUT, &ctl, &mut ck.state).unwrap();
         assert_eq!(ck.state.tb_path, rel);
         assert_eq!(unit.tb.path(), new.join(&rel));
-        let scalars = super::super::tensorboard::read_scalars(&new.join(&rel)).unwrap();
+        let scalars = crate::run::tensorboard::read_scalars(&new.join(&rel)).unwrap();
         assert_eq!(scalars.len(), 1);
     }
 
@@ -616,7 +616,7 @@ mod tests {
         assert_eq!(a.rows, vec![vec![Some(1.0)], vec![Some(3.0)]]);
         assert_eq!(rundir::read_csv(&dir.join("b.csv")).unwrap().rows.len(), 1);
         assert_eq!(
-            super::super::tensorboard::read_scalars(&dir.join(&st.tb_path))
+            crate::run::tensorboard::read_scalars(&dir.join(&st.tb_path))
                 .unwrap()
                 .len(),
             1

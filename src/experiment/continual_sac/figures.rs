@@ -7,7 +7,7 @@
 //! "Final" is the mean over the episodes (or evaluations) that ended in the last tenth of the
 //! run's steps, per seed; the table gives its mean ± s.d. and ± s.e. over seeds.
 //!
-//! A run not finished ([`super::partial`]) gets a `partial` field in `summary.json` and its
+//! A run not finished ([`crate::analysis::partial`]) gets a `partial` field in `summary.json` and its
 //! figures say so; the curves show every step that ran (each bin the mean over the seeds
 //! that reached it), while "final" is the last tenth of the agent's horizon (the steps every
 //! included unit ran), so that the table and rankings compare the same training; a unit
@@ -17,13 +17,13 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use super::continual_sac::{ContinualSacConfig, files};
-use super::curves::{bin_centres, binned, bins_for, last_step, last_tenth, up_to};
-use super::partial::{self, Completeness, Counts};
-use super::plot::{self, Figure, Panel, Series, scale_note};
-use super::rundir::{self, run_dir};
-use super::stats::{self, AcrossSeeds};
+use crate::analysis::curves::{bin_centres, binned, bins_for, last_step, last_tenth, up_to};
+use crate::analysis::partial::{self, Completeness, Counts};
+use crate::analysis::plot::{self, Figure, Panel, Series, scale_note};
+use crate::analysis::stats::{self, AcrossSeeds};
 use crate::error::Result;
+use crate::experiment::continual_sac::{ContinualSacConfig, files};
+use crate::run::rundir::{self, run_dir};
 
 /// One agent's curves.
 #[derive(Debug, Clone, Serialize, Deserialize)]

@@ -39,13 +39,12 @@
 //! … throughout training", so we redraw it at the same 1000-step interval as the other
 //! settings (Table 5.1's gravity adjustment interval), mid-episode like them.
 
+pub mod figures;
+
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use super::config::Check;
-use super::rundir::{RunControl, Tensor};
-use super::runloop::{self, Layout, Marks, Resumable, Start, Unit};
 use crate::agent::sac::{
     Act, BatchRef, Behaviour, ImportanceSampling, RefEr, Sac, SacParams, scale_action,
 };
@@ -54,10 +53,13 @@ use crate::env::schedule::ValueSchedule;
 use crate::env::wrappers::Gravity;
 use crate::env::{Env, Space, TimeLimit};
 use crate::error::{Error, Result};
+use crate::experiment::config::Check;
 use crate::memory::replay::{
     AnyReplay, Batch, Dims, ReplayBuffer, ReplayConfig, ReplayKind, ReplayParts, Transition,
 };
 use crate::rng::{self, Rng};
+use crate::run::rundir::{RunControl, Tensor};
+use crate::run::runloop::{self, Layout, Marks, Resumable, Start, Unit};
 
 /// The environments this experiment can train on.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -236,7 +238,7 @@ impl ContinualSacConfig {
         c.at_most(
             "continual_sac.total_steps",
             self.total_steps,
-            super::config::MAX_UNIT_LENGTH,
+            crate::experiment::config::MAX_UNIT_LENGTH,
             "the most one unit may run",
         )?;
         c.agent_names("continual_sac", self.agents.iter().map(|a| a.name.as_str()))?;

@@ -1,8 +1,8 @@
 //! The thesis figures that `cascade reproduce` knows, each backed by a config in
 //! `experiments/` (embedded in the binary, so `reproduce` works from anywhere).
 
-use super::config::ExperimentConfig;
 use crate::error::{Error, Result};
+use crate::experiment::config::ExperimentConfig;
 
 /// A reproducible figure.
 #[derive(Debug, Clone, Copy)]

@@ -16,11 +16,11 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use super::config::Check;
-use super::plot::{self, Figure, Panel, Series};
-use super::rundir;
+use crate::analysis::plot::{self, Figure, Panel, Series};
 use crate::error::{Error, Result};
+use crate::experiment::config::Check;
 use crate::memory::{BennaFusiChain, ChainParams};
+use crate::run::rundir;
 
 /// The `[effective_lr]` section.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

@@ -2,7 +2,7 @@
 //! (agents as rows, settings as columns, the mean over seeds with bootstrap intervals), with
 //! pairwise agent comparisons, rendered as Markdown, CSV, JSON and a self-contained HTML page.
 //!
-//! Each run directory's metrics come from [`super::report_kinds`] (one extractor per
+//! Each run directory's metrics come from [`crate::analysis::report_kinds`] (one extractor per
 //! experiment kind, over the per-seed series of its `summary.json`); this module only
 //! tabulates and renders them:
 //! - every cell is the mean over seeds with percentile bootstrap intervals at 90 % and 95 %
@@ -24,8 +24,8 @@
 //! [`BOOTSTRAP_SEED`] and keyed by the table, setting and agent(s), so the same inputs give
 //! the same bytes in every format, whatever the order of the run directories.
 //!
-//! **Partial runs** ([`super::partial`]): a run (or reference) whose `summary.json` says it is
-//! not finished is measured over what ran ([`super::report_kinds`]), and says so in every
+//! **Partial runs** ([`crate::analysis::partial`]): a run (or reference) whose `summary.json` says it is
+//! not finished is measured over what ran ([`crate::analysis::report_kinds`]), and says so in every
 //! format: the Markdown and HTML titles end in "— PARTIAL" and a line per such run gives its
 //! marker (each unfinished unit's `done of total`); `report.json` has [`Report::partial`]
 //! (every unit's progress and each agent's horizon, as structured fields); `report.csv` has a
@@ -40,11 +40,11 @@ use std::path::{Path, PathBuf};
 
 use serde::Serialize;
 
-use super::cl_metrics::{self, Curve, Interval};
-use super::partial::Completeness;
-use super::report_kinds;
-use super::rundir;
+use crate::analysis::cl_metrics::{self, Curve, Interval};
+use crate::analysis::partial::Completeness;
+use crate::analysis::report_kinds;
 use crate::error::{Error, Result};
+use crate::run::rundir;
 
 /// Bootstrap resamples per interval (Continual World's 10,000).
 pub const RESAMPLES: usize = 10_000;
@@ -1118,7 +1118,7 @@ mod tests {
 
     #[test]
     fn a_partial_run_is_marked_in_every_format_and_a_finished_one_in_none() {
-        use crate::experiment::partial::{Completeness, Counts, UnitProgress, UnitState};
+        use crate::analysis::partial::{Completeness, Counts, UnitProgress, UnitState};
         let tmp = tempfile::tempdir().unwrap();
         let finished = build(&[run(tmp.path(), r_metrics(), vec![])], None).unwrap();
         for text in [

@@ -9,7 +9,7 @@
 //! (e.g. a shard still queued) are listed as such and drawn without their curves, so a run
 //! in progress can be plotted.
 //!
-//! A run not finished ([`super::partial`]) gets a `partial` field in `summary.json` and its
+//! A run not finished ([`crate::analysis::partial`]) gets a `partial` field in `summary.json` and its
 //! figures say so; the curves show every step that ran, while the per-seed means (whole run,
 //! last tenth, per task) are over the agent's horizon (the steps every included unit ran),
 //! so that the table and ranking compare the same training.
@@ -18,13 +18,13 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use super::curves::{bin_centres, binned, bins_for, last_step, last_tenth, up_to};
-use super::partial::{self, Completeness, Counts};
-use super::plot::{self, Figure, Panel, Series, scale_note};
-use super::policy_consolidation::{PolicyConsolidationConfig, files};
-use super::rundir::{self, run_dir};
-use super::stats::{self, AcrossSeeds, MeanSd};
+use crate::analysis::curves::{bin_centres, binned, bins_for, last_step, last_tenth, up_to};
+use crate::analysis::partial::{self, Completeness, Counts};
+use crate::analysis::plot::{self, Figure, Panel, Series, scale_note};
+use crate::analysis::stats::{self, AcrossSeeds, MeanSd};
 use crate::error::Result;
+use crate::experiment::policy_consolidation::{PolicyConsolidationConfig, files};
+use crate::run::rundir::{self, run_dir};
 
 /// One agent's numbers.
 #[derive(Debug, Clone, Serialize, Deserialize)]

@@ -42,9 +42,9 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use super::plot::{Series, thousands};
-use super::rundir;
+use crate::analysis::plot::{Series, thousands};
 use crate::error::Result;
+use crate::run::rundir;
 
 /// The checkpoint's file name in every unit's directory.
 const CHECKPOINT: &str = "checkpoint.safetensors";

@@ -1,19 +1,19 @@
 //! Fig 3.2 and Fig 3.3 from a grid-world run directory, and the `summary.json` behind them.
 //!
 //! A run not finished (some unit stopped, or not started) gets [`GridworldSummary::partial`]
-//! and its figures say so ([`super::partial`]): each epoch is plotted over the seeds that
+//! and its figures say so ([`crate::analysis::partial`]): each epoch is plotted over the seeds that
 //! completed it, and a unit without `epochs.csv` is not started (no series).
 
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use super::gridworld::{self, GridworldConfig, ValueSnapshot, files};
-use super::partial::{self, Completeness, Counts};
-use super::plot::{self, Figure, HeatMap, Panel, Series, scale_note};
-use super::rundir::{self, run_dir};
-use super::stats::{self, AcrossSeeds};
+use crate::analysis::partial::{self, Completeness, Counts};
+use crate::analysis::plot::{self, Figure, HeatMap, Panel, Series, scale_note};
+use crate::analysis::stats::{self, AcrossSeeds};
 use crate::error::{Error, Result};
+use crate::experiment::gridworld::{self, GridworldConfig, ValueSnapshot, files};
+use crate::run::rundir::{self, run_dir};
 
 /// One agent's per-epoch results across seeds.
 #[derive(Debug, Clone, Serialize, Deserialize)]

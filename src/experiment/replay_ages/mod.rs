@@ -26,16 +26,16 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use super::config::Check;
-use super::plot::{self, Figure, Panel, Series, thousands};
-use super::rundir;
-use super::stats::{AcrossSeeds, across_seeds};
+use crate::analysis::plot::{self, Figure, Panel, Series, thousands};
+use crate::analysis::stats::{AcrossSeeds, across_seeds};
 use crate::error::Result;
+use crate::experiment::config::Check;
 use crate::memory::replay::{
     self, Dims, Fifo, Mtr, ReplayBuffer, Reservoir, Transition, expected_age_at_end,
     expected_fill_insertions, retention_probability,
 };
 use crate::rng;
+use crate::run::rundir;
 
 /// The `[replay_ages]` section.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

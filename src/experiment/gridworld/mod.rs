@@ -12,21 +12,23 @@
 //! `scale` multiplies the episodes per epoch (rounded, at least 1); the number of epochs and
 //! every other setting stay as configured.
 
+pub mod figures;
+
 use std::collections::VecDeque;
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use super::config::Check;
-use super::rundir::{self, RunControl, Tensor};
-use super::runloop::{self, Layout, Marks, Resumable, Start, Unit};
 use crate::agent::q_lambda::{Consolidation, QLambda, QLambdaParams};
 use crate::env::grid_world::{self, Corner, GridWorld};
 use crate::env::schedule::TaskSwitch;
 use crate::env::{Env, TimeLimit};
 use crate::error::{Error, Result};
+use crate::experiment::config::Check;
 use crate::memory::FlowScaling;
 use crate::rng::{self, Rng};
+use crate::run::rundir::{self, RunControl, Tensor};
+use crate::run::runloop::{self, Layout, Marks, Resumable, Start, Unit};
 
 /// The `[gridworld]` section. Defaults are Table 3.1 and §3.3.1.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -151,7 +151,7 @@ impl EventWriter {
             std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
         }
         // Never through a link into another directory.
-        super::rundir::real_dir(dir)?;
+        crate::run::rundir::real_dir(dir)?;
         let wall_time = now();
         let base = format!("events.out.tfevents.{}.{}", wall_time as u64, hostname());
         let mut suffix = 0u32;
@@ -189,7 +189,8 @@ impl EventWriter {
     /// file_version record; it is an error if they are not, or if the file is shorter than
     /// `len` (data the checkpoint relies on has been lost).
     pub fn resume(path: &Path, len: u64) -> Result<Self> {
-        let mut file = super::rundir::open_own(path, OpenOptions::new().read(true).write(true))?;
+        let mut file =
+            crate::run::rundir::open_own(path, OpenOptions::new().read(true).write(true))?;
         let actual = file.metadata().map_err(|e| Error::io(path, e))?.len();
         if actual < len {
             return Err(Error::Invalid {

@@ -14,7 +14,7 @@
 //!
 //! Preemption and time limits: the array asks Slurm for SIGTERM a while before the limit
 //! (`--signal=B:TERM@<grace>`); `cascade` then checkpoints every running unit at its next
-//! safe point and exits with 143 ([`super::interrupt`]). With `--requeue` the task also asks
+//! safe point and exits with 143 ([`crate::run::interrupt`]). With `--requeue` the task also asks
 //! Slurm to requeue itself when it was stopped that way.
 //!
 //! Paths in the scripts are absolute (the run directory must be on a file system the compute
@@ -68,9 +68,9 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use super::ExperimentConfig;
-use super::run;
 use crate::error::{Error, Result};
+use crate::experiment::ExperimentConfig;
+use crate::run;
 
 /// What to ask Slurm for (the `sbatch` options of `cascade submit`).
 #[derive(Debug, Clone, Default)]
@@ -127,11 +127,11 @@ pub fn submit(cfg: &ExperimentConfig, out: &Path, opts: &SlurmOptions) -> Result
     std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
     let array_script = dir.join("array.sbatch");
     let plot_script = dir.join("plot.sbatch");
-    super::rundir::write_atomic(
+    crate::run::rundir::write_atomic(
         &array_script,
         array_sbatch(&cfg.name, &exe, &root, shards, opts).as_bytes(),
     )?;
-    super::rundir::write_atomic(
+    crate::run::rundir::write_atomic(
         &plot_script,
         plot_sbatch(&cfg.name, &exe, &root, opts).as_bytes(),
     )?;

@@ -5,7 +5,7 @@
 //! - `<agent>/seed_<seed>/`: one run — `episodes.csv`, `epochs.csv`, `tb/` (TensorBoard),
 //!   `checkpoint.safetensors`, and experiment-specific files;
 //! - `summary.json`: the numbers every figure plots; `fig*.png` and `fig*.svg`;
-//! - `report.{md,csv,json,html}`: the continual-learning metrics ([`super::report`]);
+//! - `report.{md,csv,json,html}`: the continual-learning metrics ([`crate::analysis::report`]);
 //! - `timing.json`: wall time and throughput of the last invocation (not deterministic, so
 //!   kept apart from the metrics); `timing_shard_<i>_of_<n>.json` for a shard;
 //! - `.lock` files while a process works on a unit (in its directory) or draws the figures (in
@@ -13,7 +13,7 @@
 //!
 //! Each unit's checkpoint is stamped with what it belongs to ([`rundir::Stamp`]), checksummed
 //! over every byte ([`rundir`]'s docs) and checked on resume; `cascade status`
-//! ([`super::status`]) reads the stamps and locks, and shows a unit whose checkpoint fails the
+//! ([`crate::run::status`]) reads the stamps and locks, and shows a unit whose checkpoint fails the
 //! check as `damaged`.
 //!
 //! ## Shards
@@ -27,6 +27,24 @@
 //! figures: once every shard has finished, `cascade plot <dir>` does (or
 //! `cascade resume <dir>`, which skips the finished units, runs any a shard left unfinished,
 //! then plots).
+//!
+//! | module | what |
+//! | --- | --- |
+//! | [`catalog`] | the thesis figures `cascade reproduce` knows |
+//! | [`rundir`] | atomic files, resumable logs, checkpoints |
+//! | [`interrupt`] | SIGINT / SIGTERM: checkpoint at the next safe point, then stop |
+//! | [`runloop`] | the skeleton each experiment's unit loop shares: open or resume a unit's logs, checkpoint cadence, progress, stop |
+//! | [`status`] | `cascade status`: each unit's progress and state, the grid's ETA |
+//! | [`slurm`] | `cascade submit --slurm`: a grid as a job array plus a plot job |
+//! | [`tensorboard`] | TensorBoard scalar event files |
+
+pub mod catalog;
+pub mod interrupt;
+pub mod rundir;
+pub mod runloop;
+pub mod slurm;
+pub mod status;
+pub mod tensorboard;
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -34,16 +52,13 @@ use std::time::Instant;
 use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
 
-use super::config::{ExperimentConfig, Kind};
-use super::gridworld;
-use super::gridworld_figures;
-use super::rundir::{Goal, Identity, RunControl, run_dir};
-use super::{
-    continual_sac, continual_sac_figures, deep_q, deep_q_figures, effective_lr, interrupt,
-    policy_consolidation, policy_consolidation_figures, replay_ages, report, report_kinds, rundir,
-    self_play,
-};
+use crate::analysis::{report, report_kinds};
 use crate::error::{Error, Result};
+use crate::experiment::config::{ExperimentConfig, Kind};
+use crate::experiment::{
+    continual_sac, deep_q, effective_lr, gridworld, policy_consolidation, replay_ages, self_play,
+};
+use crate::run::rundir::{Goal, Identity, RunControl, run_dir};
 
 /// The resolved config's file name inside a run directory.
 pub const CONFIG_FILE: &str = "config.toml";
@@ -135,7 +150,7 @@ pub fn prepare(cfg: &ExperimentConfig, out: &Path) -> Result<PathBuf> {
 /// The run directory of `cfg` under `out`, made with its `config.toml` — or joined, where
 /// `join` and it holds a run of the identical config (shards; `submit`) — with this
 /// process's hold on it ([`rundir::RunLock`]: shared where `join`). The run directory is
-/// always the single component `<name>` strictly inside `out` ([`super::config::is_run_name`])
+/// always the single component `<name>` strictly inside `out` ([`crate::experiment::config::is_run_name`])
 /// and a real directory, never a link; if a check fails, a directory this call made is
 /// removed again, so a refused command leaves `out` as it was.
 fn make_root(
@@ -145,7 +160,7 @@ fn make_root(
     join: bool,
 ) -> Result<(PathBuf, rundir::RunLock)> {
     check_available(cfg)?;
-    if !super::config::is_run_name(&cfg.name) {
+    if !crate::experiment::config::is_run_name(&cfg.name) {
         return Err(Error::config(
             "<config>",
             "name",
@@ -424,7 +439,7 @@ pub fn extend(
 
 /// Redraw the figures, `summary.json` and `report.*` of a run directory from its metrics files.
 /// A run not finished is drawn and reported as PARTIAL, measured over what ran
-/// ([`super::partial`]); a log holding a non-finite number in a column they read is refused
+/// ([`crate::analysis::partial`]); a log holding a non-finite number in a column they read is refused
 /// ([`rundir::require_finite`]) before anything is written.
 pub fn replot(root: &Path) -> Result<()> {
     let cfg = load_run_config(root)?;
@@ -456,7 +471,7 @@ fn unit_has_logs(dir: &Path) -> bool {
     std::fs::read_dir(dir).is_ok_and(|d| {
         d.flatten().any(|e| {
             let p = e.path();
-            p.extension().is_some_and(|x| x == "csv") && super::partial::has_rows(&p)
+            p.extension().is_some_and(|x| x == "csv") && crate::analysis::partial::has_rows(&p)
         })
     })
 }
@@ -494,13 +509,15 @@ fn report(cfg: &ExperimentConfig, root: &Path) -> Result<()> {
 /// The experiment kind's figures and `summary.json`.
 fn figures(cfg: &ExperimentConfig, root: &Path) -> Result<()> {
     match cfg.kind() {
-        Kind::Gridworld(g) => gridworld_figures::report(g, cfg.scale, &cfg.seeds, root).map(|_| ()),
+        Kind::Gridworld(g) => {
+            gridworld::figures::report(g, cfg.scale, &cfg.seeds, root).map(|_| ())
+        }
         Kind::EffectiveLr(e) => effective_lr::run(e, root),
         Kind::ReplayAges(r) => replay_ages::run(r, cfg.scale, &cfg.seeds, root),
-        Kind::DeepQ(d) => deep_q_figures::report(d, cfg.scale, &cfg.seeds, root).map(|_| ()),
-        Kind::ContinualSac(c) => continual_sac_figures::report(c, cfg.scale, &cfg.seeds, root),
+        Kind::DeepQ(d) => deep_q::figures::report(d, cfg.scale, &cfg.seeds, root).map(|_| ()),
+        Kind::ContinualSac(c) => continual_sac::figures::report(c, cfg.scale, &cfg.seeds, root),
         Kind::PolicyConsolidation(p) => {
-            policy_consolidation_figures::report(p, cfg.scale, &cfg.seeds, root)
+            policy_consolidation::figures::report(p, cfg.scale, &cfg.seeds, root)
         }
         Kind::SelfPlay(p) => self_play::report(p, cfg.scale, &cfg.seeds, root),
     }

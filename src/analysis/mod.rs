@@ -1,0 +1,19 @@
+//! Reading run directories: continual-learning metrics, statistics over seeds, reports and the
+//! plotting primitives the experiments' figures are drawn with.
+//!
+//! | module | what |
+//! | --- | --- |
+//! | [`stats`] | mean ± s.d. over seeds |
+//! | [`cl_metrics`] | continual-learning metrics over evaluation curves, bootstrap intervals over seeds |
+//! | [`partial`] | how far each unit of an unfinished run got; what its figures and reports measure |
+//! | [`report`], [`report_kinds`] | `cascade report`: the metrics' tables (Markdown, CSV, JSON, HTML), per experiment kind |
+//! | [`plot`] | PNG + SVG figures, the reduced-scale note |
+//! | [`curves`] | step-indexed learning curves: binning, last tenth, horizons |
+
+pub mod cl_metrics;
+pub mod curves;
+pub mod partial;
+pub mod plot;
+pub mod report;
+pub mod report_kinds;
+pub mod stats;
