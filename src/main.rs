@@ -625,7 +625,7 @@ fn main() -> ExitCode {
                 reference: reference.clone(),
                 out: out.clone(),
             };
-            report::run(run_dirs, &opts, *format).map(|text| print!("{text}"))
+            cascade_rl::run::report::run(run_dirs, &opts, *format).map(|text| print!("{text}"))
         }
         Command::Submit {
             target,

@@ -216,13 +216,8 @@ fn checkpoints_and_snapshots_of_the_format_before_checksums_are_still_read() {
     assert!(unit["done"].as_u64().unwrap() > 0, "{unit}");
 
     let cfg = cascade_rl::experiment::ExperimentConfig::load(&root.join("config.toml")).unwrap();
-    let want = rundir::Identity {
-        unit: "pc/seed_0".into(),
-        settings: cfg.unit_settings(0).unwrap(),
-        version: env!("CARGO_PKG_VERSION").into(),
-        shard: None,
-        growable: cfg.growable_lengths(),
-    };
+    let want = cfg.unit_identity(0, 0).unwrap();
+    assert_eq!(want.unit, "pc/seed_0");
     let snaps =
         cascade_rl::experiment::self_play::checked_snapshots(&root.join("pc/seed_0"), &want)
             .unwrap();

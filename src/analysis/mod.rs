@@ -6,14 +6,17 @@
 //! | [`stats`] | mean ± s.d. over seeds |
 //! | [`cl_metrics`] | continual-learning metrics over evaluation curves, bootstrap intervals over seeds |
 //! | [`partial`] | how far each unit of an unfinished run got; what its figures and reports measure |
-//! | [`report`], [`report_kinds`] | `cascade report`: the metrics' tables (Markdown, CSV, JSON, HTML), per experiment kind |
+//! | [`report`] | the metrics' tables (Markdown, CSV, JSON, HTML) |
+//! | [`summary`] | a run directory's metrics from its `summary.json`, through its kind |
+//! | [`metrics`] | helpers the kinds' metrics are made with: per-seed series, horizons, rows |
 //! | [`plot`] | PNG + SVG figures, the reduced-scale note |
 //! | [`curves`] | step-indexed learning curves: binning, last tenth, horizons |
 
 pub mod cl_metrics;
 pub mod curves;
+pub mod metrics;
 pub mod partial;
 pub mod plot;
 pub mod report;
-pub mod report_kinds;
 pub mod stats;
+pub mod summary;

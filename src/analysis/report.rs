@@ -2,7 +2,7 @@
 //! (agents as rows, settings as columns, the mean over seeds with bootstrap intervals), with
 //! pairwise agent comparisons, rendered as Markdown, CSV, JSON and a self-contained HTML page.
 //!
-//! Each run directory's metrics come from [`crate::analysis::report_kinds`] (one extractor per
+//! Each run directory's metrics come from [`crate::analysis::summary`] (one extractor per
 //! experiment kind, over the per-seed series of its `summary.json`); this module only
 //! tabulates and renders them:
 //! - every cell is the mean over seeds with percentile bootstrap intervals at 90 % and 95 %
@@ -25,7 +25,7 @@
 //! the same bytes in every format, whatever the order of the run directories.
 //!
 //! **Partial runs** ([`crate::analysis::partial`]): a run (or reference) whose `summary.json` says it is
-//! not finished is measured over what ran ([`crate::analysis::report_kinds`]), and says so in every
+//! not finished is measured over what ran ([`crate::analysis::summary`]), and says so in every
 //! format: the Markdown and HTML titles end in "— PARTIAL" and a line per such run gives its
 //! marker (each unfinished unit's `done of total`); `report.json` has [`Report::partial`]
 //! (every unit's progress and each agent's horizon, as structured fields); `report.csv` has a
@@ -42,7 +42,6 @@ use serde::Serialize;
 
 use crate::analysis::cl_metrics::{self, Curve, Interval};
 use crate::analysis::partial::Completeness;
-use crate::analysis::report_kinds;
 use crate::error::{Error, Result};
 use crate::run::rundir;
 
@@ -889,71 +888,6 @@ pub fn write(r: &Report, dir: &Path, html_too: bool) -> Result<()> {
         rundir::write_atomic(&dir.join("report.html"), html(r)?.as_bytes())?;
     }
     Ok(())
-}
-
-/// `cascade report`: check every run directory and the reference ([`report_kinds::check`]),
-/// then read each ([`report_kinds::read`]), build the report,
-/// write it into `opts.out` (default: the first run directory) and return the text of
-/// `format` to print (for HTML, the page's path).
-pub fn run(dirs: &[PathBuf], opts: &Options, format: Format) -> Result<String> {
-    let first = dirs.first().ok_or_else(|| {
-        Error::config(
-            "<command line>",
-            "report",
-            "expected at least one run directory",
-        )
-    })?;
-    // Refused before any directory is read (and so re-plotted) or written.
-    if let Some(out) = &opts.out
-        && out.exists()
-        && !out.is_dir()
-    {
-        return Err(Error::Invalid {
-            path: out.clone(),
-            message: "--out is a file, not a directory: it names the directory to write \
-                      report.md, report.csv, report.json (and report.html) into"
-                .into(),
-        });
-    }
-    let checked = dirs
-        .iter()
-        .map(|d| report_kinds::check(d))
-        .collect::<Result<Vec<_>>>()?;
-    let same = |d: &Path| std::fs::canonicalize(d).unwrap_or_else(|_| d.to_owned());
-    for (i, d) in dirs.iter().enumerate() {
-        if let Some(e) = dirs[..i].iter().find(|e| same(e) == same(d)) {
-            return Err(Error::Invalid {
-                path: d.clone(),
-                message: format!(
-                    "given twice (as '{}' and '{}'): a report compares different run \
-                     directories, and a run against itself differs by nothing; give each once",
-                    e.display(),
-                    d.display()
-                ),
-            });
-        }
-    }
-    let reference = opts
-        .reference
-        .clone()
-        .or_else(|| report_kinds::configured_reference(checked[0].config(), first))
-        .map(|r| report_kinds::check(&r))
-        .transpose()?;
-    let runs = checked
-        .iter()
-        .map(report_kinds::read)
-        .collect::<Result<Vec<_>>>()?;
-    let reference = reference.as_ref().map(report_kinds::read).transpose()?;
-    let r = build(&runs, reference.as_ref())?;
-    let out = opts.out.as_deref().unwrap_or(first);
-    std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
-    write(&r, out, format == Format::Html)?;
-    Ok(match format {
-        Format::Md => markdown(&r),
-        Format::Csv => csv(&r),
-        Format::Json => serde_json::to_string_pretty(&r).expect("a report serialises") + "\n",
-        Format::Html => format!("{}\n", out.join("report.html").display()),
-    })
 }
 
 #[cfg(test)]

@@ -32,6 +32,7 @@
 //! | --- | --- |
 //! | [`catalog`] | the thesis figures `cascade reproduce` knows |
 //! | [`rundir`] | atomic files, resumable logs, checkpoints |
+//! | [`report`] | `cascade report`: refresh each run's summary, then tabulate |
 //! | [`interrupt`] | SIGINT / SIGTERM: checkpoint at the next safe point, then stop |
 //! | [`runloop`] | the skeleton each experiment's unit loop shares: open or resume a unit's logs, checkpoint cadence, progress, stop |
 //! | [`status`] | `cascade status`: each unit's progress and state, the grid's ETA |
@@ -40,6 +41,7 @@
 
 pub mod catalog;
 pub mod interrupt;
+pub mod report;
 pub mod rundir;
 pub mod runloop;
 pub mod slurm;
@@ -52,16 +54,14 @@ use std::time::Instant;
 use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
 
-use crate::analysis::{report, report_kinds};
+use crate::analysis::{report as tables, summary};
 use crate::error::{Error, Result};
-use crate::experiment::config::{ExperimentConfig, Kind};
-use crate::experiment::{
-    continual_sac, deep_q, effective_lr, gridworld, policy_consolidation, replay_ages, self_play,
-};
+use crate::experiment::ExperimentConfig;
+pub use crate::experiment::kind::Grid;
+use crate::experiment::kind::UnitArgs;
 use crate::run::rundir::{Goal, Identity, RunControl, run_dir};
 
-/// The resolved config's file name inside a run directory.
-pub const CONFIG_FILE: &str = "config.toml";
+pub use rundir::CONFIG_FILE;
 
 /// How to execute (not part of the results).
 #[derive(Debug, Clone, Default)]
@@ -298,69 +298,13 @@ fn holds_anything(dir: &Path) -> bool {
 
 /// Fail early, before a run directory is made, if this build cannot run `cfg`.
 fn check_available(cfg: &ExperimentConfig) -> Result<()> {
-    match cfg.kind() {
-        Kind::ContinualSac(c) => c.check_available(),
-        Kind::PolicyConsolidation(p) => p.check_available(),
-        Kind::SelfPlay(p) => p.check_available(),
-        _ => Ok(()),
-    }
-}
-
-/// An experiment's grid of units: its agents with each one's length per seed.
-#[derive(Debug, Clone)]
-pub struct Grid {
-    /// Agent names, in the config's order, with the steps or episodes of one unit.
-    pub agents: Vec<(String, u64)>,
-    /// What a unit's length counts: `"steps"` or `"episodes"`.
-    pub counts: &'static str,
+    cfg.experiment().check_available()
 }
 
 /// The grid of `cfg` at its scale; `None` for an experiment without one (computed in the
 /// figure step).
 pub fn grid(cfg: &ExperimentConfig) -> Option<Grid> {
-    let scale = cfg.scale;
-    let (agents, counts): (Vec<(String, u64)>, _) = match cfg.kind() {
-        Kind::Gridworld(g) => {
-            let per = g
-                .schedule
-                .epochs
-                .saturating_mul(g.episodes_per_epoch(scale));
-            (
-                g.agents.iter().map(|a| (a.name.clone(), per)).collect(),
-                "episodes",
-            )
-        }
-        Kind::DeepQ(d) => (
-            d.agents
-                .iter()
-                .map(|a| (a.name.clone(), d.schedule(a, scale).total_episodes))
-                .collect(),
-            "episodes",
-        ),
-        Kind::ContinualSac(c) => (
-            c.agents
-                .iter()
-                .map(|a| (a.name.clone(), c.total_steps(scale)))
-                .collect(),
-            "steps",
-        ),
-        Kind::PolicyConsolidation(p) => (
-            p.agents
-                .iter()
-                .map(|a| (a.name.clone(), p.total_steps(scale)))
-                .collect(),
-            "steps",
-        ),
-        Kind::SelfPlay(p) => (
-            p.agents
-                .iter()
-                .map(|a| (a.name.clone(), p.total_steps(scale)))
-                .collect(),
-            "steps",
-        ),
-        Kind::EffectiveLr(_) | Kind::ReplayAges(_) => return None,
-    };
-    Some(Grid { agents, counts })
+    cfg.experiment().grid(cfg.scale)
 }
 
 /// The number of units (agents × seeds) of `cfg`'s grid; `None` for an experiment without
@@ -389,16 +333,9 @@ fn check_shard(cfg: &ExperimentConfig, opts: &RunOptions) -> Result<()> {
     Ok(())
 }
 
-/// Read the resolved config of a run directory.
+/// Read the resolved config of a run directory ([`ExperimentConfig::load_run`]).
 pub fn load_run_config(root: &Path) -> Result<ExperimentConfig> {
-    let path = root.join(CONFIG_FILE);
-    if !path.exists() {
-        return Err(Error::Invalid {
-            path: root.to_owned(),
-            message: format!("not a run directory (no {CONFIG_FILE})"),
-        });
-    }
-    ExperimentConfig::load(&path)
+    ExperimentConfig::load_run(root)
 }
 
 /// Continue a run directory from its checkpoints (finished runs are skipped), then report.
@@ -485,13 +422,13 @@ fn report(cfg: &ExperimentConfig, root: &Path) -> Result<()> {
     rundir::remove_stale_temps(root, |name| {
         name == CONFIG_FILE || name.starts_with("timing")
     });
-    figures(cfg, root)?;
-    if report_kinds::supported(cfg) {
-        let mut metrics = report_kinds::from_summary(cfg, root)?;
-        let reference = match report_kinds::configured_reference(cfg, root) {
-            Some(dir) => match report_kinds::check(&dir) {
+    cfg.experiment().figures(cfg.scale, &cfg.seeds, root)?;
+    if summary::supported(cfg) {
+        let mut metrics = summary::from_summary(cfg, root)?;
+        let reference = match summary::configured_reference(cfg, root) {
+            Some(dir) => match summary::check(&dir) {
                 // Read as it is: plotting this run does not re-plot another.
-                Ok(c) => Some(report_kinds::from_summary(c.config(), &dir)?),
+                Ok(c) => Some(summary::from_summary(c.config(), &dir)?),
                 Err(e) => {
                     metrics
                         .notes
@@ -501,48 +438,24 @@ fn report(cfg: &ExperimentConfig, root: &Path) -> Result<()> {
             },
             None => None,
         };
-        report::write(&report::build(&[metrics], reference.as_ref())?, root, true)?;
+        tables::write(&tables::build(&[metrics], reference.as_ref())?, root, true)?;
     }
     Ok(())
-}
-
-/// The experiment kind's figures and `summary.json`.
-fn figures(cfg: &ExperimentConfig, root: &Path) -> Result<()> {
-    match cfg.kind() {
-        Kind::Gridworld(g) => {
-            gridworld::figures::report(g, cfg.scale, &cfg.seeds, root).map(|_| ())
-        }
-        Kind::EffectiveLr(e) => effective_lr::run(e, root),
-        Kind::ReplayAges(r) => replay_ages::run(r, cfg.scale, &cfg.seeds, root),
-        Kind::DeepQ(d) => deep_q::figures::report(d, cfg.scale, &cfg.seeds, root).map(|_| ()),
-        Kind::ContinualSac(c) => continual_sac::figures::report(c, cfg.scale, &cfg.seeds, root),
-        Kind::PolicyConsolidation(p) => {
-            policy_consolidation::figures::report(p, cfg.scale, &cfg.seeds, root)
-        }
-        Kind::SelfPlay(p) => self_play::report(p, cfg.scale, &cfg.seeds, root),
-    }
 }
 
 fn execute(cfg: &ExperimentConfig, root: &Path, opts: &RunOptions) -> Result<()> {
     let started = Instant::now();
     let steps = match grid(cfg) {
         None => 0,
-        Some(g) => run_grid(cfg, root, &g, opts, |a, s, dir, ctl| {
-            let seed = cfg.seeds[s];
-            match cfg.kind() {
-                Kind::Gridworld(g) => {
-                    gridworld::run_one(g, cfg.scale, &g.agents[a], seed, s == 0, dir, ctl)
-                }
-                Kind::DeepQ(d) => deep_q::run_one(d, cfg.scale, &d.agents[a], seed, dir, ctl),
-                Kind::ContinualSac(c) => {
-                    continual_sac::run_one(c, cfg.scale, &c.agents[a], seed, dir, ctl)
-                }
-                Kind::PolicyConsolidation(p) => {
-                    policy_consolidation::run_one(p, cfg.scale, &p.agents[a], seed, dir, ctl)
-                }
-                Kind::SelfPlay(p) => self_play::run_one(p, cfg.scale, &p.agents[a], seed, dir, ctl),
-                Kind::EffectiveLr(_) | Kind::ReplayAges(_) => unreachable!("no grid"),
-            }
+        Some(g) => run_grid(cfg, root, &g, opts, |agent, seed_index, dir, ctl| {
+            cfg.experiment().run_unit(&UnitArgs {
+                scale: cfg.scale,
+                agent,
+                seed: cfg.seeds[seed_index],
+                seed_index,
+                dir,
+                ctl,
+            })
         })?,
     };
     if opts.stop_after.is_none() && opts.shard.is_none() {
@@ -595,17 +508,20 @@ fn run_grid(
         None => cfg.name.clone(),
     };
     let progress = progress_bar(opts.quiet, total, &name, grid.counts);
-    let growable = cfg.growable_lengths();
-    let settings: Vec<serde_json::Value> = (0..agents.len())
-        .map(|a| cfg.unit_settings(a))
+    let identities: Vec<Vec<Identity>> = (0..agents.len())
+        .map(|a| {
+            cfg.seeds
+                .iter()
+                .map(|&seed| {
+                    Ok(Identity {
+                        shard: opts.shard.map(|s| s.to_string()),
+                        ..cfg.unit_identity(a, seed)?
+                    })
+                })
+                .collect::<Result<Vec<_>>>()
+        })
         .collect::<Result<_>>()?;
-    let identity = |a: usize, s: usize| Identity {
-        unit: format!("{}/seed_{}", agents[a].0, cfg.seeds[s]),
-        settings: settings[a].clone(),
-        version: env!("CARGO_PKG_VERSION").into(),
-        shard: opts.shard.map(|s| s.to_string()),
-        growable: growable.clone(),
-    };
+    let identity = |a: usize, s: usize| identities[a][s].clone();
     // Every unit this process was given is checked before any runs, so a refusal leaves the
     // whole run directory as it was.
     for &(a, s) in &jobs {

@@ -51,7 +51,6 @@ use serde::Serialize;
 use serde::de::DeserializeOwned;
 
 use crate::error::{Error, Result};
-use crate::experiment::config::ExperimentConfig;
 
 /// The directory of one agent's run with one seed: `<root>/<agent>/seed_<seed>`.
 pub fn run_dir(root: &Path, agent: &str, seed: u64) -> PathBuf {
@@ -84,7 +83,7 @@ pub struct Goal {
 
 /// What a checkpoint belongs to, written into it and checked on resume: the unit, the
 /// settings it runs under and the crate version that wrote it.
-#[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, Serialize, serde::Deserialize)]
 pub struct Identity {
     /// The unit's directory relative to the run directory, `<agent>/seed_<seed>`: a checkpoint
     /// copied in from another unit's directory names a different one.
@@ -99,11 +98,36 @@ pub struct Identity {
     /// left unfinished may be resumed by any invocation.
     pub shard: Option<String>,
     /// The settings that only lengthen the run (JSON pointers into `settings`,
-    /// [`ExperimentConfig::growable_lengths`]): a checkpoint stamped with a smaller number
-    /// there belongs to this unit, and a finished one resumes (`cascade extend`). Not
-    /// written into checkpoints.
+    /// [`crate::experiment::ExperimentConfig::growable_lengths`]): a checkpoint stamped with
+    /// a smaller number there belongs to this unit, and a finished one resumes (`cascade
+    /// extend`). Not written into checkpoints.
     #[serde(skip)]
     pub growable: Vec<String>,
+    /// How a checkpoint's settings are brought to this version's fields before they are
+    /// compared ([`crate::experiment::ExperimentConfig::upgrade_unit_settings`]); `None`:
+    /// compared as written. Not written into checkpoints.
+    #[serde(skip)]
+    pub upgrade: Option<fn(&serde_json::Value) -> serde_json::Value>,
+}
+
+/// Equal when they name the same unit, settings, version, shard and growable settings;
+/// [`Identity::upgrade`] says how a checkpoint is read, not what it is, and is not compared.
+impl PartialEq for Identity {
+    fn eq(&self, other: &Self) -> bool {
+        (
+            &self.unit,
+            &self.settings,
+            &self.version,
+            &self.shard,
+            &self.growable,
+        ) == (
+            &other.unit,
+            &other.settings,
+            &other.version,
+            &other.shard,
+            &other.growable,
+        )
+    }
 }
 
 impl Identity {
@@ -152,10 +176,10 @@ impl Identity {
     }
 
     /// `then`'s settings as this identity compares them: upgraded to this version's fields
-    /// ([`ExperimentConfig::upgrade_unit_settings`]), and each growable setting that is
+    /// ([`Self::upgrade`]), and each growable setting that is
     /// smaller there taken from `self` (the run was lengthened since).
     fn comparable(&self, then: &Identity) -> serde_json::Value {
-        let mut was = ExperimentConfig::upgrade_unit_settings(&then.settings);
+        let mut was = self.upgraded(then);
         for (at, old, new) in self.growth(&was) {
             if old <= new
                 && let (Some(v), Some(now)) = (was.pointer_mut(at), self.settings.pointer(at))
@@ -169,8 +193,14 @@ impl Identity {
     /// Whether `then` (which [`Self::mismatch`] accepts) was stamped with a smaller value of
     /// a growable setting: its unit has been lengthened since.
     pub fn lengthened_since(&self, then: &Identity) -> bool {
-        let was = ExperimentConfig::upgrade_unit_settings(&then.settings);
+        let was = self.upgraded(then);
         self.growth(&was).iter().any(|&(_, old, new)| old < new)
+    }
+
+    /// `then`'s settings brought to this version's fields ([`Self::upgrade`]).
+    fn upgraded(&self, then: &Identity) -> serde_json::Value {
+        self.upgrade
+            .map_or_else(|| then.settings.clone(), |up| up(&then.settings))
     }
 
     /// Each growable setting that is a number both in `was` and now: its path, then and now.
@@ -419,6 +449,9 @@ pub struct RunLock {
 
 /// The file naming an exclusive [`RunLock`]'s holder, in the run directory.
 pub const RUN_LOCK_FILE: &str = ".run.lock";
+
+/// The resolved config's file name inside a run directory.
+pub const CONFIG_FILE: &str = "config.toml";
 
 impl RunLock {
     /// Take the run directory `root` (which must exist): shared if `shared` (a `--shard`
@@ -1464,6 +1497,7 @@ pub fn load<S: DeserializeOwned>(path: &Path, role: Role) -> Result<Option<Loade
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::experiment::ExperimentConfig;
 
     #[test]
     fn checkpoint_round_trip() {
@@ -1744,6 +1778,7 @@ mod tests {
             version: "1.2.3".into(),
             shard: None,
             growable: Vec::new(),
+            upgrade: Some(crate::experiment::ExperimentConfig::upgrade_unit_settings),
         }
     }
 

@@ -40,6 +40,7 @@
 //! settings (Table 5.1's gravity adjustment interval), mid-episode like them.
 
 pub mod figures;
+pub mod metrics;
 
 use std::path::Path;
 
@@ -48,18 +49,22 @@ use serde::{Deserialize, Serialize};
 use crate::agent::sac::{
     Act, BatchRef, Behaviour, ImportanceSampling, RefEr, Sac, SacParams, scale_action,
 };
+use crate::analysis::metrics::agents;
+use crate::analysis::report::RunMetrics;
 use crate::env::pendulum::Pendulum;
 use crate::env::schedule::ValueSchedule;
 use crate::env::wrappers::Gravity;
 use crate::env::{Env, Space, TimeLimit};
 use crate::error::{Error, Result};
-use crate::experiment::config::Check;
+use crate::experiment::check::Check;
+use crate::experiment::kind::{Experiment, Grid, UnitArgs};
 use crate::memory::replay::{
     AnyReplay, Batch, Dims, ReplayBuffer, ReplayConfig, ReplayKind, ReplayParts, Transition,
 };
 use crate::rng::{self, Rng};
 use crate::run::rundir::{RunControl, Tensor};
 use crate::run::runloop::{self, Layout, Marks, Resumable, Start, Unit};
+use std::any::Any;
 
 /// The environments this experiment can train on.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -233,12 +238,12 @@ fn default_checkpoint_every() -> u64 {
 
 impl ContinualSacConfig {
     /// Check every value.
-    pub fn validate(&self, c: &Check<'_>) -> Result<()> {
+    fn validate_section(&self, c: &Check<'_>) -> Result<()> {
         c.at_least("continual_sac.total_steps", self.total_steps, 1)?;
         c.at_most(
             "continual_sac.total_steps",
             self.total_steps,
-            crate::experiment::config::MAX_UNIT_LENGTH,
+            crate::experiment::check::MAX_UNIT_LENGTH,
             "the most one unit may run",
         )?;
         c.agent_names("continual_sac", self.agents.iter().map(|a| a.name.as_str()))?;
@@ -315,12 +320,6 @@ impl ContinualSacConfig {
         }
         c.at_least("continual_sac.log_every", self.log_every, 1)?;
         c.at_least("continual_sac.checkpoint_every", self.checkpoint_every, 1)
-    }
-
-    /// Fail with a one-line error if this build cannot run the config (MuJoCo bodies without
-    /// the `mujoco` feature).
-    pub fn check_available(&self) -> Result<()> {
-        self.env.check_available()
     }
 
     /// Steps per run at `scale`.
@@ -903,4 +902,44 @@ fn restore_replay(
         path: path.to_owned(),
         message: format!("checkpoint replay database: {e}"),
     })
+}
+
+impl Experiment for ContinualSacConfig {
+    fn validate(&self, c: &Check<'_>, _scale: f64) -> Result<()> {
+        self.validate_section(c)
+    }
+
+    fn scaled_lengths(&self) -> Vec<(String, u64)> {
+        vec![("continual_sac.total_steps".into(), self.total_steps)]
+    }
+
+    fn check_available(&self) -> Result<()> {
+        self.env.check_available()
+    }
+
+    fn grid(&self, scale: f64) -> Option<Grid> {
+        let names = self.agents.iter().map(|a| a.name.as_str());
+        Some(Grid::uniform(names, self.total_steps(scale), "steps"))
+    }
+
+    fn run_unit(&self, u: &UnitArgs<'_>) -> Result<u64> {
+        run_one(self, u.scale, &self.agents[u.agent], u.seed, u.dir, u.ctl)
+    }
+
+    fn figures(&self, scale: f64, seeds: &[u64], root: &Path) -> Result<()> {
+        figures::report(self, scale, seeds, root)
+    }
+
+    fn no_metrics(&self, _name: &str) -> Option<String> {
+        None
+    }
+
+    fn metrics(&self, summary: &serde_json::Value, path: &Path, m: &mut RunMetrics) -> Result<()> {
+        metrics::add(&agents(path, summary)?, m);
+        Ok(())
+    }
+
+    fn as_any(&self) -> &dyn Any {
+        self
+    }
 }

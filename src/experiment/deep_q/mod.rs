@@ -80,6 +80,7 @@
 //! was finite, stays in place.
 
 pub mod figures;
+pub mod metrics;
 
 use std::collections::VecDeque;
 use std::path::Path;
@@ -90,13 +91,17 @@ use crate::agent::soft_q::{
     ChainSpec, Consolidation, Diverged, SoftQ, SoftQParams, SoftQState, TargetUpdate, TrainEvery,
     TrainStats,
 };
+use crate::analysis::metrics::agents;
+use crate::analysis::report::RunMetrics;
 use crate::env::{CartPole, Catcher, Env, Step, TimeLimit, cart_pole, catcher};
 use crate::error::{Error, Result};
-use crate::experiment::config::Check;
+use crate::experiment::check::Check;
+use crate::experiment::kind::{Experiment, Grid, UnitArgs};
 use crate::rng::{self, Rng};
 use crate::run::rundir::{self, RunControl, Tensor};
 use crate::run::runloop::{self, Layout, Marks, Resumable, Start, Unit};
 use crate::run::tensorboard::EventWriter;
+use std::any::Any;
 
 /// A task of the rotation.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -504,7 +509,7 @@ pub struct Schedule {
 
 impl DeepQConfig {
     /// Check every value (see [`Check`]).
-    pub fn validate(&self, c: &Check<'_>) -> Result<()> {
+    fn validate_section(&self, c: &Check<'_>) -> Result<()> {
         c.ensure(
             !self.tasks.is_empty(),
             "deep_q.tasks",
@@ -1367,6 +1372,131 @@ pub fn read_tests(dir: &Path) -> Result<Vec<TestEpisode>> {
             })
         })
         .collect())
+}
+
+impl Experiment for DeepQConfig {
+    fn validate(&self, c: &Check<'_>, _scale: f64) -> Result<()> {
+        self.validate_section(c)
+    }
+
+    fn scaled_lengths(&self) -> Vec<(String, u64)> {
+        DeepQConfig::scaled_lengths(self)
+    }
+
+    fn grid(&self, scale: f64) -> Option<Grid> {
+        Some(Grid {
+            agents: self
+                .agents
+                .iter()
+                .map(|a| (a.name.clone(), self.schedule(a, scale).total_episodes))
+                .collect(),
+            counts: "episodes",
+        })
+    }
+
+    fn run_unit(&self, u: &UnitArgs<'_>) -> Result<u64> {
+        run_one(self, u.scale, &self.agents[u.agent], u.seed, u.dir, u.ctl)
+    }
+
+    fn figures(&self, scale: f64, seeds: &[u64], root: &Path) -> Result<()> {
+        figures::report(self, scale, seeds, root).map(|_| ())
+    }
+
+    fn no_metrics(&self, _name: &str) -> Option<String> {
+        None
+    }
+
+    fn metrics(&self, summary: &serde_json::Value, path: &Path, m: &mut RunMetrics) -> Result<()> {
+        metrics::add(self, &agents(path, summary)?, m);
+        Ok(())
+    }
+
+    /// The epochs, and the scale under `scale_mode = "truncate"` (under `"epochs"` the scale
+    /// sets every epoch's length and ε's decay).
+    fn growable_lengths(&self) -> Vec<String> {
+        let mut paths = vec![
+            "/deep_q/epochs".to_string(),
+            "/deep_q/agents/0/epochs".into(),
+        ];
+        if self.scale_mode == ScaleMode::Truncate {
+            paths.push("/scale".into());
+        }
+        paths
+    }
+
+    /// `new_scale` (under `scale_mode = "truncate"` only) and `epochs` (the experiment's and
+    /// every agent's override), each at least its present value.
+    fn extend(
+        &mut self,
+        scale: &mut f64,
+        new_scale: Option<f64>,
+        epochs: Option<u64>,
+    ) -> Result<()> {
+        let bad = |option: &str, message: String| Error::config("<command line>", option, message);
+        if new_scale.is_none() && epochs.is_none() {
+            return Err(bad(
+                "extend",
+                "nothing to extend: give --scale or --epochs".into(),
+            ));
+        }
+        if let Some(s) = new_scale {
+            if self.scale_mode != ScaleMode::Truncate {
+                return Err(bad(
+                    "--scale",
+                    format!(
+                        "under deep_q.scale_mode = \"epochs\" the scale sets every epoch's \
+                         length and ε's decay, so a run at another scale begins differently; \
+                         lengthen this one with --epochs (the scale stays {scale})"
+                    ),
+                ));
+            }
+            if s.is_nan() || s < *scale {
+                return Err(bad(
+                    "--scale",
+                    format!(
+                        "must be at least the run's scale {scale} (a run is lengthened, never \
+                         shortened), got {s}"
+                    ),
+                ));
+            }
+            *scale = s;
+        }
+        if let Some(n) = epochs {
+            let most = self
+                .agents
+                .iter()
+                .filter_map(|a| a.epochs)
+                .fold(self.epochs, u64::max);
+            if n < most {
+                return Err(bad(
+                    "--epochs",
+                    format!(
+                        "must be at least the run's {most} epochs (a run is lengthened, never \
+                         shortened), got {n}"
+                    ),
+                ));
+            }
+            self.epochs = n;
+            for a in &mut self.agents {
+                if a.epochs.is_some() {
+                    a.epochs = Some(n);
+                }
+            }
+        }
+        Ok(())
+    }
+
+    fn as_any(&self) -> &dyn Any {
+        self
+    }
+
+    /// Settings drop the figure's table, which a deep-Q section requires: a placeholder lets
+    /// them read back (unit settings drop it again).
+    fn complete_settings(section: &mut serde_json::Map<String, serde_json::Value>) {
+        section
+            .entry("report")
+            .or_insert_with(|| serde_json::json!({ "kind": "relearn", "figures": [] }));
+    }
 }
 
 #[cfg(test)]

@@ -18,9 +18,11 @@ use serde::{Deserialize, Serialize};
 
 use crate::analysis::plot::{self, Figure, Panel, Series};
 use crate::error::{Error, Result};
-use crate::experiment::config::Check;
+use crate::experiment::check::Check;
+use crate::experiment::kind::{Experiment, Grid};
 use crate::memory::{BennaFusiChain, ChainParams};
 use crate::run::rundir;
+use std::any::Any;
 
 /// The `[effective_lr]` section.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -49,7 +51,7 @@ impl Default for EffectiveLrConfig {
 
 impl EffectiveLrConfig {
     /// Check every value.
-    pub fn validate(&self, c: &Check<'_>) -> Result<()> {
+    fn validate_section(&self, c: &Check<'_>) -> Result<()> {
         c.at_least("effective_lr.horizon", self.horizon, 1)?;
         // Four f64 curves and the update times, each `horizon` long.
         c.fits(
@@ -153,6 +155,28 @@ pub fn run(cfg: &EffectiveLrConfig, root: &Path) -> Result<()> {
         }],
     };
     plot::write_line_figure(&root.join("fig3_12"), &fig)
+}
+
+impl Experiment for EffectiveLrConfig {
+    fn validate(&self, c: &Check<'_>, _scale: f64) -> Result<()> {
+        self.validate_section(c)
+    }
+
+    fn scaled_lengths(&self) -> Vec<(String, u64)> {
+        Vec::new()
+    }
+
+    fn grid(&self, _scale: f64) -> Option<Grid> {
+        None
+    }
+
+    fn figures(&self, _scale: f64, _seeds: &[u64], root: &Path) -> Result<()> {
+        run(self, root)
+    }
+
+    fn as_any(&self) -> &dyn Any {
+        self
+    }
 }
 
 #[cfg(test)]

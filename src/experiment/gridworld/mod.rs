@@ -13,6 +13,7 @@
 //! every other setting stay as configured.
 
 pub mod figures;
+pub mod metrics;
 
 use std::collections::VecDeque;
 use std::path::Path;
@@ -20,15 +21,19 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use crate::agent::q_lambda::{Consolidation, QLambda, QLambdaParams};
+use crate::analysis::metrics::agents;
+use crate::analysis::report::RunMetrics;
 use crate::env::grid_world::{self, Corner, GridWorld};
 use crate::env::schedule::TaskSwitch;
 use crate::env::{Env, TimeLimit};
 use crate::error::{Error, Result};
-use crate::experiment::config::Check;
+use crate::experiment::check::Check;
+use crate::experiment::kind::{Experiment, Grid, UnitArgs};
 use crate::memory::FlowScaling;
 use crate::rng::{self, Rng};
 use crate::run::rundir::{self, RunControl, Tensor};
 use crate::run::runloop::{self, Layout, Marks, Resumable, Start, Unit};
+use std::any::Any;
 
 /// The `[gridworld]` section. Defaults are Table 3.1 and §3.3.1.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -232,7 +237,7 @@ impl Default for Snapshot {
 
 impl GridworldConfig {
     /// Check every value (see [`Check`]).
-    pub fn validate(&self, c: &Check<'_>) -> Result<()> {
+    fn validate_section(&self, c: &Check<'_>) -> Result<()> {
         let e = &self.env;
         c.at_least("gridworld.env.size", e.size as u64, 2)?;
         c.at_least("gridworld.env.max_steps", e.max_steps, 1)?;
@@ -684,4 +689,52 @@ pub fn read_epochs(dir: &Path) -> Result<EpochSeries> {
         time_to_good_policy: col(1),
         mean_length: col(2),
     })
+}
+
+impl Experiment for GridworldConfig {
+    fn validate(&self, c: &Check<'_>, _scale: f64) -> Result<()> {
+        self.validate_section(c)
+    }
+
+    fn scaled_lengths(&self) -> Vec<(String, u64)> {
+        vec![(
+            "gridworld.schedule.episodes_per_epoch".into(),
+            self.schedule.episodes_per_epoch,
+        )]
+    }
+
+    fn grid(&self, scale: f64) -> Option<Grid> {
+        let per = self
+            .schedule
+            .epochs
+            .saturating_mul(self.episodes_per_epoch(scale));
+        Some(Grid::uniform(
+            self.agents.iter().map(|a| a.name.as_str()),
+            per,
+            "episodes",
+        ))
+    }
+
+    fn run_unit(&self, u: &UnitArgs<'_>) -> Result<u64> {
+        // The first seed's units keep snapshots of their values (Fig 3.3).
+        let spec = &self.agents[u.agent];
+        run_one(self, u.scale, spec, u.seed, u.seed_index == 0, u.dir, u.ctl)
+    }
+
+    fn figures(&self, scale: f64, seeds: &[u64], root: &Path) -> Result<()> {
+        figures::report(self, scale, seeds, root).map(|_| ())
+    }
+
+    fn no_metrics(&self, _name: &str) -> Option<String> {
+        None
+    }
+
+    fn metrics(&self, summary: &serde_json::Value, path: &Path, m: &mut RunMetrics) -> Result<()> {
+        metrics::add(self, &agents(path, summary)?, m);
+        Ok(())
+    }
+
+    fn as_any(&self) -> &dyn Any {
+        self
+    }
 }

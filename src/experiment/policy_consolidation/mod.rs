@@ -23,20 +23,25 @@
 //!   for bit.
 
 pub mod figures;
+pub mod metrics;
 
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
 use crate::agent::ppo::{Objective, Ppo, PpoParams, RunningMeanStd, Truncation, UpdateStats};
+use crate::analysis::metrics::agents;
+use crate::analysis::report::RunMetrics;
 use crate::env::{Env, Pendulum, Space, TimeLimit};
 use crate::error::{Error, Result};
-use crate::experiment::config::Check;
+use crate::experiment::check::Check;
+use crate::experiment::kind::{Experiment, Grid, UnitArgs};
 use crate::memory::policy::KlDirection;
 use crate::nn::Adam;
 use crate::rng::{self, Rng};
 use crate::run::rundir::{RunControl, Tensor};
 use crate::run::runloop::{self, Layout, Marks, Resumable, Start, Unit};
+use std::any::Any;
 
 /// One agent of the grid: a name and what it changes of the shared `[ppo]` parameters.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -164,7 +169,7 @@ fn default_checkpoint_every() -> u64 {
 
 impl PolicyConsolidationConfig {
     /// Check every value.
-    pub fn validate(&self, c: &Check<'_>) -> Result<()> {
+    fn validate_section(&self, c: &Check<'_>) -> Result<()> {
         let s = "policy_consolidation";
         c.ensure(
             !self.tasks.is_empty() && self.tasks.len() <= 16,
@@ -205,7 +210,7 @@ impl PolicyConsolidationConfig {
     }
 
     /// Fail with one line if this build cannot make one of the envs.
-    pub fn check_available(&self) -> Result<()> {
+    fn check_envs(&self) -> Result<()> {
         for id in self.tasks.iter().chain(self.eval.iter().map(|e| &e.env)) {
             make_env(id, None)?;
         }
@@ -877,6 +882,46 @@ pub(super) fn restore_agent(
         }
     }
     Ok(())
+}
+
+impl Experiment for PolicyConsolidationConfig {
+    fn validate(&self, c: &Check<'_>, _scale: f64) -> Result<()> {
+        self.validate_section(c)
+    }
+
+    fn scaled_lengths(&self) -> Vec<(String, u64)> {
+        vec![("policy_consolidation.total_steps".into(), self.total_steps)]
+    }
+
+    fn check_available(&self) -> Result<()> {
+        self.check_envs()
+    }
+
+    fn grid(&self, scale: f64) -> Option<Grid> {
+        let names = self.agents.iter().map(|a| a.name.as_str());
+        Some(Grid::uniform(names, self.total_steps(scale), "steps"))
+    }
+
+    fn run_unit(&self, u: &UnitArgs<'_>) -> Result<u64> {
+        run_one(self, u.scale, &self.agents[u.agent], u.seed, u.dir, u.ctl)
+    }
+
+    fn figures(&self, scale: f64, seeds: &[u64], root: &Path) -> Result<()> {
+        figures::report(self, scale, seeds, root)
+    }
+
+    fn no_metrics(&self, _name: &str) -> Option<String> {
+        None
+    }
+
+    fn metrics(&self, summary: &serde_json::Value, path: &Path, m: &mut RunMetrics) -> Result<()> {
+        metrics::add(&self.tasks, &agents(path, summary)?, m);
+        Ok(())
+    }
+
+    fn as_any(&self) -> &dyn Any {
+        self
+    }
 }
 
 #[cfg(test)]

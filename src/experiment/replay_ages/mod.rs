@@ -29,13 +29,15 @@ use serde::{Deserialize, Serialize};
 use crate::analysis::plot::{self, Figure, Panel, Series, thousands};
 use crate::analysis::stats::{AcrossSeeds, across_seeds};
 use crate::error::Result;
-use crate::experiment::config::Check;
+use crate::experiment::check::Check;
+use crate::experiment::kind::{Experiment, Grid};
 use crate::memory::replay::{
     self, Dims, Fifo, Mtr, ReplayBuffer, Reservoir, Transition, expected_age_at_end,
     expected_fill_insertions, retention_probability,
 };
 use crate::rng;
 use crate::run::rundir;
+use std::any::Any;
 
 /// The `[replay_ages]` section.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -71,7 +73,7 @@ impl Default for ReplayAgesConfig {
 
 impl ReplayAgesConfig {
     /// Check every value, at the run's `scale`.
-    pub fn validate(&self, c: &Check<'_>, scale: f64) -> Result<()> {
+    fn validate_section(&self, c: &Check<'_>, scale: f64) -> Result<()> {
         c.at_least("replay_ages.nb", self.nb as u64, 1)?;
         c.in_range("replay_ages.beta_mtr", self.beta_mtr, 0.0, 1.0)?;
         c.at_least("replay_ages.bins", self.bins as u64, 1)?;
@@ -518,6 +520,31 @@ pub fn run(cfg: &ReplayAgesConfig, scale: f64, seeds: &[u64], root: &Path) -> Re
         panels,
     };
     plot::write_line_figure(&root.join("fig5_2"), &fig)
+}
+
+impl Experiment for ReplayAgesConfig {
+    fn validate(&self, c: &Check<'_>, scale: f64) -> Result<()> {
+        self.validate_section(c, scale)
+    }
+
+    fn scaled_lengths(&self) -> Vec<(String, u64)> {
+        vec![
+            ("replay_ages.capacity".into(), self.capacity as u64),
+            ("replay_ages.insertions".into(), self.insertions),
+        ]
+    }
+
+    fn grid(&self, _scale: f64) -> Option<Grid> {
+        None
+    }
+
+    fn figures(&self, scale: f64, seeds: &[u64], root: &Path) -> Result<()> {
+        run(self, scale, seeds, root)
+    }
+
+    fn as_any(&self) -> &dyn Any {
+        self
+    }
 }
 
 #[cfg(test)]

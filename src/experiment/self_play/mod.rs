@@ -39,8 +39,10 @@ use serde::{Deserialize, Serialize};
 
 use crate::agent::ppo::PpoParams;
 use crate::error::{Error, Result};
-use crate::experiment::config::Check;
+use crate::experiment::check::Check;
+use crate::experiment::kind::{Experiment, Grid, UnitArgs};
 use crate::experiment::policy_consolidation::PpoAgentSpec;
+use std::any::Any;
 
 /// The `[self_play]` section.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -86,7 +88,7 @@ fn default_episode_steps() -> u32 {
 
 impl SelfPlayConfig {
     /// Check every value.
-    pub fn validate(&self, c: &Check<'_>) -> Result<()> {
+    fn validate_section(&self, c: &Check<'_>) -> Result<()> {
         let s = "self_play";
         c.at_least(&format!("{s}.total_steps"), self.total_steps, 1)?;
         c.ensure(
@@ -119,7 +121,7 @@ impl SelfPlayConfig {
     }
 
     /// Fail with one line if this build cannot run self-play (it needs MuJoCo).
-    pub fn check_available(&self) -> Result<()> {
+    fn check_build(&self) -> Result<()> {
         if cfg!(feature = "mujoco") {
             Ok(())
         } else {
@@ -820,5 +822,43 @@ mod imp {
         let ret_rms = RunningMeanStd::new(1);
         agent.set_normaliser_state(obs_rms, ret_rms, &[0.0], 0.0);
         Ok((agent, ck.state))
+    }
+}
+
+impl Experiment for SelfPlayConfig {
+    fn validate(&self, c: &Check<'_>, _scale: f64) -> Result<()> {
+        self.validate_section(c)
+    }
+
+    fn scaled_lengths(&self) -> Vec<(String, u64)> {
+        vec![("self_play.total_steps".into(), self.total_steps)]
+    }
+
+    fn check_available(&self) -> Result<()> {
+        self.check_build()
+    }
+
+    fn grid(&self, scale: f64) -> Option<Grid> {
+        let names = self.agents.iter().map(|a| a.name.as_str());
+        Some(Grid::uniform(names, self.total_steps(scale), "steps"))
+    }
+
+    fn run_unit(&self, u: &UnitArgs<'_>) -> Result<u64> {
+        run_one(self, u.scale, &self.agents[u.agent], u.seed, u.dir, u.ctl)
+    }
+
+    fn figures(&self, scale: f64, seeds: &[u64], root: &Path) -> Result<()> {
+        report(self, scale, seeds, root)
+    }
+
+    fn no_metrics(&self, name: &str) -> Option<String> {
+        Some(format!(
+            "'{name}' is a self-play run: its forgetting is measured against its own past by \
+             `cascade tournament`, not by report's tables"
+        ))
+    }
+
+    fn as_any(&self) -> &dyn Any {
+        self
     }
 }

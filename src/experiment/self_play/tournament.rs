@@ -30,10 +30,11 @@ use crate::agent::ppo::Objective;
 use crate::analysis::plot::scale_note;
 use crate::analysis::plot::{self, Figure, Panel, Series};
 use crate::error::{Error, Result};
-use crate::experiment::config::{ExperimentConfig, Kind};
+use crate::experiment::ExperimentConfig;
+use crate::experiment::kind::Experiment;
 use crate::experiment::self_play::{self, SelfPlayConfig};
 use crate::run::load_run_config;
-use crate::run::rundir::{self, Identity, run_dir};
+use crate::run::rundir::{self, run_dir};
 
 /// How a tournament is played.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -108,19 +109,11 @@ fn units(
     root: &Path,
 ) -> Result<Vec<(usize, u64, Vec<Snapshot>)>> {
     let mut out = Vec::new();
-    let growable = cfg.growable_lengths();
     for (a, spec) in sp.agents.iter().enumerate() {
-        let settings = cfg.unit_settings(a)?;
         for &seed in &cfg.seeds {
             let dir = run_dir(root, &spec.name, seed);
             if dir.join(self_play::files::SNAPSHOTS).is_dir() {
-                let want = Identity {
-                    unit: format!("{}/seed_{seed}", spec.name),
-                    settings: settings.clone(),
-                    version: env!("CARGO_PKG_VERSION").into(),
-                    shard: None,
-                    growable: growable.clone(),
-                };
+                let want = cfg.unit_identity(a, seed)?;
                 let snaps = self_play::checked_snapshots(&dir, &want)?;
                 if !snaps.is_empty() {
                     out.push((a, seed, snaps));
@@ -161,7 +154,7 @@ pub fn moving_average(x: &[f64], w: usize) -> Vec<f64> {
 /// figure `fig4_3.{png,svg}` there; returns the two sets of curves.
 pub fn run(root: &Path, opts: &Options) -> Result<(Vec<Curve>, Vec<Curve>)> {
     let cfg = load_run_config(root)?;
-    let Kind::SelfPlay(sp) = cfg.kind() else {
+    let Some(sp) = cfg.section::<SelfPlayConfig>() else {
         return Err(Error::Invalid {
             path: root.to_owned(),
             message: "not a self-play run directory (its config has no [self_play] section)".into(),
