@@ -188,7 +188,7 @@ fn robosumo(c: &mut Criterion) {
 /// Threads: the rings step in parallel (the rest is sequential).
 fn self_play_loop(c: &mut Criterion) {
     use cascade_rl::agent::ppo::{Objective, PpoParams};
-    use cascade_rl::experiment::policy_consolidation::PpoAgentSpec;
+    use cascade_rl::experiment::ppo_shared::PpoAgentSpec;
     use cascade_rl::experiment::self_play::{SelfPlayConfig, run_one};
     use cascade_rl::run::rundir::RunControl;
     const ROLLOUT: u64 = 16 * 256;

@@ -12,6 +12,7 @@
 //! | [`replay_ages`] | §5.3: Fig 5.2 |
 //! | [`continual_sac`] | §5.2–5.4: SAC with FIFO / reservoir / MTR / MTR-IRM replay under changing gravity |
 //! | [`policy_consolidation`] | §4.4: PPO baselines and policy consolidation on alternating / single MuJoCo tasks |
+//! | [`ppo_shared`] | what the two ch. 4 kinds share: PPO agent specs, the update log, checkpoint tensors |
 //! | [`self_play`] | §4.4.2: RoboSumo self-play, the history tournaments of Fig 4.3 |
 
 pub mod check;
@@ -22,6 +23,7 @@ pub mod effective_lr;
 pub mod gridworld;
 pub mod kind;
 pub mod policy_consolidation;
+pub mod ppo_shared;
 pub mod replay_ages;
 pub mod self_play;
 

@@ -41,7 +41,7 @@ use crate::agent::ppo::PpoParams;
 use crate::error::{Error, Result};
 use crate::experiment::check::Check;
 use crate::experiment::kind::{Experiment, Grid, UnitArgs};
-use crate::experiment::policy_consolidation::PpoAgentSpec;
+use crate::experiment::ppo_shared::PpoAgentSpec;
 use std::any::Any;
 
 /// The `[self_play]` section.
@@ -109,7 +109,7 @@ impl SelfPlayConfig {
             u64::from(self.episode_steps),
             1,
         )?;
-        crate::experiment::policy_consolidation::check_agents(c, s, &self.ppo, &self.agents)?;
+        crate::experiment::ppo_shared::check_agents(c, s, &self.ppo, &self.agents)?;
         for (i, a) in self.agents.iter().enumerate() {
             c.ensure(
                 a.switch_every.is_none(),
@@ -426,7 +426,7 @@ mod imp {
     use crate::agent::ppo::{Ppo, PpoParams, RunningMeanStd};
     use crate::env::robosumo::{ACT_DIM, OBS_DIM, Outcome, RoboSumo, SumoStep};
     use crate::error::{Error, Result};
-    use crate::experiment::policy_consolidation::{
+    use crate::experiment::ppo_shared::{
         Owned, PpoAgentSpec, agent_tensors, log_update, restore_agent, update_header,
     };
     use crate::rng::{self, Rng};

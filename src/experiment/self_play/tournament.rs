@@ -33,7 +33,7 @@ use crate::error::{Error, Result};
 use crate::experiment::ExperimentConfig;
 use crate::experiment::kind::Experiment;
 use crate::experiment::self_play::{self, SelfPlayConfig};
-use crate::run::load_run_config;
+
 use crate::run::rundir::{self, run_dir};
 
 /// How a tournament is played.
@@ -153,7 +153,7 @@ pub fn moving_average(x: &[f64], w: usize) -> Vec<f64> {
 /// Play both tournaments on the run directory `root`, write `tournament.json` and the
 /// figure `fig4_3.{png,svg}` there; returns the two sets of curves.
 pub fn run(root: &Path, opts: &Options) -> Result<(Vec<Curve>, Vec<Curve>)> {
-    let cfg = load_run_config(root)?;
+    let cfg = ExperimentConfig::load_run(root)?;
     let Some(sp) = cfg.section::<SelfPlayConfig>() else {
         return Err(Error::Invalid {
             path: root.to_owned(),
