@@ -15,6 +15,8 @@
 //! | [`ppo_shared`] | what the two ch. 4 kinds share: PPO agent specs, the update log, checkpoint tensors |
 //! | [`self_play`] | §4.4.2: RoboSumo self-play, the history tournaments of Fig 4.3 |
 
+#[cfg(test)]
+pub mod bandit;
 pub mod check;
 pub mod config;
 pub mod continual_sac;
@@ -52,6 +54,9 @@ macro_rules! for_each_kind {
             policy_consolidation: $crate::experiment::policy_consolidation::PolicyConsolidationConfig,
             /// PPO and policy consolidation in RoboSumo self-play (§4.4.2, Fig 4.3).
             self_play: $crate::experiment::self_play::SelfPlayConfig,
+            /// A toy two-armed bandit, for the tests only.
+            #[cfg(test)]
+            bandit: $crate::experiment::bandit::BanditConfig,
         }
     };
 }
