@@ -18,7 +18,7 @@ use crate::run::rundir::Identity;
 /// Builds [`ExperimentConfig`] from the registry of kinds: the fields every file has, then
 /// one optional field per kind's section, and the lookups over them.
 macro_rules! experiment_config {
-    ($( $(#[$attr:meta])* $key:ident : $ty:ty ),* $(,)?) => {
+    ($( $(#[doc = $doc:literal])* $(#[cfg($cfg:meta)])? $key:ident : $ty:ty ),* $(,)?) => {
         /// A whole experiment file.
         #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
         #[serde(deny_unknown_fields)]
@@ -39,7 +39,8 @@ macro_rules! experiment_config {
             #[serde(default, skip_serializing_if = "Option::is_none")]
             pub reference: Option<String>,
             $(
-                $(#[$attr])*
+                $(#[doc = $doc])*
+                $(#[cfg($cfg)])?
                 #[serde(default, skip_serializing_if = "Option::is_none")]
                 pub $key: Option<$ty>,
             )*
@@ -47,13 +48,19 @@ macro_rules! experiment_config {
 
         impl ExperimentConfig {
             /// The section keys, in the registry's order.
-            const KEYS: &'static [&'static str] = &[$(stringify!($key)),*];
+            fn keys() -> Vec<&'static str> {
+                [$( ($(cfg!($cfg) &&)? true, stringify!($key)) ),*]
+                    .into_iter()
+                    .filter_map(|(built, key)| built.then_some(key))
+                    .collect()
+            }
 
             /// Every experiment section present, with its key (a valid config has exactly
             /// one).
             fn sections(&self) -> Vec<(&'static str, &dyn Experiment)> {
                 let mut found: Vec<(&'static str, &dyn Experiment)> = Vec::new();
                 $(
+                    $(#[cfg($cfg)])?
                     if let Some(x) = &self.$key {
                         found.push((stringify!($key), x));
                     }
@@ -64,6 +71,7 @@ macro_rules! experiment_config {
             /// The experiment section, to change it.
             fn experiment_mut(&mut self) -> &mut dyn Experiment {
                 $(
+                    $(#[cfg($cfg)])?
                     if let Some(x) = &mut self.$key {
                         return x;
                     }
@@ -74,6 +82,7 @@ macro_rules! experiment_config {
             /// [`Experiment::complete_settings`] of the section in `top`.
             fn complete_settings(top: &mut serde_json::Map<String, serde_json::Value>) {
                 $(
+                    $(#[cfg($cfg)])?
                     if let Some(s) = top.get_mut(stringify!($key)).and_then(|v| v.as_object_mut()) {
                         <$ty as Experiment>::complete_settings(s);
                     }
@@ -185,7 +194,7 @@ impl ExperimentConfig {
                 self.scale
             ),
         )?;
-        let keys: Vec<String> = Self::KEYS.iter().map(|k| format!("[{k}]")).collect();
+        let keys: Vec<String> = Self::keys().iter().map(|k| format!("[{k}]")).collect();
         let (last, rest) = keys.split_last().expect("the registry lists kinds");
         check.ensure(
             self.sections().len() == 1,
