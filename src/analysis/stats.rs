@@ -40,7 +40,7 @@ pub fn mean_sd(values: &[Option<f64>]) -> MeanSd {
 }
 
 /// Per-epoch [`MeanSd`] across seeds: `per_seed[seed][epoch]`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct AcrossSeeds {
     /// Mean per epoch.
     pub mean: Vec<Option<f64>>,
