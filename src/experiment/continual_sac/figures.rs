@@ -64,97 +64,16 @@ fn curve_std_error(c: &AcrossSeeds) -> Vec<f64> {
         .collect()
 }
 
+/// Per agent and seed, the training rows and evaluation means (`None`: not started).
+type Raw = Option<(Vec<(f64, f64)>, Vec<(f64, f64)>)>;
+
 /// Summarise every run under `root` and draw the figures.
 pub fn report(cfg: &ContinualSacConfig, scale: f64, seeds: &[u64], root: &Path) -> Result<()> {
-    let total = cfg.total_steps(scale) as f64;
-    let mut agents = Vec::new();
-    let mut units = Vec::new();
-    // Per agent and seed, the training rows and evaluation means (`None`: not started).
-    type Raw = Option<(Vec<(f64, f64)>, Vec<(f64, f64)>)>;
-    let mut raw: Vec<Vec<Raw>> = Vec::new();
+    let (mut agents, mut units, mut raw) = (vec![], vec![], vec![]);
     for a in &cfg.agents {
-        let (mut train, mut eval, mut final_train, mut final_eval) =
-            (vec![], vec![], vec![], vec![]);
-        let mut per_g: Vec<(f64, Vec<Vec<Option<f64>>>)> = Vec::new();
-        let (mut train_bins, mut eval_bins) = (1, 1);
-        let mut agent_raw = Vec::new();
-        for &seed in seeds {
-            let dir = run_dir(root, &a.name, seed);
-            let ep_path = dir.join(files::EPISODES);
-            let unit =
-                |logged| partial::step_unit(&dir, &a.name, seed, logged, cfg.total_steps(scale));
-            // A unit without its episodes log has not started: no curve, no final value.
-            if !ep_path.exists() {
-                units.push(unit(None)?);
-                train.push(Vec::new());
-                eval.push(Vec::new());
-                final_train.push(None);
-                final_eval.push(None);
-                for (_, curves) in per_g.iter_mut() {
-                    curves.push(Vec::new());
-                }
-                agent_raw.push(None);
-                continue;
-            }
-            let rows: Vec<(f64, f64)> = rundir::read_columns(&ep_path, &["step", "return"])?
-                .iter()
-                .filter_map(|r| Some((r[0]?, r[1]?)))
-                .collect();
-            train_bins = train_bins.max(bins_for(rows.len()));
-            train.push(binned(&rows, total));
-            final_train.push(last_tenth(&rows, total));
-            let ev_path = dir.join(files::EVALS);
-            let erows: Vec<(f64, f64, f64)> =
-                rundir::read_columns(&ev_path, &["step", "gravity", "return"])?
-                    .iter()
-                    .filter_map(|r| Some((r[0]?, r[1]?, r[2]?)))
-                    .collect();
-            // Mean over gravities per evaluation point (rows sharing a step).
-            let mut by_step: Vec<(f64, f64, usize)> = Vec::new();
-            for &(step, g, ret) in &erows {
-                match by_step.last_mut() {
-                    Some(last) if last.0 == step => {
-                        last.1 += ret;
-                        last.2 += 1;
-                    }
-                    _ => by_step.push((step, ret, 1)),
-                }
-                if !per_g.iter().any(|(pg, _)| *pg == g) {
-                    // Seeds before this one had no evaluation at `g` (not started, or stopped
-                    // before it): empty curves, so that every curve has one per seed.
-                    per_g.push((g, vec![Vec::new(); train.len() - 1]));
-                }
-            }
-            let means: Vec<(f64, f64)> =
-                by_step.iter().map(|&(s, r, k)| (s, r / k as f64)).collect();
-            eval_bins = eval_bins.max(bins_for(means.len()));
-            eval.push(binned(&means, total));
-            final_eval.push(last_tenth(&means, total));
-            for (g, curves) in per_g.iter_mut() {
-                let rows: Vec<(f64, f64)> = erows
-                    .iter()
-                    .filter(|r| r.1 == *g)
-                    .map(|r| (r.0, r.2))
-                    .collect();
-                curves.push(binned(&rows, total));
-            }
-            units.push(unit(Some(last_step(&rows)))?);
-            agent_raw.push(Some((rows, means)));
-        }
+        let (curves, agent_raw) = agent_curves(cfg, scale, &a.name, seeds, root, &mut units)?;
+        agents.push(curves);
         raw.push(agent_raw);
-        agents.push(AgentCurves {
-            name: a.name.clone(),
-            steps: bin_centres(train_bins, total),
-            eval_steps: bin_centres(eval_bins, total),
-            train_return: stats::across_seeds(train),
-            eval_return: stats::across_seeds(eval),
-            eval_by_gravity: per_g
-                .into_iter()
-                .map(|(g, c)| (g, stats::across_seeds(c)))
-                .collect(),
-            final_train,
-            final_eval,
-        });
     }
     let partial = Completeness::of(Counts::Steps, units);
     if let Some(c) = &partial {
@@ -173,6 +92,118 @@ pub fn report(cfg: &ContinualSacConfig, scale: f64, seeds: &[u64], root: &Path) 
             }
         }
     }
+    write_summary(cfg, scale, seeds, root, &agents, partial.as_ref())?;
+    draw(cfg, scale, seeds, root, &agents, partial.as_ref())
+}
+
+/// One agent's curves over `seeds` (each unit's progress pushed onto `units`), with its raw
+/// training rows and evaluation means per seed.
+fn agent_curves(
+    cfg: &ContinualSacConfig,
+    scale: f64,
+    name: &str,
+    seeds: &[u64],
+    root: &Path,
+    units: &mut Vec<partial::UnitProgress>,
+) -> Result<(AgentCurves, Vec<Raw>)> {
+    let total = cfg.total_steps(scale) as f64;
+    let (mut train, mut eval, mut final_train, mut final_eval) = (vec![], vec![], vec![], vec![]);
+    let mut per_g: Vec<(f64, Vec<Vec<Option<f64>>>)> = Vec::new();
+    let (mut train_bins, mut eval_bins) = (1, 1);
+    let mut agent_raw = Vec::new();
+    for &seed in seeds {
+        let dir = run_dir(root, name, seed);
+        let ep_path = dir.join(files::EPISODES);
+        let unit = |logged| partial::step_unit(&dir, name, seed, logged, cfg.total_steps(scale));
+        // A unit without its episodes log has not started: no curve, no final value.
+        if !ep_path.exists() {
+            units.push(unit(None)?);
+            train.push(Vec::new());
+            eval.push(Vec::new());
+            final_train.push(None);
+            final_eval.push(None);
+            for (_, curves) in per_g.iter_mut() {
+                curves.push(Vec::new());
+            }
+            agent_raw.push(None);
+            continue;
+        }
+        let rows: Vec<(f64, f64)> = rundir::read_columns(&ep_path, &["step", "return"])?
+            .iter()
+            .filter_map(|r| Some((r[0]?, r[1]?)))
+            .collect();
+        train_bins = train_bins.max(bins_for(rows.len()));
+        train.push(binned(&rows, total));
+        final_train.push(last_tenth(&rows, total));
+        let erows: Vec<(f64, f64, f64)> =
+            rundir::read_columns(&dir.join(files::EVALS), &["step", "gravity", "return"])?
+                .iter()
+                .filter_map(|r| Some((r[0]?, r[1]?, r[2]?)))
+                .collect();
+        for &(_, g, _) in &erows {
+            if !per_g.iter().any(|(pg, _)| *pg == g) {
+                // Seeds before this one had no evaluation at `g` (not started, or stopped
+                // before it): empty curves, so that every curve has one per seed.
+                per_g.push((g, vec![Vec::new(); train.len() - 1]));
+            }
+        }
+        let means = mean_per_step(&erows);
+        eval_bins = eval_bins.max(bins_for(means.len()));
+        eval.push(binned(&means, total));
+        final_eval.push(last_tenth(&means, total));
+        for (g, curves) in per_g.iter_mut() {
+            let rows: Vec<(f64, f64)> = erows
+                .iter()
+                .filter(|r| r.1 == *g)
+                .map(|r| (r.0, r.2))
+                .collect();
+            curves.push(binned(&rows, total));
+        }
+        units.push(unit(Some(last_step(&rows)))?);
+        agent_raw.push(Some((rows, means)));
+    }
+    let curves = AgentCurves {
+        name: name.to_string(),
+        steps: bin_centres(train_bins, total),
+        eval_steps: bin_centres(eval_bins, total),
+        train_return: stats::across_seeds(train),
+        eval_return: stats::across_seeds(eval),
+        eval_by_gravity: per_g
+            .into_iter()
+            .map(|(g, c)| (g, stats::across_seeds(c)))
+            .collect(),
+        final_train,
+        final_eval,
+    };
+    Ok((curves, agent_raw))
+}
+
+/// The mean return over gravities per evaluation point (`(step, gravity, return)` rows
+/// sharing a step, in order): `(step, mean)`.
+fn mean_per_step(erows: &[(f64, f64, f64)]) -> Vec<(f64, f64)> {
+    let mut by_step: Vec<(f64, f64, usize)> = Vec::new();
+    for &(step, _, ret) in erows {
+        match by_step.last_mut() {
+            Some(last) if last.0 == step => {
+                last.1 += ret;
+                last.2 += 1;
+            }
+            _ => by_step.push((step, ret, 1)),
+        }
+    }
+    by_step.iter().map(|&(s, r, k)| (s, r / k as f64)).collect()
+}
+
+/// `summary.json`: the final returns (mean ± s.d. and s.e.), the rankings by them, and every
+/// agent's curves.
+fn write_summary(
+    cfg: &ContinualSacConfig,
+    scale: f64,
+    seeds: &[u64],
+    root: &Path,
+    agents: &[AgentCurves],
+    partial: Option<&Completeness>,
+) -> Result<()> {
     let table: Vec<_> = agents
         .iter()
         .map(|a| {
@@ -195,18 +226,30 @@ pub fn report(cfg: &ContinualSacConfig, scale: f64, seeds: &[u64], root: &Path) 
     };
     let mut summary = serde_json::json!({
         "scale": scale,
-        "total_steps": total,
+        "total_steps": cfg.total_steps(scale) as f64,
         "seeds": seeds,
         "final_definition": "mean over the episodes / evaluations ending in the last 10 % of the run's steps, per seed",
         "final_rewards": table,
         "ranking_final_train": ranking(&|a| &a.final_train),
         "ranking_final_eval": ranking(&|a| &a.final_eval),
-        "agents": &agents,
+        "agents": agents,
     });
-    if let Some(c) = &partial {
+    if let Some(c) = partial {
         summary["partial"] = serde_json::to_value(c).expect("serialises");
     }
-    rundir::write_json_atomic(&root.join("summary.json"), &summary)?;
+    rundir::write_json_atomic(&root.join("summary.json"), &summary)
+}
+
+/// The returns figure, and with several evaluation gravities the per-gravity figure.
+fn draw(
+    cfg: &ContinualSacConfig,
+    scale: f64,
+    seeds: &[u64],
+    root: &Path,
+    agents: &[AgentCurves],
+    partial: Option<&Completeness>,
+) -> Result<()> {
+    let total = cfg.total_steps(scale) as f64;
     let series = |name: &str, steps: &[f64], c: &AcrossSeeds| {
         partial::drawable(Series {
             label: name.to_string(),
@@ -230,7 +273,7 @@ pub fn report(cfg: &ContinualSacConfig, scale: f64, seeds: &[u64], root: &Path) 
         log_y: false,
     };
     let note = partial::notes(
-        partial.as_ref(),
+        partial,
         [
             cfg.figure_note.clone(),
             scale_note(scale, &format!("{} steps per run", total as u64)),
@@ -240,7 +283,7 @@ pub fn report(cfg: &ContinualSacConfig, scale: f64, seeds: &[u64], root: &Path) 
         &root.join("returns"),
         &Figure {
             title: partial::title(
-                partial.as_ref(),
+                partial,
                 format!(
                     "SAC on {}: training and evaluation return (mean ± s.e., {})",
                     cfg.env.id(),
@@ -279,7 +322,7 @@ pub fn report(cfg: &ContinualSacConfig, scale: f64, seeds: &[u64], root: &Path) 
             &root.join("eval_by_gravity"),
             &Figure {
                 title: partial::title(
-                    partial.as_ref(),
+                    partial,
                     format!(
                         "SAC on {}: evaluation return at each gravity (mean ± s.e., {})",
                         cfg.env.id(),
