@@ -11,7 +11,7 @@ use crate::experiment::check::Check;
 use crate::memory::policy::KlDirection;
 use crate::nn::Adam;
 use crate::run::rundir::Tensor;
-use crate::run::runloop::Unit;
+use crate::run::runloop::{self, Unit};
 
 /// One agent of the grid: a name and what it changes of the shared `[ppo]` parameters.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -90,7 +90,8 @@ pub fn check_agents(
     Ok(())
 }
 
-/// Log one update: a row of `logs[0]` (the update file: `ids`, then the diagnostics of
+/// Log one update — refused, ending the unit, if a loss or the gradient norm is not
+/// finite ([`Unit::diverged`]): a row of `logs[0]` (the update file: `ids`, then the diagnostics of
 /// [`UpdateStats`]), a row of `logs[1]` per neighbouring pair of policies (the first two
 /// of `ids`, `k`, the KL), and the same to TensorBoard with the steps per second since
 /// `rollout_start` (step, time); advances the progress bar by the rollout's steps.
@@ -102,6 +103,15 @@ pub fn log_update<const N: usize>(
     rollout_start: (u64, std::time::Instant),
 ) -> Result<()> {
     let (update, step) = (ids[0], ids[1]);
+    let losses = [
+        ("policy_loss", stats.policy_loss),
+        ("value_loss", stats.value_loss),
+        ("kl_loss", stats.kl_loss),
+        ("grad_norm", stats.grad_norm),
+    ];
+    if let Some(bad) = runloop::non_finite(&losses) {
+        return Err(unit.diverged(&format!("update {update} at step {step} ({bad})")));
+    }
     let steps = step as u64 - rollout_start.0;
     let sps = steps as f64 / rollout_start.1.elapsed().as_secs_f64().max(1e-9);
     let mut row: Vec<Option<f64>> = ids.iter().map(|&v| Some(v)).collect();

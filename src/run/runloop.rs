@@ -385,6 +385,22 @@ impl<const N: usize> Unit<N> {
         rundir::save_checkpoint(&self.checkpoint, tensors, state, stamp.as_ref())
     }
 
+    /// The error ending a unit whose numbers stopped being finite (`what`: which, and where),
+    /// naming the unit (`<agent>/seed_<seed>`) and the last good checkpoint, which is kept.
+    /// Every loop checks its losses with [`non_finite`] and ends so.
+    pub fn diverged(&self, what: &str) -> Error {
+        let name = |p: Option<&Path>| {
+            p.and_then(|p| p.file_name())
+                .map_or(String::new(), |n| n.to_string_lossy().into_owned())
+        };
+        Error::Run(format!(
+            "{}/{}: run diverged: {what}; the last good checkpoint {} is kept",
+            name(self.dir.parent()),
+            name(Some(&self.dir)),
+            self.checkpoint.display()
+        ))
+    }
+
     /// Whether SIGINT or SIGTERM asked the run to stop ([`interrupt`]): the loop then takes
     /// a checkpoint where it stands (a safe point: where its cadence could have taken one)
     /// and returns. Read it once per iteration, so the checkpoint and the return agree.
@@ -406,6 +422,17 @@ impl<const N: usize> Unit<N> {
         self.stops_counted += 1;
         self.ctl.stop_after.is_some_and(|n| self.stops_counted >= n) && !finished
     }
+}
+
+/// The values of `named` that are not finite, as `name value, …`; `None` if all are: the
+/// divergence check of every loop ([`Unit::diverged`]).
+pub fn non_finite(named: &[(&str, f64)]) -> Option<String> {
+    let bad: Vec<String> = named
+        .iter()
+        .filter(|(_, v)| !v.is_finite())
+        .map(|(n, v)| format!("{n} {v}"))
+        .collect();
+    (!bad.is_empty()).then(|| bad.join(", "))
 }
 
 /// Whether counting from `from` to `to` (`from <= to`) reached a multiple of `every`: the
@@ -451,6 +478,15 @@ fn try_array<T, U, const N: usize>(
 mod tests {
     use super::*;
     use serde::Deserialize;
+
+    #[test]
+    fn non_finite_names_each_bad_value_and_passes_finite_ones() {
+        assert_eq!(non_finite(&[("a", 1.0), ("b", -2.5e30)]), None);
+        assert_eq!(
+            non_finite(&[("a", 1.0), ("q_loss", f64::NAN), ("v", f64::INFINITY)]).as_deref(),
+            Some("q_loss NaN, v inf")
+        );
+    }
 
     #[test]
     fn crossed_is_a_multiple_reached() {

@@ -669,19 +669,13 @@ pub fn run_one(
                 };
                 let stats =
                     agent.update_off_policy(&batch_ref(&batch), Some(&behaviour), &irm_refs);
-                if !(stats.q_loss.is_finite()
-                    && stats.v_loss.is_finite()
-                    && stats.policy_loss.is_finite())
-                {
-                    return Err(Error::Run(format!(
-                        "{}: run diverged at step {} (q_loss {}, v_loss {}, policy_loss {}); the last good checkpoint is kept at {}",
-                        spec.name,
-                        st.step,
-                        stats.q_loss,
-                        stats.v_loss,
-                        stats.policy_loss,
-                        ck_path.display()
-                    )));
+                let losses = [
+                    ("q_loss", f64::from(stats.q_loss)),
+                    ("v_loss", f64::from(stats.v_loss)),
+                    ("policy_loss", f64::from(stats.policy_loss)),
+                ];
+                if let Some(bad) = runloop::non_finite(&losses) {
+                    return Err(unit.diverged(&format!("step {} ({bad})", st.step)));
                 }
                 if st.step % cfg.log_every == 0 {
                     let row = [

@@ -1036,7 +1036,6 @@ pub fn run_one(
         .iter()
         .map(|&t| TaskEnv::new(t, cfg, rng::stream(seed, &format!("test_env.{}", t.name()))))
         .collect();
-    let who = format!("agent {} seed {seed}", spec.name);
 
     let ck_path = LAYOUT.checkpoint_path(dir);
     let (mut state, mut unit) = match Unit::start::<RunState>(dir, &LAYOUT, ctl)? {
@@ -1092,10 +1091,10 @@ pub fn run_one(
     };
     unit.progress(state.episode);
 
-    let diverged = |d: Diverged, episode: u64| {
-        Error::Run(format!(
-            "{who}: {d} (training episode {episode}); the last good checkpoint {} is kept",
-            ck_path.display()
+    let diverged = |unit: &Unit<3>, d: Diverged, episode: u64| {
+        unit.diverged(&format!(
+            "{} is not finite after {} gradient updates (training episode {episode})",
+            d.what, d.updates
         ))
     };
     let mut steps_this_call = 0u64;
@@ -1119,17 +1118,17 @@ pub fn run_one(
             && in_epoch.is_multiple_of(cfg.test_every)
         {
             // The author's test episode: learnt from, but no replay batch after it.
-            let (tlen, tret, _) =
-                play(&mut agent, &mut envs[ti], Policy::Test, true).map_err(|d| diverged(d, ep))?;
+            let (tlen, tret, _) = play(&mut agent, &mut envs[ti], Policy::Test, true)
+                .map_err(|d| diverged(&unit, d, ep))?;
             agent.end_episode_without_replay();
             state.total_steps += tlen;
             steps_this_call += tlen;
             Some((tret, tlen, in_epoch, ep))
         } else {
             let (length, ret, mut stats) = play(&mut agent, &mut envs[ti], Policy::Train, true)
-                .map_err(|d| diverged(d, ep))?;
+                .map_err(|d| diverged(&unit, d, ep))?;
             let epsilon = agent.epsilon();
-            if let Some(s) = agent.end_episode().map_err(|d| diverged(d, ep))? {
+            if let Some(s) = agent.end_episode().map_err(|d| diverged(&unit, d, ep))? {
                 merge(&mut stats, &s);
             }
             state.total_steps += length;
@@ -1158,7 +1157,7 @@ pub fn run_one(
                 && (in_epoch + 1).is_multiple_of(cfg.test_every)
             {
                 let (tlen, tret, _) = play(&mut agent, &mut test_envs[ti], Policy::Test, false)
-                    .map_err(|d| diverged(d, ep))?;
+                    .map_err(|d| diverged(&unit, d, ep))?;
                 steps_this_call += tlen;
                 Some((tret, tlen, state.tracker.episodes, ep + 1))
             } else {
@@ -1208,7 +1207,7 @@ pub fn run_one(
         if finished || interrupted || epoch_done || runloop::crossed(ck_every, ep, state.episode) {
             agent
                 .check_finite()
-                .map_err(|d| diverged(d, state.episode - 1))?;
+                .map_err(|d| diverged(&unit, d, state.episode - 1))?;
             state.agent = agent.state();
             state.env_rngs = envs.iter().map(|e| e.rng().clone()).collect();
             state.test_env_rngs = test_envs.iter().map(|e| e.rng().clone()).collect();
