@@ -507,6 +507,10 @@ pub struct Schedule {
     pub tau: f32,
 }
 
+/// The bytes of one replay transition: two observations (≤ 8 floats each here), action,
+/// reward, done.
+const TRANSITION_BYTES: f64 = 4.0 * (2.0 * 8.0 + 3.0);
+
 impl DeepQConfig {
     /// Check every value (see [`Check`]).
     fn validate_section(&self, c: &Check<'_>) -> Result<()> {
@@ -519,6 +523,17 @@ impl DeepQConfig {
         c.at_least("deep_q.episodes_per_epoch", self.episodes_per_epoch, 1)?;
         c.at_least("deep_q.max_steps", self.max_steps, 1)?;
         c.at_least("deep_q.test_every", self.test_every, 1)?;
+        self.validate_env(c)?;
+        self.validate_shared_agent(c)?;
+        c.agent_names("deep_q", self.agents.iter().map(|a| a.name.as_str()))?;
+        for (i, s) in self.agents.iter().enumerate() {
+            self.validate_agent(c, i, s)?;
+        }
+        self.validate_metrics_and_report(c)
+    }
+
+    /// The environments' settings and the discounts.
+    fn validate_env(&self, c: &Check<'_>) -> Result<()> {
         let e = &self.env;
         e.cart_pole_obs.validate(c, "deep_q.env.cart_pole_obs")?;
         e.catcher_obs.validate(c, "deep_q.env.catcher_obs")?;
@@ -536,6 +551,11 @@ impl DeepQConfig {
         ] {
             c.in_range(&format!("deep_q.gamma.{name}"), g, 0.0, 1.0)?;
         }
+        Ok(())
+    }
+
+    /// The `[deep_q.agent]` hyperparameters every agent starts from.
+    fn validate_shared_agent(&self, c: &Check<'_>) -> Result<()> {
         let a = &self.agent;
         c.positive("deep_q.agent.alpha", a.alpha as f64)?;
         c.in_range("deep_q.agent.tau", a.tau as f64, 0.0, 1.0)?;
@@ -559,8 +579,6 @@ impl DeepQConfig {
             "must list at least one positive layer width",
         )?;
         c.at_least("deep_q.agent.replay_size", a.replay_size as u64, 1)?;
-        // A transition: two observations (≤ 8 floats each here), action, reward, done.
-        const TRANSITION_BYTES: f64 = 4.0 * (2.0 * 8.0 + 3.0);
         c.fits(
             "deep_q.agent.replay_size",
             a.replay_size as f64 * TRANSITION_BYTES,
@@ -570,81 +588,88 @@ impl DeepQConfig {
         c.in_range("deep_q.agent.epsilon_start", a.epsilon_start, 0.0, 1.0)?;
         c.in_range("deep_q.agent.epsilon_decay", a.epsilon_decay, 0.0, 1.0)?;
         c.in_range("deep_q.agent.epsilon_min", a.epsilon_min, 0.0, 1.0)?;
-        c.agent_names("deep_q", self.agents.iter().map(|a| a.name.as_str()))?;
-        for (i, s) in self.agents.iter().enumerate() {
-            let f = |name: &str| format!("deep_q.agents[{i}].{name}");
-            if let Some(lr) = s.learning_rate {
-                c.positive(&f("learning_rate"), lr as f64)?;
-            }
-            if let Some(r) = s.replay_size {
-                c.at_least(&f("replay_size"), r as u64, 1)?;
-                c.fits(
-                    &f("replay_size"),
-                    r as f64 * TRANSITION_BYTES,
-                    "the replay buffer",
-                )?;
-            }
-            if let Some(e) = s.epsilon_min {
-                c.in_range(&f("epsilon_min"), e, 0.0, 1.0)?;
-            }
-            if let Some(n) = s.episodes_per_epoch {
-                c.at_least(&f("episodes_per_epoch"), n, 1)?;
-            }
-            if let Some(n) = s.epochs {
-                c.at_least(&f("epochs"), n, 1)?;
-            }
-            let field = match s.episodes_per_epoch {
-                Some(_) => f("episodes_per_epoch"),
-                None => "deep_q.episodes_per_epoch".into(),
-            };
-            c.product(
-                &field,
-                &[
-                    s.episodes_per_epoch.unwrap_or(self.episodes_per_epoch),
-                    s.epochs.unwrap_or(self.epochs),
-                ],
-            )?;
-            let params = self.agent_params(s);
-            if s.consolidation == DeepConsolidation::BennaFusi {
-                c.at_least(&f("chain.n_variables"), s.chain.n_variables as u64, 2)?;
-                c.positive(&f("chain.g12"), s.chain.g12)?;
-                if let Some(k) = s.chain.step_every {
-                    c.at_least(&f("chain.step_every"), k, 1)?;
-                }
-                c.ensure(
-                    s.chain.init_sd_scale.is_finite() && s.chain.init_sd_scale >= 0.0,
-                    &f("chain.init_sd_scale"),
-                    &format!("must be a finite number ≥ 0, got {}", s.chain.init_sd_scale),
-                )?;
-                s.chain
-                    .chain_params(&params)
-                    .map_err(|err| Error::config(c.file, f("chain.g12"), err.to_string()))?;
-            }
-            c.ensure(
-                params.train_every == TrainEvery::Step || params.batch_size <= params.replay_size,
-                &f("replay_size"),
-                &format!(
-                    "must be at least agent.batch_size ({}): experiences are sampled \
-                     without replacement",
-                    params.batch_size
-                ),
-            )?;
-            c.ensure(
-                params.min_replay() <= params.replay_size,
-                "deep_q.agent.min_replay",
-                &format!(
-                    "must not exceed the replay size ({}) of agent '{}'",
-                    params.replay_size, s.name
-                ),
-            )?;
-            if self.report.kind == ReportKind::EpochLengths {
-                c.ensure(
-                    s.group.is_some(),
-                    &f("group"),
-                    "every agent needs a group (its panel) for report.kind = \"epoch_lengths\"",
-                )?;
-            }
+        Ok(())
+    }
+
+    /// Agent `i`'s overrides, its chain and its parameters as merged.
+    fn validate_agent(&self, c: &Check<'_>, i: usize, s: &DeepAgentSpec) -> Result<()> {
+        let f = |name: &str| format!("deep_q.agents[{i}].{name}");
+        if let Some(lr) = s.learning_rate {
+            c.positive(&f("learning_rate"), lr as f64)?;
         }
+        if let Some(r) = s.replay_size {
+            c.at_least(&f("replay_size"), r as u64, 1)?;
+            c.fits(
+                &f("replay_size"),
+                r as f64 * TRANSITION_BYTES,
+                "the replay buffer",
+            )?;
+        }
+        if let Some(e) = s.epsilon_min {
+            c.in_range(&f("epsilon_min"), e, 0.0, 1.0)?;
+        }
+        if let Some(n) = s.episodes_per_epoch {
+            c.at_least(&f("episodes_per_epoch"), n, 1)?;
+        }
+        if let Some(n) = s.epochs {
+            c.at_least(&f("epochs"), n, 1)?;
+        }
+        let field = match s.episodes_per_epoch {
+            Some(_) => f("episodes_per_epoch"),
+            None => "deep_q.episodes_per_epoch".into(),
+        };
+        c.product(
+            &field,
+            &[
+                s.episodes_per_epoch.unwrap_or(self.episodes_per_epoch),
+                s.epochs.unwrap_or(self.epochs),
+            ],
+        )?;
+        let params = self.agent_params(s);
+        if s.consolidation == DeepConsolidation::BennaFusi {
+            c.at_least(&f("chain.n_variables"), s.chain.n_variables as u64, 2)?;
+            c.positive(&f("chain.g12"), s.chain.g12)?;
+            if let Some(k) = s.chain.step_every {
+                c.at_least(&f("chain.step_every"), k, 1)?;
+            }
+            c.ensure(
+                s.chain.init_sd_scale.is_finite() && s.chain.init_sd_scale >= 0.0,
+                &f("chain.init_sd_scale"),
+                &format!("must be a finite number ≥ 0, got {}", s.chain.init_sd_scale),
+            )?;
+            s.chain
+                .chain_params(&params)
+                .map_err(|err| Error::config(c.file, f("chain.g12"), err.to_string()))?;
+        }
+        c.ensure(
+            params.train_every == TrainEvery::Step || params.batch_size <= params.replay_size,
+            &f("replay_size"),
+            &format!(
+                "must be at least agent.batch_size ({}): experiences are sampled \
+                 without replacement",
+                params.batch_size
+            ),
+        )?;
+        c.ensure(
+            params.min_replay() <= params.replay_size,
+            "deep_q.agent.min_replay",
+            &format!(
+                "must not exceed the replay size ({}) of agent '{}'",
+                params.replay_size, s.name
+            ),
+        )?;
+        if self.report.kind == ReportKind::EpochLengths {
+            c.ensure(
+                s.group.is_some(),
+                &f("group"),
+                "every agent needs a group (its panel) for report.kind = \"epoch_lengths\"",
+            )?;
+        }
+        Ok(())
+    }
+
+    /// The metrics' windows and thresholds, the report's figures and the checkpoint cadence.
+    fn validate_metrics_and_report(&self, c: &Check<'_>) -> Result<()> {
         let m = &self.metrics;
         c.at_least("deep_q.metrics.window", m.window as u64, 1)?;
         c.at_least("deep_q.metrics.curve_window", m.curve_window as u64, 1)?;
