@@ -41,64 +41,17 @@ pub fn add(g: &GridworldConfig, agents: &[AgentSummary], m: &mut RunMetrics) {
             .min()
             .unwrap_or(0),
     };
-    let goal_of = |e: usize| e % goals.len();
-    // Each goal's first epoch (epoch 0 learns from scratch, the next ones start with a switch
-    // to a goal not seen yet), its revisits (a switch back: relearning), and all revisits.
-    let n = goals.len();
-    let mut time_settings: Vec<String> = goals
-        .iter()
-        .enumerate()
-        .map(|(k, g)| format!("first visit: {g} (epoch {k})"))
-        .collect();
-    time_settings.extend(goals.iter().map(|g| format!("revisits: {g}")));
-    time_settings.push(if m.partial.is_some() && epochs <= n {
-        format!(
-            "all revisits (none in epochs 0–{})",
-            epochs.saturating_sub(1)
-        )
-    } else {
-        format!("all revisits (epochs {n}–{})", epochs.saturating_sub(1))
-    });
-    let time_points: Vec<Vec<usize>> = (0..n)
-        .map(|k| if k < epochs { vec![k] } else { vec![] })
-        .chain((0..n).map(|k| (n..epochs).filter(|&e| goal_of(e) == k).collect()))
-        .chain(std::iter::once((n..epochs).collect()))
-        .collect();
-    let mut goal_settings: Vec<String> = goals.iter().map(|k| format!("goal {k}")).collect();
-    let last_epoch: Vec<Vec<usize>> = (0..goals.len())
-        .map(|k| {
-            (0..epochs)
-                .filter(|&e| goal_of(e) == k)
-                .max()
-                .into_iter()
-                .collect()
-        })
-        .collect();
-    let mut all_epochs: Vec<Vec<usize>> = (0..goals.len())
-        .map(|k| (0..epochs).filter(|&e| goal_of(e) == k).collect())
-        .collect();
-    all_epochs.push((0..epochs).collect());
-    let final_settings = goal_settings.clone();
-    goal_settings.push("all epochs".into());
+    let Columns {
+        time_settings,
+        time_points,
+        goal_settings,
+        final_settings,
+        last_epoch,
+        all_epochs,
+    } = columns(&goals, epochs, m.partial.is_some());
     if m.partial.is_some() {
-        let finals: Vec<String> = goals
-            .iter()
-            .zip(&last_epoch)
-            .filter_map(|(g, e)| Some(format!("epoch {} for goal {g}", e.first()?)))
-            .collect();
-        m.notes.push(if epochs == 0 {
-            format!(
-                "PARTIAL: no epoch was completed by every included unit (of {full}), so no \
-                 metric is computed"
-            )
-        } else {
-            format!(
-                "PARTIAL: metrics over epochs 0–{} only ({epochs} of {full}), the epochs every \
-                 included unit completed; final performance at {}",
-                epochs - 1,
-                finals.join(", ")
-            )
-        });
+        m.notes
+            .push(partial_note(&goals, &last_epoch, epochs, full));
     }
     let mut first = metric(
         "time_to_first_reward",
@@ -171,4 +124,90 @@ pub fn add(g: &GridworldConfig, agents: &[AgentSummary], m: &mut RunMetrics) {
          being trained is measured"
             .into(),
     );
+}
+
+/// The columns of the grid world's tables over the first `epochs` epochs: the time metrics'
+/// settings and each one's epochs, and the per-goal settings with each goal's last epoch and
+/// all its epochs.
+struct Columns {
+    time_settings: Vec<String>,
+    time_points: Vec<Vec<usize>>,
+    goal_settings: Vec<String>,
+    final_settings: Vec<String>,
+    last_epoch: Vec<Vec<usize>>,
+    all_epochs: Vec<Vec<usize>>,
+}
+
+/// The [`Columns`] for `goals` visited in turn over `epochs` epochs (`partial`: of an
+/// unfinished run, whose revisits may not have started).
+fn columns(goals: &[String], epochs: usize, partial: bool) -> Columns {
+    let goal_of = |e: usize| e % goals.len();
+    // Each goal's first epoch (epoch 0 learns from scratch, the next ones start with a switch
+    // to a goal not seen yet), its revisits (a switch back: relearning), and all revisits.
+    let n = goals.len();
+    let mut time_settings: Vec<String> = goals
+        .iter()
+        .enumerate()
+        .map(|(k, g)| format!("first visit: {g} (epoch {k})"))
+        .collect();
+    time_settings.extend(goals.iter().map(|g| format!("revisits: {g}")));
+    time_settings.push(if partial && epochs <= n {
+        format!(
+            "all revisits (none in epochs 0–{})",
+            epochs.saturating_sub(1)
+        )
+    } else {
+        format!("all revisits (epochs {n}–{})", epochs.saturating_sub(1))
+    });
+    let time_points: Vec<Vec<usize>> = (0..n)
+        .map(|k| if k < epochs { vec![k] } else { vec![] })
+        .chain((0..n).map(|k| (n..epochs).filter(|&e| goal_of(e) == k).collect()))
+        .chain(std::iter::once((n..epochs).collect()))
+        .collect();
+    let mut goal_settings: Vec<String> = goals.iter().map(|k| format!("goal {k}")).collect();
+    let last_epoch: Vec<Vec<usize>> = (0..goals.len())
+        .map(|k| {
+            (0..epochs)
+                .filter(|&e| goal_of(e) == k)
+                .max()
+                .into_iter()
+                .collect()
+        })
+        .collect();
+    let mut all_epochs: Vec<Vec<usize>> = (0..goals.len())
+        .map(|k| (0..epochs).filter(|&e| goal_of(e) == k).collect())
+        .collect();
+    all_epochs.push((0..epochs).collect());
+    let final_settings = goal_settings.clone();
+    goal_settings.push("all epochs".into());
+    Columns {
+        time_settings,
+        time_points,
+        goal_settings,
+        final_settings,
+        last_epoch,
+        all_epochs,
+    }
+}
+
+/// A partial run's note: the epochs measured and where final performance was taken.
+fn partial_note(goals: &[String], last_epoch: &[Vec<usize>], epochs: usize, full: usize) -> String {
+    let finals: Vec<String> = goals
+        .iter()
+        .zip(last_epoch)
+        .filter_map(|(g, e)| Some(format!("epoch {} for goal {g}", e.first()?)))
+        .collect();
+    if epochs == 0 {
+        format!(
+            "PARTIAL: no epoch was completed by every included unit (of {full}), so no \
+             metric is computed"
+        )
+    } else {
+        format!(
+            "PARTIAL: metrics over epochs 0–{} only ({epochs} of {full}), the epochs every \
+             included unit completed; final performance at {}",
+            epochs - 1,
+            finals.join(", ")
+        )
+    }
 }
