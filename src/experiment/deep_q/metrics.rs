@@ -14,7 +14,7 @@
 use crate::analysis::metrics::*;
 use crate::analysis::plot::thousands;
 use crate::analysis::report::{Better, RunMetrics, SettingCurves};
-use crate::experiment::deep_q::figures::AgentSummary;
+use crate::experiment::deep_q::figures::{AgentSummary, TaskSummary};
 use crate::experiment::deep_q::{DeepQConfig, ReportKind};
 
 /// Deep Q-learning's metrics (see the module docs), from the summary's agents.
@@ -61,60 +61,12 @@ pub fn add(d: &DeepQConfig, agents: &[AgentSummary], m: &mut RunMetrics) {
         let h = horizon(m, &a.name);
         let mut last_epochs = Vec::new();
         for t in &a.tasks {
-            // The task's epochs within the agent's horizon (all of them in a finished run).
-            let n = match h {
-                None => t.epochs.len(),
-                Some((h, _)) => t.epochs.iter().take_while(|&&e| e < h).count(),
-            };
-            if let Some(e) = n.checked_sub(1).map(|k| t.epochs[k]) {
-                last_epochs.push(format!("epoch {e} ({})", t.task));
-            }
-            let censored: Vec<Vec<Option<f64>>> = kept(m, &a.name, &t.time_to_learn.per_seed)
-                .iter()
-                .map(|s| {
-                    s.iter()
-                        .take(n)
-                        .map(|v| {
-                            Some(v.unwrap_or_else(|| {
-                                never += 1;
-                                a.episodes_per_epoch as f64
-                            }))
-                        })
-                        .collect()
-                })
-                .collect();
-            let mut ignored = 0;
-            times.push(seed_means(
-                &censored,
-                &(0..n.min(1)).collect::<Vec<_>>(),
-                &mut ignored,
-            ));
-            times.push(seed_means(
-                &censored,
-                &(1..n).collect::<Vec<_>>(),
-                &mut ignored,
-            ));
-            let per = kept(m, &a.name, &t.mean_test_return.per_seed);
-            finals.push(seed_means(
-                &per,
-                &(n.saturating_sub(1)..n).collect::<Vec<_>>(),
-                &mut ignored,
-            ));
-            areas.push(seed_means(&per, &(0..n).collect::<Vec<_>>(), &mut ignored));
-            m.curves.push(SettingCurves {
-                setting: t.task.clone(),
-                agent: a.name.clone(),
-                curves: per
-                    .iter()
-                    .map(|s| {
-                        s.iter()
-                            .take(n)
-                            .enumerate()
-                            .filter_map(|(k, v)| Some((k as f64, (*v)?)))
-                            .unzip()
-                    })
-                    .collect(),
-            });
+            let v = task_values(m, &a.name, a.episodes_per_epoch, t, h, &mut never);
+            last_epochs.extend(v.last_epoch);
+            times.extend(v.times);
+            finals.push(v.last);
+            areas.push(v.area);
+            m.curves.push(v.curve);
         }
         if let Some((h, total)) = h {
             cut.push((
@@ -135,19 +87,7 @@ pub fn add(d: &DeepQConfig, agents: &[AgentSummary], m: &mut RunMetrics) {
         area.agents.push(row(&a.name, areas));
     }
     if !cut.is_empty() {
-        // One line for all agents when they were cut alike.
-        let each = if cut.len() > 1 && cut.iter().all(|c| c.1 == cut[0].1) {
-            format!("every agent: {}", cut[0].1)
-        } else {
-            cut.iter()
-                .map(|(a, t)| format!("{a}: {t}"))
-                .collect::<Vec<_>>()
-                .join("; ")
-        };
-        m.notes.push(format!(
-            "PARTIAL: metrics over the epochs every included unit of the agent's length \
-             completed (\"never\" only within them) — {each}"
-        ));
+        m.notes.push(partial_note(&cut));
     }
     m.metrics.extend([ttl, fin, area]);
     if never > 0 {
@@ -258,4 +198,99 @@ fn deep_q_curve(d: &DeepQConfig, agents: &[AgentSummary], m: &mut RunMetrics) {
             "{never} agent-seed curves never reach the threshold, counted as the run's length"
         ));
     }
+}
+
+/// One task's values for an agent, per seed: the time to learn on the first visit and the
+/// mean over the revisits, the final and mean test return, the test curve, and (in a partial
+/// run) which epoch was the last.
+struct TaskValues {
+    times: [Vec<f64>; 2],
+    last: Vec<f64>,
+    area: Vec<f64>,
+    curve: SettingCurves,
+    last_epoch: Option<String>,
+}
+
+/// [`TaskValues`] of task `t` of agent `agent` within its horizon `h` (`None`: finished);
+/// each "never" reached is counted in `never` and stands for the whole epoch.
+fn task_values(
+    m: &RunMetrics,
+    agent: &str,
+    episodes_per_epoch: u64,
+    t: &TaskSummary,
+    h: Option<(u64, u64)>,
+    never: &mut usize,
+) -> TaskValues {
+    // The task's epochs within the agent's horizon (all of them in a finished run).
+    let n = match h {
+        None => t.epochs.len(),
+        Some((h, _)) => t.epochs.iter().take_while(|&&e| e < h).count(),
+    };
+    let last_epoch = n
+        .checked_sub(1)
+        .map(|k| format!("epoch {} ({})", t.epochs[k], t.task));
+    let censored: Vec<Vec<Option<f64>>> = kept(m, agent, &t.time_to_learn.per_seed)
+        .iter()
+        .map(|s| {
+            s.iter()
+                .take(n)
+                .map(|v| {
+                    Some(v.unwrap_or_else(|| {
+                        *never += 1;
+                        episodes_per_epoch as f64
+                    }))
+                })
+                .collect()
+        })
+        .collect();
+    let mut ignored = 0;
+    let times = [
+        seed_means(&censored, &(0..n.min(1)).collect::<Vec<_>>(), &mut ignored),
+        seed_means(&censored, &(1..n).collect::<Vec<_>>(), &mut ignored),
+    ];
+    let per = kept(m, agent, &t.mean_test_return.per_seed);
+    let last = seed_means(
+        &per,
+        &(n.saturating_sub(1)..n).collect::<Vec<_>>(),
+        &mut ignored,
+    );
+    let area = seed_means(&per, &(0..n).collect::<Vec<_>>(), &mut ignored);
+    let curve = SettingCurves {
+        setting: t.task.clone(),
+        agent: agent.to_string(),
+        curves: per
+            .iter()
+            .map(|s| {
+                s.iter()
+                    .take(n)
+                    .enumerate()
+                    .filter_map(|(k, v)| Some((k as f64, (*v)?)))
+                    .unzip()
+            })
+            .collect(),
+    };
+    TaskValues {
+        times,
+        last,
+        area,
+        curve,
+        last_epoch,
+    }
+}
+
+/// A partial run's note on how far each agent's metrics reach (`cut`: agent, text); one line
+/// for all agents when they were cut alike.
+fn partial_note(cut: &[(String, String)]) -> String {
+    let each = if cut.len() > 1 && cut.iter().all(|c| c.1 == cut[0].1) {
+        format!("every agent: {}", cut[0].1)
+    } else {
+        cut.iter()
+            .map(|(a, t)| format!("{a}: {t}"))
+            .collect::<Vec<_>>()
+            .join("; ")
+    };
+    format!(
+        "PARTIAL: metrics over the epochs every included unit of the agent's length completed \
+         (\"never\" only within them) — {each}"
+    )
 }
