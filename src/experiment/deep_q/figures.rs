@@ -113,12 +113,6 @@ pub struct DeepQSummary {
 
 /// Summarise every run under `root`, write `summary.json` and the figures.
 pub fn report(cfg: &DeepQConfig, scale: f64, seeds: &[u64], root: &Path) -> Result<DeepQSummary> {
-    let distinct = cfg.distinct_tasks();
-    // The distinct task of epoch `e` (the rotation's, as the run loop trains it).
-    let task_of = |e: u64| {
-        let kind = cfg.tasks[(e % cfg.tasks.len() as u64) as usize];
-        distinct.iter().position(|&d| d == kind).expect("distinct")
-    };
     let is_curve = cfg.report.kind == ReportKind::Curve;
     // A learning curve's progress is in training episodes (its run is often one long
     // epoch); the others' in epochs.
@@ -130,116 +124,8 @@ pub fn report(cfg: &DeepQConfig, scale: f64, seeds: &[u64], root: &Path) -> Resu
     let mut agents = Vec::new();
     let mut units = Vec::new();
     for spec in &cfg.agents {
-        let sched = cfg.schedule(spec, scale);
-        let mut runs = Vec::new();
-        let mut tests = Vec::new();
-        let mut agent_units = Vec::new();
-        for &seed in seeds {
-            let dir = rundir::run_dir(root, &spec.name, seed);
-            // A unit without its epochs log has not started: no epochs.
-            let epochs = if dir.join(files::EPOCHS).exists() {
-                let r = deep_q::read_epochs(&dir)?;
-                let n = r.task.len() as u64;
-                runs.push(r);
-                Some(n)
-            } else {
-                runs.push(deep_q::EpochSeries::default());
-                None
-            };
-            let (logged, total) = if is_curve {
-                let t = if dir.join(files::TESTS).exists() {
-                    deep_q::read_tests(&dir)?
-                } else {
-                    Vec::new()
-                };
-                let last = t.last().map(|t| t.episode as u64);
-                tests.push(t);
-                (last.or(epochs.map(|_| 0)), sched.total_episodes)
-            } else {
-                (epochs, sched.epochs)
-            };
-            agent_units.push(partial::unit(
-                &dir,
-                &spec.name,
-                seed,
-                counts,
-                logged,
-                Some(&dir.join(files::EPISODES)),
-                total,
-            )?);
-        }
-        // The epochs some seed completed (all of them, in a finished run).
-        let ran = runs.iter().map(|r| r.task.len() as u64).max().unwrap_or(0);
-        let mut tasks = Vec::new();
-        for (ti, t) in distinct.iter().enumerate() {
-            let epochs: Vec<u64> = (0..ran).filter(|&e| task_of(e) == ti).collect();
-            let pick = |f: fn(&deep_q::EpochSeries) -> &Vec<Option<f64>>| -> Vec<Vec<Option<f64>>> {
-                runs.iter()
-                    .map(|r| {
-                        epochs
-                            .iter()
-                            .map(|&e| f(r).get(e as usize).copied().flatten())
-                            .collect()
-                    })
-                    .collect()
-            };
-            let ttl = pick(|r| &r.time_to_learn);
-            let n_ep = epochs.len();
-            // Over the seeds that completed the epoch: a seed that never ran an epoch did not
-            // fail to relearn in it.
-            let median = (0..n_ep)
-                .map(|k| {
-                    let ran: Vec<Option<f64>> = ttl
-                        .iter()
-                        .zip(&runs)
-                        .filter(|(_, r)| r.task.len() as u64 > epochs[k])
-                        .map(|(s, _)| s[k])
-                        .collect();
-                    median_with_never(&ran)
-                })
-                .collect();
-            let relearnt = (0..n_ep)
-                .map(|e| ttl.iter().filter(|s| s[e].is_some()).count())
-                .collect();
-            let mean_train_return = stats::across_seeds(pick(|r| &r.mean_train_return));
-            let mean_test_return = stats::across_seeds(pick(|r| &r.mean_test_return));
-            tasks.push(TaskSummary {
-                task: t.name().to_string(),
-                epochs,
-                time_to_learn: stats::across_seeds(ttl),
-                time_to_learn_median: median,
-                relearnt,
-                mean_train_return,
-                mean_test_return,
-            });
-        }
-        let curve = if is_curve {
-            // An unfinished unit without test episodes yet has no curve to give (it would cut
-            // every seed's curve to nothing): the curve is over the included units.
-            let tests: Vec<Vec<deep_q::TestEpisode>> = tests
-                .into_iter()
-                .zip(&agent_units)
-                .filter(|(_, u)| u.state == UnitState::Finished || u.included())
-                .map(|(t, _)| t)
-                .collect();
-            Some(curve(
-                &tests,
-                cfg.curve_window(),
-                cfg.metrics.curve_points,
-                cfg.max_steps as f64,
-            ))
-        } else {
-            None
-        };
-        agents.push(AgentSummary {
-            name: spec.name.clone(),
-            label: spec.label().to_string(),
-            group: spec.group.clone(),
-            episodes_per_epoch: sched.episodes_per_epoch,
-            total_episodes: sched.total_episodes,
-            tasks,
-            curve,
-        });
+        let (agent, agent_units) = agent_summary(cfg, spec, scale, seeds, root, counts)?;
+        agents.push(agent);
         units.extend(agent_units);
     }
     let summary = DeepQSummary {
@@ -258,6 +144,140 @@ pub fn report(cfg: &DeepQConfig, scale: f64, seeds: &[u64], root: &Path) -> Resu
         ReportKind::Curve => plot_curve(cfg, &summary, root)?,
     }
     Ok(summary)
+}
+
+/// One agent's summary over `seeds`, with each unit's progress.
+fn agent_summary(
+    cfg: &DeepQConfig,
+    spec: &deep_q::DeepAgentSpec,
+    scale: f64,
+    seeds: &[u64],
+    root: &Path,
+    counts: Counts,
+) -> Result<(AgentSummary, Vec<partial::UnitProgress>)> {
+    let distinct = cfg.distinct_tasks();
+    // The distinct task of epoch `e` (the rotation's, as the run loop trains it).
+    let task_of = |e: u64| {
+        let kind = cfg.tasks[(e % cfg.tasks.len() as u64) as usize];
+        distinct.iter().position(|&d| d == kind).expect("distinct")
+    };
+    let is_curve = cfg.report.kind == ReportKind::Curve;
+    let sched = cfg.schedule(spec, scale);
+    let mut runs = Vec::new();
+    let mut tests = Vec::new();
+    let mut agent_units = Vec::new();
+    for &seed in seeds {
+        let dir = rundir::run_dir(root, &spec.name, seed);
+        // A unit without its epochs log has not started: no epochs.
+        let epochs = if dir.join(files::EPOCHS).exists() {
+            let r = deep_q::read_epochs(&dir)?;
+            let n = r.task.len() as u64;
+            runs.push(r);
+            Some(n)
+        } else {
+            runs.push(deep_q::EpochSeries::default());
+            None
+        };
+        let (logged, total) = if is_curve {
+            let t = if dir.join(files::TESTS).exists() {
+                deep_q::read_tests(&dir)?
+            } else {
+                Vec::new()
+            };
+            let last = t.last().map(|t| t.episode as u64);
+            tests.push(t);
+            (last.or(epochs.map(|_| 0)), sched.total_episodes)
+        } else {
+            (epochs, sched.epochs)
+        };
+        agent_units.push(partial::unit(
+            &dir,
+            &spec.name,
+            seed,
+            counts,
+            logged,
+            Some(&dir.join(files::EPISODES)),
+            total,
+        )?);
+    }
+    // The epochs some seed completed (all of them, in a finished run).
+    let ran = runs.iter().map(|r| r.task.len() as u64).max().unwrap_or(0);
+    let mut tasks = Vec::new();
+    for (ti, &t) in distinct.iter().enumerate() {
+        let epochs: Vec<u64> = (0..ran).filter(|&e| task_of(e) == ti).collect();
+        tasks.push(task_summary(t, epochs, &runs));
+    }
+    let curve = if is_curve {
+        // An unfinished unit without test episodes yet has no curve to give (it would cut
+        // every seed's curve to nothing): the curve is over the included units.
+        let tests: Vec<Vec<deep_q::TestEpisode>> = tests
+            .into_iter()
+            .zip(&agent_units)
+            .filter(|(_, u)| u.state == UnitState::Finished || u.included())
+            .map(|(t, _)| t)
+            .collect();
+        Some(curve(
+            &tests,
+            cfg.curve_window(),
+            cfg.metrics.curve_points,
+            cfg.max_steps as f64,
+        ))
+    } else {
+        None
+    };
+    let agent = AgentSummary {
+        name: spec.name.clone(),
+        label: spec.label().to_string(),
+        group: spec.group.clone(),
+        episodes_per_epoch: sched.episodes_per_epoch,
+        total_episodes: sched.total_episodes,
+        tasks,
+        curve,
+    };
+    Ok((agent, agent_units))
+}
+
+/// Task `t`'s series over its `epochs`, across the seeds' `runs`.
+fn task_summary(t: TaskKind, epochs: Vec<u64>, runs: &[deep_q::EpochSeries]) -> TaskSummary {
+    let pick = |f: fn(&deep_q::EpochSeries) -> &Vec<Option<f64>>| -> Vec<Vec<Option<f64>>> {
+        runs.iter()
+            .map(|r| {
+                epochs
+                    .iter()
+                    .map(|&e| f(r).get(e as usize).copied().flatten())
+                    .collect()
+            })
+            .collect()
+    };
+    let ttl = pick(|r| &r.time_to_learn);
+    let n_ep = epochs.len();
+    // Over the seeds that completed the epoch: a seed that never ran an epoch did not
+    // fail to relearn in it.
+    let median = (0..n_ep)
+        .map(|k| {
+            let ran: Vec<Option<f64>> = ttl
+                .iter()
+                .zip(runs)
+                .filter(|(_, r)| r.task.len() as u64 > epochs[k])
+                .map(|(s, _)| s[k])
+                .collect();
+            median_with_never(&ran)
+        })
+        .collect();
+    let relearnt = (0..n_ep)
+        .map(|e| ttl.iter().filter(|s| s[e].is_some()).count())
+        .collect();
+    let mean_train_return = stats::across_seeds(pick(|r| &r.mean_train_return));
+    let mean_test_return = stats::across_seeds(pick(|r| &r.mean_test_return));
+    TaskSummary {
+        task: t.name().to_string(),
+        epochs,
+        time_to_learn: stats::across_seeds(ttl),
+        time_to_learn_median: median,
+        relearnt,
+        mean_train_return,
+        mean_test_return,
+    }
 }
 
 /// The median with `None` ("never") as +∞; `None` if the median is +∞.
