@@ -2,7 +2,7 @@
 """Read a TensorBoard event file written by cascade-rl with the official `tensorboard`
 package and print, per scalar tag, the number of points and the first and last values.
 
-Confirms that TensorBoard itself can read the files of `src/experiment/tensorboard.rs`.
+Confirms that TensorBoard itself can read the files of `src/run/tensorboard.rs`.
 
 Usage:
     pip install tensorboard
