@@ -134,7 +134,11 @@ def record_one(args, out: Path, cfg_path: Path) -> tuple[str, dict, float]:
         runs = [d for d in (work / "out").iterdir() if d.is_dir()]
         entry["files"] = digest(runs[0]) if len(runs) == 1 else {}
     else:
-        entry["stderr"] = p.stderr.strip().splitlines()[-3:]
+        # The working folder differs between records: named as <out> so failures compare.
+        text = p.stderr
+        for name in {str(Path(out).resolve()), str(out)}:
+            text = text.replace(name, "<out>")
+        entry["stderr"] = text.strip().splitlines()[-3:]
     return rel, entry, wall
 
 
