@@ -19,8 +19,8 @@
 //! ```
 //! use std::path::Path;
 //! use cascade_rl::error::Result;
-//! use crate::run::rundir::{RunControl, Tensor};
-//! use crate::run::runloop::{self, Layout, Marks, Resumable, Start, Unit};
+//! use cascade_rl::run::rundir::{RunControl, Tensor};
+//! use cascade_rl::run::runloop::{self, Layout, Marks, Resumable, Start, Unit};
 //! use serde::{Deserialize, Serialize};
 //!
 //! const LAYOUT: Layout<2> = Layout {
