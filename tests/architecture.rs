@@ -192,7 +192,7 @@ fn graph(src: &Path) -> BTreeMap<Module, BTreeSet<Module>> {
             let mut found = paths(&chunk);
             for stmt in chunk.split(';') {
                 if let Some(i) = stmt.find("use ")
-                    && stmt[..i].trim_end().is_empty_or_pub()
+                    && visibility_only(&stmt[..i])
                 {
                     found.extend(expand(&stmt[i + 4..]));
                 }
@@ -210,16 +210,10 @@ fn graph(src: &Path) -> BTreeMap<Module, BTreeSet<Module>> {
     edges
 }
 
-/// `pub`, `pub(crate)` or nothing before a `use`.
-trait UseVisibility {
-    fn is_empty_or_pub(&self) -> bool;
-}
-
-impl UseVisibility for str {
-    fn is_empty_or_pub(&self) -> bool {
-        let last = self.lines().last().unwrap_or("").trim();
-        last.is_empty() || last == "pub" || last == "pub(crate)" || last == "pub(super)"
-    }
+/// Whether the last line of `before` (what precedes a `use`) is empty or a visibility.
+fn visibility_only(before: &str) -> bool {
+    let last = before.lines().last().unwrap_or("").trim();
+    ["", "pub", "pub(crate)", "pub(super)"].contains(&last)
 }
 
 fn name(m: &Module) -> String {

@@ -82,7 +82,7 @@ pub fn check(dir: &Path) -> Result<Checked> {
     if !supported(&cfg) {
         return Err(unsupported(&cfg, dir));
     }
-    let has_units = cfg.experiment().grid(cfg.scale).is_some_and(|g| {
+    let has_units = cfg.grid().is_some_and(|g| {
         g.agents
             .iter()
             .any(|(a, _)| cfg.seeds.iter().any(|&s| run_dir(dir, a, s).is_dir()))

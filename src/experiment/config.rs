@@ -133,20 +133,26 @@ impl ExperimentConfig {
 
     /// The experiment section.
     pub fn experiment(&self) -> &dyn Experiment {
-        self.sections()
-            .into_iter()
-            .next()
-            .expect("validate() ensures exactly one section")
-            .1
+        self.only_section().1
     }
 
     /// The experiment section's key (`"gridworld"`, `"deep_q"`, …).
     pub fn key(&self) -> &'static str {
+        self.only_section().0
+    }
+
+    /// The one section of a validated config, with its key.
+    fn only_section(&self) -> (&'static str, &dyn Experiment) {
         self.sections()
             .into_iter()
             .next()
             .expect("validate() ensures exactly one section")
-            .0
+    }
+
+    /// The grid of units at the config's scale ([`Experiment::grid`]); `None` for an
+    /// experiment without one (computed in the figure step).
+    pub fn grid(&self) -> Option<crate::experiment::kind::Grid> {
+        self.experiment().grid(self.scale)
     }
 
     /// The experiment section as its concrete type, if it is a `T`.
@@ -266,8 +272,7 @@ impl ExperimentConfig {
     /// agents) and `seed` carries, as this version writes it (no shard recorded).
     pub fn unit_identity(&self, agent: usize, seed: u64) -> Result<Identity> {
         let name = self
-            .experiment()
-            .grid(self.scale)
+            .grid()
             .and_then(|g| g.agents.get(agent).map(|(name, _)| name.clone()))
             .ok_or_else(|| Error::Run(format!("'{}' has no agent {agent}", self.name)))?;
         Ok(Identity {

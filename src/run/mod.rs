@@ -159,7 +159,7 @@ fn make_root(
     overwrite: bool,
     join: bool,
 ) -> Result<(PathBuf, rundir::RunLock)> {
-    check_available(cfg)?;
+    cfg.experiment().check_available()?;
     if !crate::experiment::config::is_run_name(&cfg.name) {
         return Err(Error::config(
             "<config>",
@@ -296,21 +296,10 @@ fn holds_anything(dir: &Path) -> bool {
     })
 }
 
-/// Fail early, before a run directory is made, if this build cannot run `cfg`.
-fn check_available(cfg: &ExperimentConfig) -> Result<()> {
-    cfg.experiment().check_available()
-}
-
-/// The grid of `cfg` at its scale; `None` for an experiment without one (computed in the
-/// figure step).
-pub fn grid(cfg: &ExperimentConfig) -> Option<Grid> {
-    cfg.experiment().grid(cfg.scale)
-}
-
 /// The number of units (agents × seeds) of `cfg`'s grid; `None` for an experiment without
 /// one.
 fn grid_units(cfg: &ExperimentConfig) -> Option<usize> {
-    grid(cfg).map(|g| g.agents.len() * cfg.seeds.len())
+    cfg.grid().map(|g| g.agents.len() * cfg.seeds.len())
 }
 
 /// A shard that owns no unit of the grid (`--shard 3/5` of a 2-unit grid) is an error, before
@@ -333,15 +322,10 @@ fn check_shard(cfg: &ExperimentConfig, opts: &RunOptions) -> Result<()> {
     Ok(())
 }
 
-/// Read the resolved config of a run directory ([`ExperimentConfig::load_run`]).
-pub fn load_run_config(root: &Path) -> Result<ExperimentConfig> {
-    ExperimentConfig::load_run(root)
-}
-
 /// Continue a run directory from its checkpoints (finished runs are skipped), then report.
 pub fn resume(root: &Path, opts: &RunOptions) -> Result<()> {
-    let cfg = load_run_config(root)?;
-    check_available(&cfg)?;
+    let cfg = ExperimentConfig::load_run(root)?;
+    cfg.experiment().check_available()?;
     check_shard(&cfg, opts)?;
     let _hold = rundir::RunLock::acquire(root, opts.shard.is_some(), "resume")?;
     execute(&cfg, root, opts)
@@ -361,11 +345,11 @@ pub fn extend(
     epochs: Option<u64>,
     opts: &RunOptions,
 ) -> Result<()> {
-    let cfg = load_run_config(root)?;
+    let cfg = ExperimentConfig::load_run(root)?;
     let longer = cfg.extended(scale, epochs)?;
     // Everything a run of the longer config checks, before config.toml is rewritten.
     longer.validate("<command line>")?;
-    check_available(&longer)?;
+    longer.experiment().check_available()?;
     check_shard(&longer, opts)?;
     let _hold = rundir::RunLock::acquire(root, opts.shard.is_some(), "extend")?;
     if longer != cfg {
@@ -379,11 +363,11 @@ pub fn extend(
 /// ([`crate::analysis::partial`]); a log holding a non-finite number in a column they read is refused
 /// ([`rundir::require_finite`]) before anything is written.
 pub fn replot(root: &Path) -> Result<()> {
-    let cfg = load_run_config(root)?;
+    let cfg = ExperimentConfig::load_run(root)?;
     // A directory whose units hold no logs (not started, or a copy of the figures and
     // summary.json only) has nothing to redraw: drawing it would replace its summary with an
     // empty one.
-    if let Some(g) = grid(&cfg) {
+    if let Some(g) = cfg.grid() {
         let logged = g.agents.iter().any(|(agent, _)| {
             cfg.seeds
                 .iter()
@@ -445,7 +429,7 @@ fn report(cfg: &ExperimentConfig, root: &Path) -> Result<()> {
 
 fn execute(cfg: &ExperimentConfig, root: &Path, opts: &RunOptions) -> Result<()> {
     let started = Instant::now();
-    let steps = match grid(cfg) {
+    let steps = match cfg.grid() {
         None => 0,
         Some(g) => run_grid(cfg, root, &g, opts, |agent, seed_index, dir, ctl| {
             cfg.experiment().run_unit(&UnitArgs {

@@ -172,7 +172,8 @@ struct Plan {
 /// [`check`], keeping what it found.
 fn plan(cfg: &ExperimentConfig, out: &Path, opts: &SlurmOptions) -> Result<Plan> {
     check_options(opts)?;
-    let units = run::grid(cfg)
+    let units = cfg
+        .grid()
         .map(|g| g.agents.len() * cfg.seeds.len())
         .ok_or_else(|| {
             cli(

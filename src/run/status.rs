@@ -15,8 +15,8 @@ use std::path::Path;
 
 use crate::analysis::plot::thousands;
 use crate::error::{Error, Result};
+use crate::run::LOCK_FILE;
 use crate::run::rundir::{self, Lock, run_dir};
-use crate::run::{self, LOCK_FILE};
 
 /// Where one unit stands.
 #[derive(Debug, Clone, PartialEq)]
@@ -53,8 +53,8 @@ pub struct UnitStatus {
 
 /// Every unit of the run directory `root`, in the grid's order, and what they count.
 pub fn units(root: &Path) -> Result<(Vec<UnitStatus>, &'static str)> {
-    let cfg = run::load_run_config(root)?;
-    let grid = run::grid(&cfg).ok_or_else(|| Error::Invalid {
+    let cfg = crate::experiment::ExperimentConfig::load_run(root)?;
+    let grid = cfg.grid().ok_or_else(|| Error::Invalid {
         path: root.to_owned(),
         message: "this experiment has no agent × seed grid (it is computed by `cascade plot`)"
             .into(),
