@@ -13,7 +13,7 @@ smoke length), `--seeds 0`, `--threads 1`. Hashed: every metrics CSV, `summary.j
 `report.*`, the figures (PNG and SVG) and `config.toml`; not hashed: `timing.json` (wall
 clock), TensorBoard event files (named by the clock) and checkpoints (their stamp names the
 event file). The binary needs `--features mujoco` for the MuJoCo configs; `--only SUBSTR`
-runs the configs whose path contains SUBSTR; `--jobs N` runs N at a time (one thread each). A run that fails is recorded with its exit
+runs the configs whose path contains SUBSTR, `--kind KIND` (repeatable) those of one kind; `--jobs N` runs N at a time (one thread each). A run that fails is recorded with its exit
 status and the end of its stderr, and compares equal only to the same failure.
 
 The checkpoint test (a unit checkpointed by the old binary and resumed by the new one must
@@ -100,9 +100,10 @@ def digest(run: Path) -> dict[str, str]:
     return files
 
 
-def configs(only: str | None) -> list[Path]:
+def configs(only: str | None, kinds: list[str] | None = None) -> list[Path]:
     found = sorted((REPO / "experiments").glob("*.toml")) + sorted((REPO / "docs/results").rglob("config.toml"))
-    return [p for p in found if only is None or only in str(p.relative_to(REPO))]
+    found = [p for p in found if only is None or only in str(p.relative_to(REPO))]
+    return [p for p in found if not kinds or kind_of(tomllib.loads(p.read_text())) in kinds]
 
 
 def record_one(args, out: Path, cfg_path: Path) -> tuple[str, dict, float]:
@@ -147,7 +148,7 @@ def record(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     manifest = {}
     with ThreadPoolExecutor(max_workers=args.jobs) as pool:
-        todo = [pool.submit(record_one, args, out, c) for c in configs(args.only)]
+        todo = [pool.submit(record_one, args, out, c) for c in configs(args.only, args.kind)]
         for done in as_completed(todo):
             rel, entry, wall = done.result()
             manifest[rel] = entry
@@ -188,6 +189,7 @@ def main() -> int:
     r.add_argument("--cascade", type=Path, required=True, help="the binary (with --features mujoco)")
     r.add_argument("--out", required=True, help="working folder; manifest.json is written there")
     r.add_argument("--only", help="only configs whose path contains this")
+    r.add_argument("--kind", action="append", help="only configs of this kind (repeatable)")
     r.add_argument("--jobs", type=int, default=1, help="runs at a time (one thread each)")
     r.add_argument("--resume-with", type=Path, help="stop each run of --cascade after its "
                    "first checkpoint and let this binary resume it (compare with a plain record "
