@@ -187,7 +187,7 @@ fn robosumo(c: &mut Criterion) {
 /// step this is the full-scale mix of stepping and learning; elements are player 0's steps.
 /// Threads: the rings step in parallel (the rest is sequential).
 fn self_play_loop(c: &mut Criterion) {
-    use cascade_rl::agent::ppo::{Objective, PpoParams};
+    use cascade_rl::agent::ppo::PpoParams;
     use cascade_rl::experiment::ppo_shared::PpoAgentSpec;
     use cascade_rl::experiment::self_play::{SelfPlayConfig, run_one};
     use cascade_rl::run::rundir::RunControl;
@@ -205,28 +205,20 @@ fn self_play_loop(c: &mut Criterion) {
             epochs: 6,
             minibatches: 1,
             gamma: 0.995,
-            lr: 1e-4,
+            learning_rate: 1e-4,
             omega12: 0.25,
             beta: 0.1,
             ..PpoParams::default()
         },
         figure_note: None,
     };
-    let spec = |objective, name: &str| PpoAgentSpec {
-        name: name.into(),
-        objective,
-        clip_range: None,
-        beta: None,
-        kl_direction: None,
-        n_policies: None,
-        omega: None,
-        omega12: None,
-        switch_every: None,
+    let spec = |objective: &str, name: &str| -> PpoAgentSpec {
+        toml::from_str(&format!("name = \"{name}\"\nobjective = \"{objective}\"")).expect("spec")
     };
     let mut g = c.benchmark_group("self_play_loop");
     g.sample_size(10);
     g.throughput(Throughput::Elements(ROLLOUT));
-    for (objective, name) in [(Objective::Cascade, "pc"), (Objective::Clip, "clip")] {
+    for (objective, name) in [("cascade", "pc"), ("clip", "clip")] {
         for threads in [1, 2] {
             let pool = rayon::ThreadPoolBuilder::new()
                 .num_threads(threads)

@@ -250,8 +250,8 @@ fn every_chapter_5_figure_runs_at_tiny_scale() {
             c.sac.learning_starts = 50;
             c.eval.every_episodes = 1;
             for a in &mut c.agents {
-                a.replay.capacity = 200;
-                a.replay.nb = a.replay.nb.min(4);
+                a.options.replay.capacity = 200;
+                a.options.replay.nb = a.options.replay.nb.min(4);
             }
             let (n_agents, per_g) = (c.agents.len(), c.eval.gravities.len() > 1);
             let name = cfg.name.clone();

@@ -14,7 +14,7 @@
 //! Per iteration (Table 4.1): a rollout of `horizon` steps with π1, GAE(γ, λ) advantages,
 //! then `epochs` passes over it in `minibatches` shuffled minibatches; every network takes
 //! one Adam step per minibatch, on its own gradient clipped to a global norm of
-//! `max_grad_norm`, at learning rate `lr · ω^(1−k)` (Table 4.1). The old distributions
+//! `max_grad_norm`, at learning rate `learning_rate · ω^(1−k)` (Table 4.1). The old distributions
 //! `π_k^old` are every network's outputs on the rollout's states at the start of the
 //! iteration, held fixed through its epochs (§4.3.2).
 //!
@@ -136,8 +136,10 @@ pub struct PpoParams {
     pub epochs: usize,
     /// Minibatches per pass (32, so 64 samples each).
     pub minibatches: usize,
-    /// Adam step size of π1 (3e-4; Humanoid 3e-5, §4.4.1); policy k uses `lr · ω^(1−k)`.
-    pub lr: f32,
+    /// Adam step size of π1 (3e-4; Humanoid 3e-5, §4.4.1); policy k uses
+    /// `learning_rate · ω^(1−k)`. SB3's name; `lr`, this crate's name before, is read too.
+    #[serde(alias = "lr")]
+    pub learning_rate: f32,
     /// Adam β1 (0.9).
     pub adam_beta1: f32,
     /// Adam β2 (0.999).
@@ -186,7 +188,7 @@ impl Default for PpoParams {
             num_envs: 1,
             epochs: 10,
             minibatches: 32,
-            lr: 3e-4,
+            learning_rate: 3e-4,
             adam_beta1: 0.9,
             adam_beta2: 0.999,
             adam_eps: 1e-8,
@@ -297,7 +299,7 @@ impl PpoParams {
             }
         }
         for (f, v) in [
-            ("lr", f64::from(self.lr)),
+            ("learning_rate", f64::from(self.learning_rate)),
             ("adam_eps", f64::from(self.adam_eps)),
             ("max_grad_norm", self.max_grad_norm),
             ("norm_clip", self.norm_clip),
@@ -530,7 +532,7 @@ impl Ppo {
             Adam::new(
                 len,
                 AdamParams {
-                    lr: (f64::from(params.lr) * cascade.lr_scale(k0)) as f32,
+                    lr: (f64::from(params.learning_rate) * cascade.lr_scale(k0)) as f32,
                     beta1: params.adam_beta1,
                     beta2: params.adam_beta2,
                     eps: params.adam_eps,
@@ -1545,7 +1547,7 @@ mod tests {
                 horizon: 256,
                 minibatches: 4,
                 hidden: vec![16],
-                lr: 3e-3,
+                learning_rate: 3e-3,
                 ..PpoParams::default()
             },
             40,

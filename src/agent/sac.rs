@@ -149,6 +149,51 @@ impl Default for SacParams {
     }
 }
 
+impl SacParams {
+    /// Range checks; an error names the field (relative to the parameters' table, e.g.
+    /// `refer.c_max`) and what is wrong.
+    pub fn check(&self) -> Result<(), (String, String)> {
+        let bad = |f: &str, m: String| Err((f.to_string(), m));
+        let unit = |f: &str, v: f32| match (0.0..=1.0).contains(&v) {
+            true => Ok(()),
+            false => bad(f, format!("must be in [0, 1], got {v}")),
+        };
+        let positive = |f: &str, v: f32| match v.is_finite() && v > 0.0 {
+            true => Ok(()),
+            false => bad(f, format!("must be a finite number > 0, got {v}")),
+        };
+        let non_negative = |f: &str, v: f32| match v.is_finite() && v >= 0.0 {
+            true => Ok(()),
+            false => bad(f, format!("must be a finite number ≥ 0, got {v}")),
+        };
+        if let Some(r) = self.refer {
+            if r.c_max.is_nan() || r.c_max <= 1.0 {
+                return bad(
+                    "refer.c_max",
+                    format!("must be > 1 (or inf), got {}", r.c_max),
+                );
+            }
+            unit("refer.target_far", r.target_far)?;
+            unit("refer.eta", r.eta)?;
+        }
+        non_negative("brac_alpha", self.brac_alpha)?;
+        unit("gamma", self.gamma)?;
+        unit("tau", self.tau)?;
+        positive("learning_rate", self.learning_rate)?;
+        if self.batch_size == 0 {
+            return bad("batch_size", "must be at least 1, got 0".into());
+        }
+        if self.hidden.is_empty() || self.hidden.contains(&0) {
+            return bad(
+                "hidden",
+                "must list one or more positive layer widths".into(),
+            );
+        }
+        positive("initial_alpha", self.initial_alpha)?;
+        non_negative("lambda_irm", self.lambda_irm)
+    }
+}
+
 /// A minibatch of transitions, row-major (`len × obs_dim` etc.), actions in `[−1, 1]`.
 #[derive(Debug, Clone, Copy)]
 pub struct BatchRef<'a> {

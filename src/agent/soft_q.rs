@@ -238,6 +238,41 @@ impl SoftQParams {
         }
     }
 
+    /// Range checks; an error names the field and what is wrong.
+    pub fn check(&self) -> Result<(), (String, String)> {
+        let bad = |f: &str, m: String| Err((f.to_string(), m));
+        let within =
+            |f: &str, v: f64, lo: f64, hi: f64| match v.is_finite() && (lo..=hi).contains(&v) {
+                true => Ok(()),
+                false => bad(f, format!("must be in [{lo}, {hi}], got {v}")),
+            };
+        let positive = |f: &str, v: f64| match v.is_finite() && v > 0.0 {
+            true => Ok(()),
+            false => bad(f, format!("must be a finite number > 0, got {v}")),
+        };
+        let at_least_one = |f: &str, v: usize| match v >= 1 {
+            true => Ok(()),
+            false => bad(f, format!("must be at least 1, got {v}")),
+        };
+        positive("alpha", self.alpha as f64)?;
+        within("tau", self.tau as f64, 0.0, 1.0)?;
+        positive("learning_rate", self.learning_rate as f64)?;
+        within("adam_beta1", self.adam_beta1 as f64, 0.0, 0.999_999)?;
+        within("adam_beta2", self.adam_beta2 as f64, 0.0, 0.999_999_9)?;
+        positive("adam_eps", self.adam_eps as f64)?;
+        if self.hidden.is_empty() || self.hidden.contains(&0) {
+            return bad(
+                "hidden",
+                "must list at least one positive layer width".into(),
+            );
+        }
+        at_least_one("replay_size", self.replay_size)?;
+        at_least_one("batch_size", self.batch_size)?;
+        within("epsilon_start", self.epsilon_start, 0.0, 1.0)?;
+        within("epsilon_decay", self.epsilon_decay, 0.0, 1.0)?;
+        within("epsilon_min", self.epsilon_min, 0.0, 1.0)
+    }
+
     /// The replay size below which training does not start.
     pub fn min_replay(&self) -> usize {
         self.min_replay.unwrap_or(self.batch_size).max(1)

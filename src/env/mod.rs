@@ -8,6 +8,7 @@
 
 pub mod cart_pole;
 pub mod catcher;
+pub mod continuous;
 pub mod grid_world;
 #[cfg(feature = "mujoco")]
 pub mod mujoco;

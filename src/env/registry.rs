@@ -41,14 +41,24 @@ pub struct EnvInfo {
     pub max_steps: u64,
     /// Needs the `mujoco` feature.
     pub mujoco: bool,
+    /// A continuous-control env (box observations and actions, a gravity knob, checkpoints
+    /// mid-episode): made by [`super::continuous::make`] for PPO and SAC.
+    pub continuous: bool,
 }
 
-const fn info(id: &'static str, about: &'static str, max_steps: u64, mujoco: bool) -> EnvInfo {
+const fn info(
+    id: &'static str,
+    about: &'static str,
+    max_steps: u64,
+    mujoco: bool,
+    continuous: bool,
+) -> EnvInfo {
     EnvInfo {
         id,
         about,
         max_steps,
         mujoco,
+        continuous,
     }
 }
 
@@ -59,12 +69,20 @@ pub const ENVS: &[EnvInfo] = &[
         "10x10 grid world, goal upper right (§3.3.1)",
         20_000,
         false,
+        false,
     ),
-    info("CartPole-v1", "Gymnasium CartPole-v1 (§3.3.2)", 500, false),
+    info(
+        "CartPole-v1",
+        "Gymnasium CartPole-v1 (§3.3.2)",
+        500,
+        false,
+        false,
+    ),
     info(
         "CartPoleLong",
         "CartPole-v1 with the pole doubled (§3.7.2)",
         500,
+        false,
         false,
     ),
     info(
@@ -72,19 +90,28 @@ pub const ENVS: &[EnvInfo] = &[
         "PLE Catcher, 64x64, 3 lives (§3.3.2)",
         500,
         false,
+        false,
     ),
-    info("Pendulum-v1", "Gymnasium Pendulum-v1", 200, false),
+    info("Pendulum-v1", "Gymnasium Pendulum-v1", 200, false, true),
     info(
         "HalfCheetah-v5",
         "Gymnasium HalfCheetah-v5 on MuJoCo 3.17.0",
         1000,
         true,
+        true,
     ),
-    info("Ant-v5", "Gymnasium Ant-v5 on MuJoCo 3.17.0", 1000, true),
+    info(
+        "Ant-v5",
+        "Gymnasium Ant-v5 on MuJoCo 3.17.0",
+        1000,
+        true,
+        true,
+    ),
     info(
         "Walker2d-v5",
         "Gymnasium Walker2d-v5 on MuJoCo 3.17.0",
         1000,
+        true,
         true,
     ),
     info(
@@ -92,11 +119,13 @@ pub const ENVS: &[EnvInfo] = &[
         "Gymnasium Humanoid-v5 on MuJoCo 3.17.0",
         1000,
         true,
+        true,
     ),
     info(
         "HalfCheetahBigLeg",
         "HalfCheetah-v5, shins x1.25 (gym-extensions)",
         1000,
+        true,
         true,
     ),
     info(
@@ -104,11 +133,13 @@ pub const ENVS: &[EnvInfo] = &[
         "Walker2d-v5, legs x1.25 (gym-extensions)",
         1000,
         true,
+        true,
     ),
     info(
         "HumanoidSmallLeg",
         "Humanoid-v5, shins x0.75 (gym-extensions)",
         1000,
+        true,
         true,
     ),
     info(
@@ -116,12 +147,14 @@ pub const ENVS: &[EnvInfo] = &[
         "Humanoid-v5, shins x1.25 (gym-extensions)",
         1000,
         true,
+        true,
     ),
     info(
         "RoboSumo-Ant-vs-Ant",
         "two ants on a sumo ring (§4.4.2); both players as one env",
         500,
         true,
+        false,
     ),
 ];
 
@@ -398,10 +431,15 @@ fn make_mujoco(id: &'static str) -> Result<Box<dyn DynEnv>> {
 
 #[cfg(not(feature = "mujoco"))]
 fn make_mujoco(id: &'static str) -> Result<Box<dyn DynEnv>> {
-    Err(Error::Env(format!(
+    Err(needs_mujoco(id))
+}
+
+/// The error for a MuJoCo env `id` in a build without the `mujoco` feature: what to do.
+pub fn needs_mujoco(id: &str) -> Error {
+    Error::Env(format!(
         "{id} needs MuJoCo: run `scripts/setup_mujoco.sh`, then build with `--features mujoco` \
          (e.g. `cargo run --release --features mujoco -- env rollout {id}`)"
-    )))
+    ))
 }
 
 /// A uniformly random element of `space` (an unbounded `Box` dimension: standard normal, as

@@ -12,9 +12,11 @@
 //! | [`replay_ages`] | §5.3: Fig 5.2 |
 //! | [`continual_sac`] | §5.2–5.4: SAC with FIFO / reservoir / MTR / MTR-IRM replay under changing gravity |
 //! | [`policy_consolidation`] | §4.4: PPO baselines and policy consolidation on alternating / single MuJoCo tasks |
+//! | [`agents`] | an agent of a comparison: name, options, hyperparameters merged over the shared table |
 //! | [`ppo_shared`] | what the two ch. 4 kinds share: PPO agent specs, the update log, checkpoint tensors |
 //! | [`self_play`] | §4.4.2: RoboSumo self-play, the history tournaments of Fig 4.3 |
 
+pub mod agents;
 #[cfg(test)]
 pub mod bandit;
 pub mod check;

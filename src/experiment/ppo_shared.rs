@@ -5,70 +5,24 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::agent::ppo::{Objective, Ppo, PpoParams, UpdateStats};
+use crate::agent::ppo::{Ppo, PpoParams, UpdateStats};
 use crate::error::{Error, Result};
+use crate::experiment::agents::AgentEntry;
 use crate::experiment::check::Check;
-use crate::memory::policy::KlDirection;
 use crate::nn::Adam;
 use crate::run::rundir::Tensor;
 use crate::run::runloop::{self, Unit};
 
-/// One agent of the grid: a name and what it changes of the shared `[ppo]` parameters.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct PpoAgentSpec {
-    /// Name (its run directory).
-    pub name: String,
-    /// The objective.
-    pub objective: Objective,
-    /// Clip coefficient ε (`clip`).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub clip_range: Option<f32>,
-    /// β (fixed-KL; adaptive's initial β; PC's β).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub beta: Option<f64>,
-    /// Direction of each policy's own KL term.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub kl_direction: Option<KlDirection>,
-    /// PC: N.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub n_policies: Option<usize>,
-    /// PC: ω.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub omega: Option<f64>,
-    /// PC: ω_(1,2).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub omega12: Option<f64>,
+/// One agent of the grid: a name, its own switching period if any, and what it changes of
+/// the shared `[ppo]` parameters (any [`PpoParams`] field; `objective` must be given).
+pub type PpoAgentSpec = AgentEntry<PpoOptions>;
+
+/// The ch. 4 experiments' option per agent.
+#[derive(Debug, Clone, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub struct PpoOptions {
     /// Switching period replacing the experiment's (Fig 4.5 compares periods).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub switch_every: Option<u64>,
-}
-
-impl PpoAgentSpec {
-    /// The agent's full parameters: `base` with this spec's changes.
-    pub fn params(&self, base: &PpoParams) -> PpoParams {
-        let mut p = base.clone();
-        p.objective = self.objective;
-        if let Some(v) = self.clip_range {
-            p.clip_range = v;
-        }
-        if let Some(v) = self.beta {
-            p.beta = v;
-        }
-        if let Some(v) = self.kl_direction {
-            p.kl_direction = v;
-        }
-        if let Some(v) = self.n_policies {
-            p.n_policies = v;
-        }
-        if let Some(v) = self.omega {
-            p.omega = v;
-        }
-        if let Some(v) = self.omega12 {
-            p.omega12 = v;
-        }
-        p
-    }
 }
 
 /// Check section `s`'s shared PPO settings `ppo` (first, so a bad one is named where it was
@@ -83,8 +37,13 @@ pub fn check_agents(
         .map_err(|(f, m)| Error::config(c.file, format!("{s}.ppo.{f}"), m))?;
     c.agent_names(s, agents.iter().map(|a| a.name.as_str()))?;
     for (i, a) in agents.iter().enumerate() {
+        c.ensure(
+            a.sets("objective"),
+            &format!("{s}.agents[{i}].objective"),
+            "missing: each agent names its objective (clip, fixed_kl, adaptive_kl or cascade)",
+        )?;
         a.params(ppo)
-            .check()
+            .and_then(|p| p.check())
             .map_err(|(f, m)| Error::config(c.file, format!("{s}.agents[{i}].{f}"), m))?;
     }
     Ok(())

@@ -1866,8 +1866,8 @@ figures = ["f"]
         assert_eq!(whole.mismatch(&half), None, "a longer run, a new title");
         let mut relabelled = cfg.clone();
         let deep = relabelled.deep_q.as_mut().unwrap();
-        deep.agents[0].label = Some("a new legend".into());
-        deep.agents[0].group = Some("a new panel".into());
+        deep.agents[0].options.label = Some("a new legend".into());
+        deep.agents[0].options.group = Some("a new panel".into());
         deep.report.kind = crate::experiment::deep_q::ReportKind::Relearn;
         deep.report.figures = vec!["g".into()];
         assert_eq!(

@@ -46,9 +46,7 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use crate::agent::sac::{
-    Act, BatchRef, Behaviour, ImportanceSampling, RefEr, Sac, SacParams, scale_action,
-};
+use crate::agent::sac::{Act, BatchRef, Behaviour, Sac, SacParams, scale_action};
 use crate::analysis::metrics::agents;
 use crate::analysis::report::RunMetrics;
 use crate::env::pendulum::Pendulum;
@@ -56,6 +54,7 @@ use crate::env::schedule::ValueSchedule;
 use crate::env::wrappers::Gravity;
 use crate::env::{Env, Space, TimeLimit};
 use crate::error::{Error, Result};
+use crate::experiment::agents::AgentEntry;
 use crate::experiment::check::Check;
 use crate::experiment::kind::{Experiment, Grid, UnitArgs};
 use crate::memory::replay::{
@@ -128,44 +127,20 @@ impl SacEnv {
     }
 }
 
-/// One agent of the comparison.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct SacAgentSpec {
-    /// Name (directory and legend).
-    pub name: String,
+/// One agent of the comparison: its name, its replay database and IRM penalty, and any
+/// [`SacParams`] field it changes of `[continual_sac.sac]` (§5.8's `importance_sampling`,
+/// `refer`, `brac_alpha`, …).
+pub type SacAgentSpec = AgentEntry<SacOptions>;
+
+/// The continual-SAC experiment's options per agent.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct SacOptions {
     /// The replay database.
     #[serde(default)]
     pub replay: ReplayConfig,
     /// Add the MTR-IRM policy penalty (eq. 5.12; needs an MTR database).
     #[serde(default)]
     pub irm: bool,
-    /// Replaces `sac.importance_sampling` for this agent (eq. 5.15).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub importance_sampling: Option<ImportanceSampling>,
-    /// Replaces `sac.refer` for this agent (eq. 5.16–5.18; `refer = {}` for the defaults).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub refer: Option<RefEr>,
-    /// Replaces `sac.brac_alpha` for this agent (eq. 5.19).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub brac_alpha: Option<f32>,
-}
-
-impl SacAgentSpec {
-    /// The shared hyperparameters with this agent's §5.8 options applied.
-    pub fn params(&self, shared: &SacParams) -> SacParams {
-        let mut p = shared.clone();
-        if let Some(is) = self.importance_sampling {
-            p.importance_sampling = is;
-        }
-        if self.refer.is_some() {
-            p.refer = self.refer;
-        }
-        if let Some(b) = self.brac_alpha {
-            p.brac_alpha = b;
-        }
-        p
-    }
 }
 
 /// `[continual_sac.eval]`.
@@ -246,49 +221,35 @@ impl ContinualSacConfig {
             crate::experiment::check::MAX_UNIT_LENGTH,
             "the most one unit may run",
         )?;
+        let s = &self.sac;
+        s.check()
+            .map_err(|(f, m)| Error::config(c.file, format!("continual_sac.sac.{f}"), m))?;
         c.agent_names("continual_sac", self.agents.iter().map(|a| a.name.as_str()))?;
         for (i, a) in self.agents.iter().enumerate() {
             let f = |n: &str| format!("continual_sac.agents[{i}].{n}");
-            a.replay
+            let o = &a.options;
+            o.replay
                 .check()
                 .map_err(|e| Error::config(c.file, f("replay"), e.to_string()))?;
             // A transition: two observations (up to 64 floats each for the bodies here),
             // the action, reward and flags.
             c.fits(
                 &f("replay.capacity"),
-                a.replay.capacity as f64 * 4.0 * (2.0 * 64.0 + 8.0),
+                o.replay.capacity as f64 * 4.0 * (2.0 * 64.0 + 8.0),
                 "the replay buffer",
             )?;
             c.ensure(
-                !a.irm || a.replay.kind == ReplayKind::Mtr,
+                !o.irm || o.replay.kind == ReplayKind::Mtr,
                 &f("irm"),
                 "the IRM penalty needs replay.kind = \"mtr\"",
             )?;
-        }
-        let s = &self.sac;
-        check_corrections(c, "continual_sac.sac", s.refer, s.brac_alpha)?;
-        for (i, a) in self.agents.iter().enumerate() {
-            let field = format!("continual_sac.agents[{i}]");
-            check_corrections(c, &field, a.refer, a.brac_alpha.unwrap_or(0.0))?;
+            a.params(s)
+                .and_then(|p| p.check())
+                .map_err(|(n, m)| Error::config(c.file, f(&n), m))?;
         }
         if let Some(n) = self.episode_steps {
             c.at_least("continual_sac.episode_steps", n, 1)?;
         }
-        c.in_range("continual_sac.sac.gamma", s.gamma as f64, 0.0, 1.0)?;
-        c.in_range("continual_sac.sac.tau", s.tau as f64, 0.0, 1.0)?;
-        c.positive("continual_sac.sac.learning_rate", s.learning_rate as f64)?;
-        c.at_least("continual_sac.sac.batch_size", s.batch_size as u64, 1)?;
-        c.ensure(
-            !s.hidden.is_empty() && s.hidden.iter().all(|&h| h > 0),
-            "continual_sac.sac.hidden",
-            "must list one or more positive layer widths",
-        )?;
-        c.positive("continual_sac.sac.initial_alpha", s.initial_alpha as f64)?;
-        c.ensure(
-            s.lambda_irm.is_finite() && s.lambda_irm >= 0.0,
-            "continual_sac.sac.lambda_irm",
-            "must be a finite number ≥ 0",
-        )?;
         if let Some(g) = &self.gravity {
             c.ensure(
                 g.from.is_finite() && g.to.is_finite(),
@@ -337,29 +298,6 @@ impl ContinualSacConfig {
             None => ValueSchedule::fixed(self.env.default_gravity()),
         }
     }
-}
-
-/// Ranges of §5.8's options at `field` (`….refer`, `….brac_alpha`).
-fn check_corrections(c: &Check<'_>, field: &str, refer: Option<RefEr>, brac: f32) -> Result<()> {
-    if let Some(r) = refer {
-        c.ensure(
-            r.c_max > 1.0,
-            &format!("{field}.refer.c_max"),
-            &format!("must be > 1 (or inf), got {}", r.c_max),
-        )?;
-        c.in_range(
-            &format!("{field}.refer.target_far"),
-            r.target_far as f64,
-            0.0,
-            1.0,
-        )?;
-        c.in_range(&format!("{field}.refer.eta"), r.eta as f64, 0.0, 1.0)?;
-    }
-    c.ensure(
-        brac.is_finite() && brac >= 0.0,
-        &format!("{field}.brac_alpha"),
-        &format!("must be a finite number ≥ 0, got {brac}"),
-    )
 }
 
 /// An environment SAC can drive: continuous observations and actions, a gravity knob, and a
@@ -545,11 +483,12 @@ pub fn run_one(
     let mut agent = Sac::new(
         obs_dim,
         act_dim,
-        spec.params(&cfg.sac),
+        spec.run_params(&cfg.sac)?,
         rng::stream(seed, "agent"),
     );
     let dims = Dims::new(obs_dim, act_dim);
     let mut replay = spec
+        .options
         .replay
         .build(dims)
         .map_err(|e| Error::Run(format!("{}: {e}", spec.name)))?;
@@ -597,7 +536,7 @@ pub fn run_one(
 
     let mut batch = Batch::new(dims, cfg.sac.batch_size);
     let nb = replay.as_mtr().map(|m| m.nb()).unwrap_or(0);
-    let mut irm_batches: Vec<Batch> = (0..if spec.irm { nb } else { 0 })
+    let mut irm_batches: Vec<Batch> = (0..if spec.options.irm { nb } else { 0 })
         .map(|_| Batch::new(dims, cfg.sac.batch_size))
         .collect();
     let (mut obs, mut next) = (Vec::with_capacity(obs_dim), Vec::with_capacity(obs_dim));
@@ -649,7 +588,7 @@ pub fn run_one(
             if st.step > cfg.sac.learning_starts {
                 replay.sample(cfg.sac.batch_size, &mut replay_rng, &mut batch);
                 let mut irm = Vec::new();
-                if let (true, Some(mtr)) = (spec.irm, replay.as_mtr()) {
+                if let (true, Some(mtr)) = (spec.options.irm, replay.as_mtr()) {
                     let cascade = mtr.cascade_len().max(1) as f32;
                     for (i, b) in irm_batches.iter_mut().enumerate() {
                         let sub = mtr.sub_buffer(i).len();

@@ -228,7 +228,7 @@ fn agent_summary(
     let agent = AgentSummary {
         name: spec.name.clone(),
         label: spec.label().to_string(),
-        group: spec.group.clone(),
+        group: spec.options.group.clone(),
         episodes_per_epoch: sched.episodes_per_epoch,
         total_episodes: sched.total_episodes,
         tasks,

@@ -95,6 +95,7 @@ use crate::analysis::metrics::agents;
 use crate::analysis::report::RunMetrics;
 use crate::env::{CartPole, Catcher, Env, Step, TimeLimit, cart_pole, catcher};
 use crate::error::{Error, Result};
+use crate::experiment::agents::AgentEntry;
 use crate::experiment::check::Check;
 use crate::experiment::kind::{Experiment, Grid, UnitArgs};
 use crate::rng::{self, Rng};
@@ -377,12 +378,14 @@ pub enum DeepConsolidation {
     BennaFusi,
 }
 
-/// `[[deep_q.agents]]`: one agent of the comparison.
+/// `[[deep_q.agents]]`: one agent of the comparison: its name, its consolidation and
+/// schedule ([`DeepOptions`]), and any [`SoftQParams`] field it changes of `[deep_q.agent]`
+/// (e.g. `learning_rate`, `replay_size`, `epsilon_min`).
+pub type DeepAgentSpec = AgentEntry<DeepOptions>;
+
+/// The deep Q-learning experiment's options per agent.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct DeepAgentSpec {
-    /// Name (a directory name).
-    pub name: String,
+pub struct DeepOptions {
     /// Legend label (default: the name).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub label: Option<String>,
@@ -391,15 +394,6 @@ pub struct DeepAgentSpec {
     /// The chains (Benna-Fusi agents).
     #[serde(default)]
     pub chain: ChainSpec,
-    /// Overrides `agent.learning_rate`.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub learning_rate: Option<f32>,
-    /// Overrides `agent.replay_size`.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub replay_size: Option<usize>,
-    /// Overrides `agent.epsilon_min`.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub epsilon_min: Option<f64>,
     /// Overrides `deep_q.episodes_per_epoch`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub episodes_per_epoch: Option<u64>,
@@ -414,14 +408,14 @@ pub struct DeepAgentSpec {
 impl DeepAgentSpec {
     /// The legend label.
     pub fn label(&self) -> &str {
-        self.label.as_deref().unwrap_or(&self.name)
+        self.options.label.as_deref().unwrap_or(&self.name)
     }
 
     /// The agent's consolidation.
     pub fn consolidation(&self) -> Consolidation {
-        match self.consolidation {
+        match self.options.consolidation {
             DeepConsolidation::None => Consolidation::None,
-            DeepConsolidation::BennaFusi => Consolidation::BennaFusi(self.chain),
+            DeepConsolidation::BennaFusi => Consolidation::BennaFusi(self.options.chain),
         }
     }
 }
@@ -557,87 +551,63 @@ impl DeepQConfig {
     /// The `[deep_q.agent]` hyperparameters every agent starts from.
     fn validate_shared_agent(&self, c: &Check<'_>) -> Result<()> {
         let a = &self.agent;
-        c.positive("deep_q.agent.alpha", a.alpha as f64)?;
-        c.in_range("deep_q.agent.tau", a.tau as f64, 0.0, 1.0)?;
-        c.positive("deep_q.agent.learning_rate", a.learning_rate as f64)?;
-        c.in_range(
-            "deep_q.agent.adam_beta1",
-            a.adam_beta1 as f64,
-            0.0,
-            0.999_999,
-        )?;
-        c.in_range(
-            "deep_q.agent.adam_beta2",
-            a.adam_beta2 as f64,
-            0.0,
-            0.999_999_9,
-        )?;
-        c.positive("deep_q.agent.adam_eps", a.adam_eps as f64)?;
-        c.ensure(
-            !a.hidden.is_empty() && a.hidden.iter().all(|&h| h > 0),
-            "deep_q.agent.hidden",
-            "must list at least one positive layer width",
-        )?;
-        c.at_least("deep_q.agent.replay_size", a.replay_size as u64, 1)?;
+        a.check()
+            .map_err(|(f, m)| Error::config(c.file, format!("deep_q.agent.{f}"), m))?;
         c.fits(
             "deep_q.agent.replay_size",
             a.replay_size as f64 * TRANSITION_BYTES,
             "the replay buffer",
-        )?;
-        c.at_least("deep_q.agent.batch_size", a.batch_size as u64, 1)?;
-        c.in_range("deep_q.agent.epsilon_start", a.epsilon_start, 0.0, 1.0)?;
-        c.in_range("deep_q.agent.epsilon_decay", a.epsilon_decay, 0.0, 1.0)?;
-        c.in_range("deep_q.agent.epsilon_min", a.epsilon_min, 0.0, 1.0)?;
-        Ok(())
+        )
     }
 
-    /// Agent `i`'s overrides, its chain and its parameters as merged.
+    /// Agent `i`'s schedule, its chain and its parameters as merged.
     fn validate_agent(&self, c: &Check<'_>, i: usize, s: &DeepAgentSpec) -> Result<()> {
         let f = |name: &str| format!("deep_q.agents[{i}].{name}");
-        if let Some(lr) = s.learning_rate {
-            c.positive(&f("learning_rate"), lr as f64)?;
-        }
-        if let Some(r) = s.replay_size {
-            c.at_least(&f("replay_size"), r as u64, 1)?;
-            c.fits(
-                &f("replay_size"),
-                r as f64 * TRANSITION_BYTES,
-                "the replay buffer",
-            )?;
-        }
-        if let Some(e) = s.epsilon_min {
-            c.in_range(&f("epsilon_min"), e, 0.0, 1.0)?;
-        }
-        if let Some(n) = s.episodes_per_epoch {
+        // A shared value the agent keeps is named where it was written.
+        let at = |name: &str| match s.sets(name) {
+            true => f(name),
+            false => format!("deep_q.agent.{name}"),
+        };
+        let o = &s.options;
+        if let Some(n) = o.episodes_per_epoch {
             c.at_least(&f("episodes_per_epoch"), n, 1)?;
         }
-        if let Some(n) = s.epochs {
+        if let Some(n) = o.epochs {
             c.at_least(&f("epochs"), n, 1)?;
         }
-        let field = match s.episodes_per_epoch {
+        let field = match o.episodes_per_epoch {
             Some(_) => f("episodes_per_epoch"),
             None => "deep_q.episodes_per_epoch".into(),
         };
         c.product(
             &field,
             &[
-                s.episodes_per_epoch.unwrap_or(self.episodes_per_epoch),
-                s.epochs.unwrap_or(self.epochs),
+                o.episodes_per_epoch.unwrap_or(self.episodes_per_epoch),
+                o.epochs.unwrap_or(self.epochs),
             ],
         )?;
-        let params = self.agent_params(s);
-        if s.consolidation == DeepConsolidation::BennaFusi {
-            c.at_least(&f("chain.n_variables"), s.chain.n_variables as u64, 2)?;
-            c.positive(&f("chain.g12"), s.chain.g12)?;
-            if let Some(k) = s.chain.step_every {
+        let params = s
+            .params(&self.agent)
+            .and_then(|p| p.check().map(|()| p))
+            .map_err(|(n, m)| Error::config(c.file, at(&n), m))?;
+        c.fits(
+            &at("replay_size"),
+            params.replay_size as f64 * TRANSITION_BYTES,
+            "the replay buffer",
+        )?;
+        if o.consolidation == DeepConsolidation::BennaFusi {
+            let chain = &o.chain;
+            c.at_least(&f("chain.n_variables"), chain.n_variables as u64, 2)?;
+            c.positive(&f("chain.g12"), chain.g12)?;
+            if let Some(k) = chain.step_every {
                 c.at_least(&f("chain.step_every"), k, 1)?;
             }
             c.ensure(
-                s.chain.init_sd_scale.is_finite() && s.chain.init_sd_scale >= 0.0,
+                chain.init_sd_scale.is_finite() && chain.init_sd_scale >= 0.0,
                 &f("chain.init_sd_scale"),
-                &format!("must be a finite number ≥ 0, got {}", s.chain.init_sd_scale),
+                &format!("must be a finite number ≥ 0, got {}", chain.init_sd_scale),
             )?;
-            s.chain
+            chain
                 .chain_params(&params)
                 .map_err(|err| Error::config(c.file, f("chain.g12"), err.to_string()))?;
         }
@@ -660,7 +630,7 @@ impl DeepQConfig {
         )?;
         if self.report.kind == ReportKind::EpochLengths {
             c.ensure(
-                s.group.is_some(),
+                o.group.is_some(),
                 &f("group"),
                 "every agent needs a group (its panel) for report.kind = \"epoch_lengths\"",
             )?;
@@ -726,18 +696,8 @@ impl DeepQConfig {
     }
 
     /// The agent's hyperparameters: the shared ones with its overrides.
-    pub fn agent_params(&self, spec: &DeepAgentSpec) -> SoftQParams {
-        let mut p = self.agent.clone();
-        if let Some(lr) = spec.learning_rate {
-            p.learning_rate = lr;
-        }
-        if let Some(r) = spec.replay_size {
-            p.replay_size = r;
-        }
-        if let Some(e) = spec.epsilon_min {
-            p.epsilon_min = e;
-        }
-        p
+    pub fn agent_params(&self, spec: &DeepAgentSpec) -> Result<SoftQParams> {
+        spec.run_params(&self.agent)
     }
 
     /// What `scale` shortens, per agent, with the field that sets it: each epoch's episodes
@@ -747,16 +707,20 @@ impl DeepQConfig {
             .iter()
             .enumerate()
             .map(|(i, a)| {
-                let epe = a.episodes_per_epoch.unwrap_or(self.episodes_per_epoch);
-                let field = match a.episodes_per_epoch {
+                let epe = a
+                    .options
+                    .episodes_per_epoch
+                    .unwrap_or(self.episodes_per_epoch);
+                let field = match a.options.episodes_per_epoch {
                     Some(_) => format!("deep_q.agents[{i}].episodes_per_epoch"),
                     None => "deep_q.episodes_per_epoch".into(),
                 };
                 match self.scale_mode {
                     ScaleMode::Epochs => (field, epe),
-                    ScaleMode::Truncate => {
-                        (field, epe.saturating_mul(a.epochs.unwrap_or(self.epochs)))
-                    }
+                    ScaleMode::Truncate => (
+                        field,
+                        epe.saturating_mul(a.options.epochs.unwrap_or(self.epochs)),
+                    ),
                 }
             })
             .collect()
@@ -764,8 +728,11 @@ impl DeepQConfig {
 
     /// The agent's schedule at `scale` (see the module docs).
     pub fn schedule(&self, spec: &DeepAgentSpec, scale: f64) -> Schedule {
-        let epe = spec.episodes_per_epoch.unwrap_or(self.episodes_per_epoch);
-        let epochs = spec.epochs.unwrap_or(self.epochs);
+        let epe = spec
+            .options
+            .episodes_per_epoch
+            .unwrap_or(self.episodes_per_epoch);
+        let epochs = spec.options.epochs.unwrap_or(self.epochs);
         let decay = self.agent.epsilon_decay;
         let tau = self.agent.tau;
         match self.scale_mode {
@@ -1023,7 +990,7 @@ pub fn build_agent(
     sched: &Schedule,
     seed: u64,
 ) -> Result<SoftQ> {
-    let mut params = cfg.agent_params(spec);
+    let mut params = cfg.agent_params(spec)?;
     params.epsilon_decay = sched.epsilon_decay;
     params.tau = sched.tau;
     SoftQ::new(
@@ -1489,7 +1456,7 @@ impl Experiment for DeepQConfig {
             let most = self
                 .agents
                 .iter()
-                .filter_map(|a| a.epochs)
+                .filter_map(|a| a.options.epochs)
                 .fold(self.epochs, u64::max);
             if n < most {
                 return Err(bad(
@@ -1502,8 +1469,8 @@ impl Experiment for DeepQConfig {
             }
             self.epochs = n;
             for a in &mut self.agents {
-                if a.epochs.is_some() {
-                    a.epochs = Some(n);
+                if a.options.epochs.is_some() {
+                    a.options.epochs = Some(n);
                 }
             }
         }

@@ -137,7 +137,7 @@ impl PolicyConsolidationConfig {
             "must be 1 in the single-agent experiments (several envs are for self-play)",
         )?;
         for (i, a) in self.agents.iter().enumerate() {
-            if let Some(n) = a.switch_every {
+            if let Some(n) = a.options.switch_every {
                 c.at_least(&format!("{s}.agents[{i}].switch_every"), n, 1)?;
             }
         }
@@ -167,7 +167,7 @@ impl PolicyConsolidationConfig {
 
     /// The switching period of `agent`.
     pub fn switch_every(&self, agent: &PpoAgentSpec) -> u64 {
-        agent.switch_every.unwrap_or(self.switch_every)
+        agent.options.switch_every.unwrap_or(self.switch_every)
     }
 }
 
@@ -366,7 +366,7 @@ pub fn run_one(
 ) -> Result<u64> {
     let total = cfg.total_steps(scale);
     let switch_every = cfg.switch_every(spec);
-    let params = spec.params(&cfg.ppo);
+    let params = spec.run_params(&cfg.ppo)?;
     let mut envs = cfg
         .tasks
         .iter()

@@ -112,7 +112,7 @@ impl SelfPlayConfig {
         crate::experiment::ppo_shared::check_agents(c, s, &self.ppo, &self.agents)?;
         for (i, a) in self.agents.iter().enumerate() {
             c.ensure(
-                a.switch_every.is_none(),
+                a.options.switch_every.is_none(),
                 &format!("{s}.agents[{i}].switch_every"),
                 "has no meaning in self-play (there are no tasks to switch)",
             )?;
@@ -517,7 +517,7 @@ mod imp {
         ctl: &RunControl,
     ) -> Result<u64> {
         let total = cfg.total_steps(scale);
-        let params = spec.params(&cfg.ppo);
+        let params = spec.run_params(&cfg.ppo)?;
         let n = params.num_envs;
         let mut agent = new_agent(params, rng::stream(seed, "agent"));
         let mut rings = (0..n)

@@ -26,7 +26,7 @@ use std::path::Path;
 
 use serde::Serialize;
 
-use crate::agent::ppo::Objective;
+use crate::agent::ppo::{Objective, PpoParams};
 use crate::analysis::plot::scale_note;
 use crate::analysis::plot::{self, Figure, Panel, Series};
 use crate::error::{Error, Result};
@@ -176,7 +176,12 @@ pub fn run(root: &Path, opts: &Options) -> Result<(Vec<Curve>, Vec<Curve>)> {
         });
     }
     let name = |a: usize, seed: u64| format!("{}/seed_{seed}", sp.agents[a].name);
-    let params = |a: usize| sp.agents[a].params(&sp.ppo);
+    let all: Vec<PpoParams> = sp
+        .agents
+        .iter()
+        .map(|a| a.run_params(&sp.ppo))
+        .collect::<Result<_>>()?;
+    let params = |a: usize| &all[a];
 
     // (a) Each unit's final policy against its past.
     let mut history = Vec::new();
@@ -188,8 +193,8 @@ pub fn run(root: &Path, opts: &Options) -> Result<(Vec<Curve>, Vec<Curve>)> {
             let (u, path) = &snaps[j];
             let key = format!("history {} final vs {u}", name(*a, *seed));
             points.push(imp::pairing(
-                (&last.1, &params(*a)),
-                (path, &params(*a)),
+                (&last.1, params(*a)),
+                (path, params(*a)),
                 &key,
                 opts,
             )?);
@@ -220,8 +225,8 @@ pub fn run(root: &Path, opts: &Options) -> Result<(Vec<Curve>, Vec<Curve>)> {
                     s.0
                 );
                 points.push(imp::pairing(
-                    (&s.1, &params(*a)),
-                    (&t.1, &params(*b)),
+                    (&s.1, params(*a)),
+                    (&t.1, params(*b)),
                     &key,
                     opts,
                 )?);

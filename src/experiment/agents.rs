@@ -1,0 +1,129 @@
+//! One agent of a comparison ([`AgentEntry`]): its name, the experiment's own options for it
+//! (its replay database, its switching period, …) and the hyperparameters in which it differs
+//! from the section's shared table.
+//!
+//! The agent's own `Params` struct (its serde defaults, docs and `check()`, in the agent's
+//! file) is the one definition of every hyperparameter: an agent's table is merged over the
+//! shared one, top-level key by key, before the merged table is deserialised into that
+//! struct ([`AgentEntry::params`]). So no spec struct copies a hyperparameter, an unknown or
+//! mistyped key is refused by the struct's own `deny_unknown_fields`, and the agent's fields
+//! are written back into the run's `config.toml` as they were given, in their order.
+//!
+//! ```
+//! use cascade_rl::agent::ppo::{Objective, PpoParams};
+//! use cascade_rl::experiment::agents::{AgentEntry, NoOptions};
+//!
+//! let pc: AgentEntry<NoOptions> =
+//!     toml::from_str("name = \"pc\"\nobjective = \"cascade\"\nbeta = 0.5").unwrap();
+//! let shared = PpoParams { learning_rate: 3e-5, ..PpoParams::default() };
+//! let p = pc.params(&shared).unwrap();
+//! assert_eq!((p.objective, p.beta, p.learning_rate), (Objective::Cascade, 0.5, 3e-5));
+//! ```
+
+use serde::de::DeserializeOwned;
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result};
+
+/// One agent of a comparison; `O` holds the experiment's options for it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AgentEntry<O> {
+    /// Name (its run directory).
+    pub name: String,
+    /// The experiment's own options for this agent (they are not the agent's
+    /// hyperparameters).
+    #[serde(flatten)]
+    pub options: O,
+    /// The hyperparameters that replace the shared table's (every other key of the agent's
+    /// table), in the order they were written.
+    #[serde(flatten)]
+    pub overrides: toml::Table,
+}
+
+/// The options of an experiment that has none per agent beyond its hyperparameters.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub struct NoOptions {}
+
+impl<O> AgentEntry<O> {
+    /// The agent's full hyperparameters: `shared` with this agent's keys replacing its
+    /// top-level ones (a nested table, e.g. SAC's `refer = {}`, replaces the shared value
+    /// whole). An error names the field (relative to the agent's table) and what is wrong.
+    pub fn params<P: Serialize + DeserializeOwned>(
+        &self,
+        shared: &P,
+    ) -> std::result::Result<P, (String, String)> {
+        let mut merged =
+            toml::Table::try_from(shared).map_err(|e| ("<shared>".to_string(), e.to_string()))?;
+        for (k, v) in &self.overrides {
+            merged.insert(k.clone(), v.clone());
+        }
+        serde_path_to_error::deserialize(toml::Value::Table(merged)).map_err(|e| {
+            let field = e.path().to_string();
+            let message = e.into_inner().message().to_string();
+            (if field == "." { String::new() } else { field }, message)
+        })
+    }
+
+    /// [`Self::params`] for a run that has been validated already: an error (which
+    /// validation would have reported) names the agent.
+    pub fn run_params<P: Serialize + DeserializeOwned>(&self, shared: &P) -> Result<P> {
+        self.params(shared)
+            .map_err(|(f, m)| Error::Run(format!("agent '{}': {f}: {m}", self.name)))
+    }
+
+    /// Whether the agent's table sets `key` itself.
+    pub fn sets(&self, key: &str) -> bool {
+        self.overrides.contains_key(key)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::agent::ppo::{Objective, PpoParams};
+    use crate::memory::policy::KlDirection;
+
+    #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+    struct Opts {
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        switch_every: Option<u64>,
+    }
+
+    fn entry(text: &str) -> AgentEntry<Opts> {
+        toml::from_str(text).unwrap()
+    }
+
+    #[test]
+    fn overrides_replace_the_shared_keys_and_leave_the_rest() {
+        let a = entry("name = \"kl\"\nobjective = \"fixed_kl\"\nbeta = 5\nswitch_every = 7");
+        assert_eq!(a.options.switch_every, Some(7));
+        assert!(a.sets("beta") && !a.sets("switch_every") && !a.sets("name"));
+        let shared = PpoParams {
+            horizon: 512,
+            ..PpoParams::default()
+        };
+        let p = a.params(&shared).unwrap();
+        assert_eq!(p.objective, Objective::FixedKl);
+        assert_eq!(p.beta, 5.0);
+        assert_eq!(p.horizon, 512);
+        assert_eq!(p.kl_direction, KlDirection::NewOld);
+    }
+
+    #[test]
+    fn an_unknown_or_mistyped_key_is_named() {
+        let (f, m) = entry("name = \"a\"\nbetta = 1.0")
+            .params(&PpoParams::default())
+            .unwrap_err();
+        assert!(m.contains("unknown field `betta`"), "{f}: {m}");
+        let (f, m) = entry("name = \"a\"\nhorizon = \"long\"")
+            .params(&PpoParams::default())
+            .unwrap_err();
+        assert_eq!(f, "horizon", "{m}");
+    }
+
+    #[test]
+    fn the_agent_table_is_written_back_as_given() {
+        let text = "name = \"pc\"\nobjective = \"cascade\"\nbeta = 0.5\nn_policies = 4\n";
+        assert_eq!(toml::to_string(&entry(text)).unwrap(), text);
+    }
+}
