@@ -190,6 +190,7 @@ fn self_play_loop(c: &mut Criterion) {
     use cascade_rl::agent::ppo::PpoParams;
     use cascade_rl::experiment::ppo_shared::PpoAgentSpec;
     use cascade_rl::experiment::self_play::{SelfPlayConfig, run_one};
+    use cascade_rl::memory::policy::CascadeParams;
     use cascade_rl::run::rundir::RunControl;
     const ROLLOUT: u64 = 16 * 256;
     let cfg = SelfPlayConfig {
@@ -206,8 +207,11 @@ fn self_play_loop(c: &mut Criterion) {
             minibatches: 1,
             gamma: 0.995,
             learning_rate: 1e-4,
-            omega12: 0.25,
-            beta: 0.1,
+            cascade: CascadeParams {
+                omega12: 0.25,
+                beta: 0.1,
+                ..CascadeParams::default()
+            },
             ..PpoParams::default()
         },
         figure_note: None,

@@ -103,24 +103,18 @@ pub struct PpoParams {
     pub objective: Objective,
     /// Clip coefficient ε (eq. 4.2; `clip` only).
     pub clip_range: f32,
-    /// KL coefficient β: fixed-KL's β, adaptive-KL's initial β, PC's β (eq. 4.8).
-    pub beta: f64,
-    /// Direction of each policy's own KL term.
-    pub kl_direction: KlDirection,
+    /// The KL terms (eq. 4.8–4.9), flat in the TOML table: `beta` (fixed-KL's β, adaptive-KL's
+    /// initial β, PC's β; Table 4.1's 0.5), `kl_direction` (each policy's own term),
+    /// `n_policies`, `omega`, `omega12` and `cross_direction` (the cascade's, used by
+    /// `objective = "cascade"` only).
+    #[serde(flatten)]
+    pub cascade: CascadeParams,
     /// Adaptive-KL target `d_targ` (Table 4.1: 0.01).
     pub d_targ: f64,
     /// Adaptive-KL band: β changes when `d` leaves `[d_targ / band, d_targ · band]` (1.5).
     pub adapt_band: f64,
     /// Adaptive-KL factor by which β changes (2).
     pub adapt_factor: f64,
-    /// PC: policies in the cascade, the visible one included (Table 4.1: 1 + 7).
-    pub n_policies: usize,
-    /// PC: ω (Table 4.1: 4).
-    pub omega: f64,
-    /// PC: ω_(1,2) (Table 4.1: 1).
-    pub omega12: f64,
-    /// PC: direction of the terms between neighbouring policies (eq. 4.9: new‖old).
-    pub cross_direction: KlDirection,
     /// Discount γ (0.99).
     pub gamma: f64,
     /// GAE λ (0.95).
@@ -173,15 +167,10 @@ impl Default for PpoParams {
         Self {
             objective: Objective::Clip,
             clip_range: 0.2,
-            beta: 1.0,
-            kl_direction: KlDirection::NewOld,
+            cascade: CascadeParams::default(),
             d_targ: 0.01,
             adapt_band: 1.5,
             adapt_factor: 2.0,
-            n_policies: 8,
-            omega: 4.0,
-            omega12: 1.0,
-            cross_direction: KlDirection::NewOld,
             gamma: 0.99,
             gae_lambda: 0.95,
             horizon: 2048,
@@ -208,23 +197,19 @@ impl Default for PpoParams {
 
 impl PpoParams {
     /// The KL cascade this agent's objective implies (N = 1 for fixed/adaptive KL).
-    pub fn cascade(&self) -> CascadeParams {
+    pub fn kl_cascade(&self) -> CascadeParams {
         CascadeParams {
             n_policies: match self.objective {
-                Objective::Cascade => self.n_policies,
+                Objective::Cascade => self.cascade.n_policies,
                 _ => 1,
             },
-            beta: self.beta,
-            omega: self.omega,
-            omega12: self.omega12,
-            own_direction: self.kl_direction,
-            cross_direction: self.cross_direction,
+            ..self.cascade
         }
     }
 
     /// Networks the agent trains.
     pub fn networks(&self) -> usize {
-        self.cascade().n_policies
+        self.kl_cascade().n_policies
     }
 
     /// Check the values; `Err((field, message))` names the field and the expected form.
@@ -317,7 +302,7 @@ impl PpoParams {
                 format!("must be a finite number ≥ 0, got {}", self.value_coef),
             );
         }
-        self.cascade().check().or_else(|(f, m)| bad(f, m))
+        self.kl_cascade().check().or_else(|(f, m)| bad(f, m))
     }
 }
 
@@ -496,7 +481,7 @@ impl Ppo {
     pub fn new(obs_dim: usize, low: &[f64], high: &[f64], params: PpoParams, mut rng: Rng) -> Self {
         assert_eq!(low.len(), high.len());
         let act_dim = low.len();
-        let cascade = params.cascade();
+        let cascade = params.kl_cascade();
         let shared = params.value_net == ValueNet::Shared;
         let mut sizes = vec![obs_dim];
         sizes.extend_from_slice(&params.hidden);
@@ -557,7 +542,7 @@ impl Ppo {
             })
             .collect();
         Self {
-            beta: params.beta,
+            beta: params.cascade.beta,
             cascade,
             obs_dim,
             act_dim,
@@ -1097,12 +1082,8 @@ fn visible_head(
             let (gm, gl) = (&mut g_out[j * w..j * w + a], &mut *g_ls);
             h.kl_loss += cascade.policy_terms(0, beta, new, &buf, 1.0 / m, gm, gl);
             h.own_kl += match cascade.own_direction {
-                crate::memory::policy::KlDirection::NewOld => {
-                    crate::memory::policy::kl(new, buf[0])
-                }
-                crate::memory::policy::KlDirection::OldNew => {
-                    crate::memory::policy::kl(buf[0], new)
-                }
+                KlDirection::NewOld => crate::memory::policy::kl(new, buf[0]),
+                KlDirection::OldNew => crate::memory::policy::kl(buf[0], new),
             };
         }
         let dv = f64::from(values[j]) - ret[i];
@@ -1228,13 +1209,16 @@ mod tests {
         ] {
             let p = PpoParams {
                 objective,
-                kl_direction: dir,
-                n_policies: n,
                 clip_range: 0.2,
-                omega12: 1.3,
+                cascade: CascadeParams {
+                    own_direction: dir,
+                    n_policies: n,
+                    omega12: 1.3,
+                    ..CascadeParams::default()
+                },
                 ..PpoParams::default()
             };
-            let casc = p.cascade();
+            let casc = p.kl_cascade();
             // Outputs near the actions so that ratios straddle the clip range.
             let w = a + 1;
             let mut out = vec![0.0f32; m * w];
@@ -1256,7 +1240,7 @@ mod tests {
                 let h = visible_head(
                     &p,
                     &casc,
-                    p.beta,
+                    p.cascade.beta,
                     out,
                     (ls, &Variances::of(ls)),
                     &vals,
@@ -1274,7 +1258,7 @@ mod tests {
             visible_head(
                 &p,
                 &casc,
-                p.beta,
+                p.cascade.beta,
                 &out,
                 (&ls, &Variances::of(&ls)),
                 &vals,
@@ -1467,14 +1451,20 @@ mod tests {
     fn a_cascade_of_one_is_fixed_kl_ppo() {
         for dir in [KlDirection::NewOld, KlDirection::OldNew] {
             let base = PpoParams {
-                beta: 3.0,
-                kl_direction: dir,
+                cascade: CascadeParams {
+                    beta: 3.0,
+                    own_direction: dir,
+                    ..small().cascade
+                },
                 ..small()
             };
             let pc = train(
                 PpoParams {
                     objective: Objective::Cascade,
-                    n_policies: 1,
+                    cascade: CascadeParams {
+                        n_policies: 1,
+                        ..base.cascade
+                    },
                     ..base.clone()
                 },
                 3,
@@ -1497,14 +1487,20 @@ mod tests {
     #[test]
     fn omega12_zero_leaves_the_visible_policy_alone() {
         let base = PpoParams {
-            beta: 0.5,
-            omega12: 0.0,
+            cascade: CascadeParams {
+                beta: 0.5,
+                omega12: 0.0,
+                ..small().cascade
+            },
             ..small()
         };
         let pc = train(
             PpoParams {
                 objective: Objective::Cascade,
-                n_policies: 4,
+                cascade: CascadeParams {
+                    n_policies: 4,
+                    ..base.cascade
+                },
                 ..base.clone()
             },
             3,
@@ -1521,8 +1517,11 @@ mod tests {
         let pc1 = train(
             PpoParams {
                 objective: Objective::Cascade,
-                n_policies: 4,
-                omega12: 1.0,
+                cascade: CascadeParams {
+                    n_policies: 4,
+                    omega12: 1.0,
+                    ..base.cascade
+                },
                 ..base
             },
             3,
@@ -1570,7 +1569,10 @@ mod tests {
         let agent = train(
             PpoParams {
                 objective: Objective::AdaptiveKl,
-                beta: 1.0,
+                cascade: CascadeParams {
+                    beta: 1.0,
+                    ..small().cascade
+                },
                 ..small()
             },
             4,
@@ -1607,7 +1609,10 @@ mod tests {
         assert_eq!(e.0, "minibatches");
         let e = PpoParams {
             objective: Objective::Cascade,
-            n_policies: 0,
+            cascade: CascadeParams {
+                n_policies: 0,
+                ..CascadeParams::default()
+            },
             ..PpoParams::default()
         }
         .check()

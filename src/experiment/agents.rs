@@ -17,7 +17,7 @@
 //!     toml::from_str("name = \"pc\"\nobjective = \"cascade\"\nbeta = 0.5").unwrap();
 //! let shared = PpoParams { learning_rate: 3e-5, ..PpoParams::default() };
 //! let p = pc.params(&shared).unwrap();
-//! assert_eq!((p.objective, p.beta, p.learning_rate), (Objective::Cascade, 0.5, 3e-5));
+//! assert_eq!((p.objective, p.cascade.beta, p.learning_rate), (Objective::Cascade, 0.5, 3e-5));
 //! ```
 
 use serde::de::DeserializeOwned;
@@ -104,9 +104,9 @@ mod tests {
         };
         let p = a.params(&shared).unwrap();
         assert_eq!(p.objective, Objective::FixedKl);
-        assert_eq!(p.beta, 5.0);
+        assert_eq!(p.cascade.beta, 5.0);
         assert_eq!(p.horizon, 512);
-        assert_eq!(p.kl_direction, KlDirection::NewOld);
+        assert_eq!(p.cascade.own_direction, KlDirection::NewOld);
     }
 
     #[test]

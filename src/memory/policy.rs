@@ -118,20 +118,23 @@ pub fn kl_grad(
     d
 }
 
-/// The cascade's hyperparameters (Table 4.1).
+/// The cascade's hyperparameters (Table 4.1). Flattened into an agent's parameters (PPO's),
+/// so unknown fields are refused there, not here.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(default)]
 pub struct CascadeParams {
+    /// β of eq. 4.8 (Table 4.1: 0.5); also fixed-KL PPO's β and adaptive-KL's initial one.
+    pub beta: f64,
+    /// Direction of each policy's own term `D(π_k, π_k^old)` (eq. 4.8; thesis: new‖old);
+    /// `kl_direction` in a config.
+    #[serde(rename = "kl_direction")]
+    pub own_direction: KlDirection,
     /// N: policies in the cascade, the visible one included (Table 4.1: 7 hidden → 8).
     pub n_policies: usize,
-    /// β of eq. 4.8 (Table 4.1: 0.5).
-    pub beta: f64,
     /// ω of eq. 4.8–4.9 (Table 4.1: 4).
     pub omega: f64,
     /// ω_(1,2) of eq. 4.9 (Table 4.1: 1).
     pub omega12: f64,
-    /// Direction of each policy's own term `D(π_k, π_k^old)` (eq. 4.8; thesis: new‖old).
-    pub own_direction: KlDirection,
     /// Direction of the terms between neighbours (eq. 4.9; thesis and author's code:
     /// new‖old, i.e. `D(π_k ‖ π_(k±1)^old)`).
     pub cross_direction: KlDirection,
@@ -140,11 +143,11 @@ pub struct CascadeParams {
 impl Default for CascadeParams {
     fn default() -> Self {
         Self {
-            n_policies: 8,
             beta: 0.5,
+            own_direction: KlDirection::NewOld,
+            n_policies: 8,
             omega: 4.0,
             omega12: 1.0,
-            own_direction: KlDirection::NewOld,
             cross_direction: KlDirection::NewOld,
         }
     }
