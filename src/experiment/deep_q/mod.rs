@@ -98,7 +98,7 @@ use crate::error::{Error, Result};
 use crate::experiment::check::Check;
 use crate::experiment::kind::{Experiment, Grid, UnitArgs};
 use crate::rng::{self, Rng};
-use crate::run::rundir::{self, RunControl, Tensor};
+use crate::run::rundir::{self, Loaded, RunControl, Tensor};
 use crate::run::runloop::{self, Layout, Marks, Resumable, Start, Unit};
 use crate::run::tensorboard::EventWriter;
 use std::any::Any;
@@ -815,6 +815,7 @@ enum TaskEnv {
 }
 
 impl TaskEnv {
+    /// The environment of `task`, drawing from `rng`.
     fn new(task: TaskKind, cfg: &DeepQConfig, rng: Rng) -> Self {
         match task {
             TaskKind::CartPole | TaskKind::CartPoleLong => {
@@ -835,6 +836,7 @@ impl TaskEnv {
         }
     }
 
+    /// Its random stream.
     fn rng(&self) -> &Rng {
         match self {
             TaskEnv::CartPole(e, _) => e.inner().rng(),
@@ -842,6 +844,7 @@ impl TaskEnv {
         }
     }
 
+    /// Replace its random stream (resuming).
     fn set_rng(&mut self, rng: Rng) {
         match self {
             TaskEnv::CartPole(e, _) => e.inner_mut().set_rng(rng),
@@ -849,6 +852,7 @@ impl TaskEnv {
         }
     }
 
+    /// Start an episode: the normalised first observation.
     fn reset(&mut self) -> Vec<f64> {
         match self {
             TaskEnv::CartPole(e, n) => n.apply(e.reset(None)),
@@ -856,6 +860,7 @@ impl TaskEnv {
         }
     }
 
+    /// Take action `a`: the step, its observation normalised.
     fn step(&mut self, a: usize) -> Step<Vec<f64>> {
         let (mut st, n) = match self {
             TaskEnv::CartPole(e, n) => (e.step(&a), *n),
@@ -933,8 +938,11 @@ const LAYOUT: Layout<3> = Layout {
     tb_dir: files::TB_DIR,
     checkpoint: files::CHECKPOINT,
 };
+/// `episodes.csv`.
 const EPISODES: usize = 0;
+/// `tests.csv`.
 const TESTS: usize = 1;
+/// `epochs.csv`.
 const EPOCHS: usize = 2;
 
 /// Running per-epoch measurements.
@@ -968,6 +976,7 @@ impl EpochTracker {
         Some(mean)
     }
 
+    /// The epoch's row of `epochs.csv` ([`EPOCH_COLUMNS`]).
     fn row(&self, epoch: u64, task: usize) -> [Option<f64>; 7] {
         let mean = |s: f64, n: u64| (n > 0).then(|| s / n as f64);
         [
@@ -1047,208 +1056,382 @@ pub fn run_one(
     dir: &Path,
     ctl: &RunControl,
 ) -> Result<u64> {
-    let sched = cfg.schedule(spec, scale);
-    let epe = sched.episodes_per_epoch;
-    let distinct = cfg.distinct_tasks();
-    let task_index = |t: TaskKind| distinct.iter().position(|&d| d == t).expect("distinct");
+    let Some(mut run) = DeepRun::start(cfg, scale, spec, seed, dir, ctl)? else {
+        return Ok(0);
+    };
+    let (epe, total) = (run.sched.episodes_per_epoch, run.sched.total_episodes);
     let ck_every = cfg.checkpoint_every.unwrap_or(2000);
-    let mut agent = build_agent(cfg, spec, &sched, seed)?;
-    let mut envs: Vec<TaskEnv> = distinct
-        .iter()
-        .map(|&t| TaskEnv::new(t, cfg, rng::stream(seed, &format!("env.{}", t.name()))))
-        .collect();
-    let mut test_envs: Vec<TaskEnv> = distinct
-        .iter()
-        .map(|&t| TaskEnv::new(t, cfg, rng::stream(seed, &format!("test_env.{}", t.name()))))
-        .collect();
-
-    let ck_path = LAYOUT.checkpoint_path(dir);
-    let (mut state, mut unit) = match Unit::start::<RunState>(dir, &LAYOUT, ctl)? {
-        Start::Finished => return Ok(0),
-        Start::Resume(mut ck) => {
-            let st = &ck.state;
-            agent
-                .restore(&st.agent, &ck.f32s)
-                .map_err(|e| Error::Invalid {
-                    path: ck_path.clone(),
-                    message: format!("{e} (was the config changed?)"),
-                })?;
-            if st.env_rngs.len() != envs.len() || st.test_env_rngs.len() != test_envs.len() {
-                return Err(Error::Invalid {
-                    path: ck_path.clone(),
-                    message: "checkpoint tasks do not match the config's".into(),
-                });
-            }
-            for (e, r) in envs.iter_mut().zip(&st.env_rngs) {
-                e.set_rng(r.clone());
-            }
-            for (e, r) in test_envs.iter_mut().zip(&st.test_env_rngs) {
-                e.set_rng(r.clone());
-            }
-            if ck.state.finished && !ck.state.episode.is_multiple_of(epe) {
-                // Lengthened (`cascade extend`) after stopping mid-epoch: that epoch goes on,
-                // so the row its early end wrote is dropped.
-                let path = dir.join(files::EPOCHS);
-                ck.state.epochs_csv_len =
-                    rundir::len_before_last_row(&path, ck.state.epochs_csv_len)?;
-            }
-            let unit = Unit::resume(dir, &LAYOUT, ctl, &mut ck.state)?;
-            (ck.state, unit)
-        }
-        Start::Fresh => {
-            let unit = Unit::create(dir, &LAYOUT, ctl)?;
-            let st = RunState {
-                episode: 0,
-                total_steps: 0,
-                agent: agent.state(),
-                env_rngs: envs.iter().map(|e| e.rng().clone()).collect(),
-                test_env_rngs: test_envs.iter().map(|e| e.rng().clone()).collect(),
-                tracker: EpochTracker::default(),
-                episodes_csv_len: 0,
-                tests_csv_len: 0,
-                epochs_csv_len: 0,
-                tb_path: unit.tb_path(),
-                tb_len: 0,
-                finished: false,
-            };
-            (st, unit)
-        }
-    };
-    unit.progress(state.episode);
-
-    let diverged = |unit: &Unit<3>, d: Diverged, episode: u64| {
-        unit.diverged(&format!(
-            "{} is not finite after {} gradient updates (training episode {episode})",
-            d.what, d.updates
-        ))
-    };
-    let mut steps_this_call = 0u64;
-    let mut tb_acc = TbAccumulator::default();
-
-    while state.episode < sched.total_episodes {
-        let ep = state.episode;
-        let epoch = ep / epe;
-        let in_epoch = ep % epe;
-        let kind = cfg.tasks[(epoch % cfg.tasks.len() as u64) as usize];
-        let ti = task_index(kind);
-        if in_epoch == 0 {
-            agent.begin_epoch();
-            state.tracker = EpochTracker::default();
-        }
-        agent.set_task(ti, cfg.gamma.get(kind) as f32);
-
-        // A test: (return, length, episodes of the epoch before it, the global episode count
-        // logged with it).
-        let test = if cfg.test_episodes == TestEpisodes::InEpoch
-            && in_epoch.is_multiple_of(cfg.test_every)
-        {
-            // The author's test episode: learnt from, but no replay batch after it.
-            let (tlen, tret, _) = play(&mut agent, &mut envs[ti], Policy::Test, true)
-                .map_err(|d| diverged(&unit, d, ep))?;
-            agent.end_episode_without_replay();
-            state.total_steps += tlen;
-            steps_this_call += tlen;
-            Some((tret, tlen, in_epoch, ep))
+    while run.state.episode < total {
+        let at = run.begin_episode();
+        // The episode is the author's test, or a training episode an extra test may follow.
+        let test = if run.in_epoch_test_due(at) {
+            Some(run.in_epoch_test(at)?)
         } else {
-            let (length, ret, mut stats) = play(&mut agent, &mut envs[ti], Policy::Train, true)
-                .map_err(|d| diverged(&unit, d, ep))?;
-            let epsilon = agent.epsilon();
-            if let Some(s) = agent.end_episode().map_err(|d| diverged(&unit, d, ep))? {
-                merge(&mut stats, &s);
-            }
-            state.total_steps += length;
-            steps_this_call += length;
-            state.tracker.episodes += 1;
-            state.tracker.train_return_sum += ret;
-            let has_stats = stats.updates > 0;
-            unit.logs[EPISODES].row(&[
-                Some(ep as f64),
-                Some(epoch as f64),
-                Some(ti as f64),
-                Some(length as f64),
-                Some(ret),
-                Some(epsilon),
-                Some(agent.updates() as f64),
-                has_stats.then_some(stats.loss),
-                has_stats.then_some(stats.q),
-                Some(state.total_steps as f64),
-            ])?;
-            tb_acc.add(ret, length, &stats);
-            if tb_acc.episodes == 100 {
-                tb_acc.write(&mut unit.tb, ep as i64, epsilon)?;
-            }
-            // An extra test episode every `test_every` training episodes of the epoch.
-            if cfg.test_episodes == TestEpisodes::Extra
-                && (in_epoch + 1).is_multiple_of(cfg.test_every)
-            {
-                let (tlen, tret, _) = play(&mut agent, &mut test_envs[ti], Policy::Test, false)
-                    .map_err(|d| diverged(&unit, d, ep))?;
-                steps_this_call += tlen;
-                Some((tret, tlen, state.tracker.episodes, ep + 1))
+            run.train_episode(at)?;
+            if run.extra_test_due(at) {
+                Some(run.extra_test(at)?)
             } else {
                 None
             }
         };
-        if let Some((tret, tlen, at, logged_episode)) = test {
-            let mean = state
-                .tracker
-                .test(tret, at, &cfg.metrics, cfg.metrics.threshold.get(kind));
-            unit.logs[TESTS].row(&[
-                Some(logged_episode as f64),
-                Some(epoch as f64),
-                Some(ti as f64),
-                Some(at as f64),
-                Some(tlen as f64),
-                Some(tret),
-                mean,
-            ])?;
-            unit.tb.add_scalar(
-                &format!("test/return_{}", kind.name()),
-                tret as f32,
-                ep as i64,
-            )?;
+        if let Some(t) = test {
+            run.log_test(at, &t)?;
         }
 
-        state.episode += 1;
-        let epoch_done = state.episode % epe == 0 || state.episode == sched.total_episodes;
+        run.state.episode += 1;
+        let epoch_done = run.state.episode % epe == 0 || run.state.episode == total;
         if epoch_done {
-            let row = state.tracker.row(epoch, ti);
-            unit.logs[EPOCHS].row(&row)?;
-            let tb = &mut unit.tb;
-            let step = epoch as i64;
-            if let Some(t) = state.tracker.time_to_learn {
-                tb.add_scalar("epoch/time_to_learn", t as f32, step)?;
-            }
-            if let Some(r) = row[3] {
-                tb.add_scalar("epoch/mean_train_return", r as f32, step)?;
-            }
-            if let Some((diff, mag)) = agent.chain_stats() {
-                tb.add_scalar("chain/mean_abs_u1_minus_u2", diff as f32, step)?;
-                tb.add_scalar("chain/mean_abs_u2", mag as f32, step)?;
-            }
+            run.end_epoch(at)?;
         }
-        let finished = state.episode == sched.total_episodes;
-        let interrupted = unit.interrupted();
-        if finished || interrupted || epoch_done || runloop::crossed(ck_every, ep, state.episode) {
-            agent
-                .check_finite()
-                .map_err(|d| diverged(&unit, d, state.episode - 1))?;
-            state.agent = agent.state();
-            state.env_rngs = envs.iter().map(|e| e.rng().clone()).collect();
-            state.test_env_rngs = test_envs.iter().map(|e| e.rng().clone()).collect();
-            let named = agent.tensors();
-            let tensors: Vec<(&str, Tensor<'_>)> = named
-                .iter()
-                .map(|(n, t)| (n.as_str(), Tensor::F32(t)))
-                .collect();
-            unit.checkpoint(&mut state, finished, &tensors)?;
+        let finished = run.state.episode == total;
+        let interrupted = run.unit.interrupted();
+        if finished
+            || interrupted
+            || epoch_done
+            || runloop::crossed(ck_every, at.ep, run.state.episode)
+        {
+            run.checkpoint(finished)?;
         }
-        unit.progress(1);
-        if interrupted || unit.stop_now(finished) {
-            return Ok(steps_this_call);
+        run.unit.progress(1);
+        if interrupted || run.unit.stop_now(finished) {
+            break;
         }
     }
-    Ok(steps_this_call)
+    Ok(run.steps_this_call)
+}
+
+/// One unit in progress: the agent, its environments, the checkpointed state and the open
+/// logs; [`run_one`] calls its steps in order.
+struct DeepRun<'a> {
+    /// The experiment's section.
+    cfg: &'a DeepQConfig,
+    /// The agent's episode schedule at this scale.
+    sched: Schedule,
+    /// The distinct tasks of the rotation (one set of task gains and biases each).
+    distinct: Vec<TaskKind>,
+    /// The soft Q-learning agent.
+    agent: SoftQ,
+    /// Each distinct task's training environment.
+    envs: Vec<TaskEnv>,
+    /// Each distinct task's copy for the extra test episodes (its own random stream).
+    test_envs: Vec<TaskEnv>,
+    /// What the checkpoint holds besides the agent's tensors.
+    state: RunState,
+    /// The unit's logs and checkpoint.
+    unit: Unit<3>,
+    /// Environment steps of this invocation (training and test).
+    steps_this_call: u64,
+    /// TensorBoard's 100-episode means.
+    tb_acc: TbAccumulator,
+}
+
+/// Where an episode sits in the run.
+#[derive(Debug, Clone, Copy)]
+struct At {
+    /// The global episode (0-based; in-epoch tests count).
+    ep: u64,
+    /// Its epoch.
+    epoch: u64,
+    /// Its index in the epoch.
+    in_epoch: u64,
+    /// The epoch's task.
+    kind: TaskKind,
+    /// The task's index into the distinct tasks.
+    ti: usize,
+}
+
+/// A test episode's results, as `tests.csv` logs them.
+#[derive(Debug, Clone, Copy)]
+struct TestResult {
+    /// Its return.
+    ret: f64,
+    /// Its length in steps.
+    length: u64,
+    /// The epoch's episodes before it (see [`TEST_COLUMNS`]).
+    at: u64,
+    /// The run's episode count logged with it.
+    logged_episode: u64,
+}
+
+impl<'a> DeepRun<'a> {
+    /// Build the agent and the environments and open the unit, fresh or from its checkpoint;
+    /// `None` if the checkpoint says the unit finished.
+    fn start(
+        cfg: &'a DeepQConfig,
+        scale: f64,
+        spec: &DeepAgentSpec,
+        seed: u64,
+        dir: &Path,
+        ctl: &RunControl,
+    ) -> Result<Option<Self>> {
+        let sched = cfg.schedule(spec, scale);
+        let distinct = cfg.distinct_tasks();
+        let mut agent = build_agent(cfg, spec, &sched, seed)?;
+        let envs_for = |stream: &str| -> Vec<TaskEnv> {
+            let name = |t: TaskKind| format!("{stream}.{}", t.name());
+            let env = |t: TaskKind| TaskEnv::new(t, cfg, rng::stream(seed, &name(t)));
+            distinct.iter().map(|&t| env(t)).collect()
+        };
+        let mut envs = envs_for("env");
+        let mut test_envs = envs_for("test_env");
+        let (state, unit) = match Unit::start::<RunState>(dir, &LAYOUT, ctl)? {
+            Start::Finished => return Ok(None),
+            Start::Resume(mut ck) => {
+                let epe = sched.episodes_per_epoch;
+                restore(&mut ck, &mut agent, &mut envs, &mut test_envs, epe, dir)?;
+                let unit = Unit::resume(dir, &LAYOUT, ctl, &mut ck.state)?;
+                (ck.state, unit)
+            }
+            Start::Fresh => {
+                let unit = Unit::create(dir, &LAYOUT, ctl)?;
+                let st = RunState {
+                    episode: 0,
+                    total_steps: 0,
+                    agent: agent.state(),
+                    env_rngs: envs.iter().map(|e| e.rng().clone()).collect(),
+                    test_env_rngs: test_envs.iter().map(|e| e.rng().clone()).collect(),
+                    tracker: EpochTracker::default(),
+                    episodes_csv_len: 0,
+                    tests_csv_len: 0,
+                    epochs_csv_len: 0,
+                    tb_path: unit.tb_path(),
+                    tb_len: 0,
+                    finished: false,
+                };
+                (st, unit)
+            }
+        };
+        unit.progress(state.episode);
+        Ok(Some(Self {
+            cfg,
+            sched,
+            distinct,
+            agent,
+            envs,
+            test_envs,
+            state,
+            unit,
+            steps_this_call: 0,
+            tb_acc: TbAccumulator::default(),
+        }))
+    }
+
+    /// Where the next episode sits; at an epoch's start the agent clears its replay and resets
+    /// ε (§3.3.2) and the epoch's measurements restart; the agent takes the task and its γ.
+    fn begin_episode(&mut self) -> At {
+        let ep = self.state.episode;
+        let epe = self.sched.episodes_per_epoch;
+        let (epoch, in_epoch) = (ep / epe, ep % epe);
+        let kind = self.cfg.tasks[(epoch % self.cfg.tasks.len() as u64) as usize];
+        let ti = self
+            .distinct
+            .iter()
+            .position(|&d| d == kind)
+            .expect("distinct");
+        if in_epoch == 0 {
+            self.agent.begin_epoch();
+            self.state.tracker = EpochTracker::default();
+        }
+        self.agent.set_task(ti, self.cfg.gamma.get(kind) as f32);
+        At {
+            ep,
+            epoch,
+            in_epoch,
+            kind,
+            ti,
+        }
+    }
+
+    /// Whether the episode is one of the author's in-epoch tests (`test_episodes = "in_epoch"`).
+    fn in_epoch_test_due(&self, at: At) -> bool {
+        self.cfg.test_episodes == TestEpisodes::InEpoch
+            && at.in_epoch.is_multiple_of(self.cfg.test_every)
+    }
+
+    /// The author's test episode: the test policy on the training environment, its
+    /// experiences learnt from, but no replay batch after it.
+    fn in_epoch_test(&mut self, at: At) -> Result<TestResult> {
+        let (length, ret, _) = play(&mut self.agent, &mut self.envs[at.ti], Policy::Test, true)
+            .map_err(|d| diverged(&self.unit, d, at.ep))?;
+        self.agent.end_episode_without_replay();
+        self.state.total_steps += length;
+        self.steps_this_call += length;
+        Ok(TestResult {
+            ret,
+            length,
+            at: at.in_epoch,
+            logged_episode: at.ep,
+        })
+    }
+
+    /// A training episode (ε-greedy, learning; the end-of-episode training), logged to
+    /// `episodes.csv` and, as means over 100 episodes, to TensorBoard.
+    fn train_episode(&mut self, at: At) -> Result<()> {
+        let (length, ret, mut stats) =
+            play(&mut self.agent, &mut self.envs[at.ti], Policy::Train, true)
+                .map_err(|d| diverged(&self.unit, d, at.ep))?;
+        let epsilon = self.agent.epsilon();
+        let end = self.agent.end_episode();
+        if let Some(s) = end.map_err(|d| diverged(&self.unit, d, at.ep))? {
+            merge(&mut stats, &s);
+        }
+        let st = &mut self.state;
+        st.total_steps += length;
+        self.steps_this_call += length;
+        st.tracker.episodes += 1;
+        st.tracker.train_return_sum += ret;
+        let has_stats = stats.updates > 0;
+        self.unit.logs[EPISODES].row(&[
+            Some(at.ep as f64),
+            Some(at.epoch as f64),
+            Some(at.ti as f64),
+            Some(length as f64),
+            Some(ret),
+            Some(epsilon),
+            Some(self.agent.updates() as f64),
+            has_stats.then_some(stats.loss),
+            has_stats.then_some(stats.q),
+            Some(st.total_steps as f64),
+        ])?;
+        self.tb_acc.add(ret, length, &stats);
+        if self.tb_acc.episodes == 100 {
+            self.tb_acc
+                .write(&mut self.unit.tb, at.ep as i64, epsilon)?;
+        }
+        Ok(())
+    }
+
+    /// Whether an extra test follows the training episode: after every `test_every` training
+    /// episodes of the epoch (`test_episodes = "extra"`).
+    fn extra_test_due(&self, at: At) -> bool {
+        self.cfg.test_episodes == TestEpisodes::Extra
+            && (at.in_epoch + 1).is_multiple_of(self.cfg.test_every)
+    }
+
+    /// An extra test episode: the test policy on the task's test copy of the environment,
+    /// nothing learnt.
+    fn extra_test(&mut self, at: At) -> Result<TestResult> {
+        let (length, ret, _) = play(
+            &mut self.agent,
+            &mut self.test_envs[at.ti],
+            Policy::Test,
+            false,
+        )
+        .map_err(|d| diverged(&self.unit, d, at.ep))?;
+        self.steps_this_call += length;
+        Ok(TestResult {
+            ret,
+            length,
+            at: self.state.tracker.episodes,
+            logged_episode: at.ep + 1,
+        })
+    }
+
+    /// Count a test in the epoch's time-to-(re)learn window and log it to `tests.csv` and
+    /// TensorBoard.
+    fn log_test(&mut self, at: At, t: &TestResult) -> Result<()> {
+        let m = &self.cfg.metrics;
+        let mean = self
+            .state
+            .tracker
+            .test(t.ret, t.at, m, m.threshold.get(at.kind));
+        self.unit.logs[TESTS].row(&[
+            Some(t.logged_episode as f64),
+            Some(at.epoch as f64),
+            Some(at.ti as f64),
+            Some(t.at as f64),
+            Some(t.length as f64),
+            Some(t.ret),
+            mean,
+        ])?;
+        let tag = format!("test/return_{}", at.kind.name());
+        self.unit.tb.add_scalar(&tag, t.ret as f32, at.ep as i64)
+    }
+
+    /// The epoch's end: its row of `epochs.csv` and its TensorBoard scalars (with a chain,
+    /// how far its first two variables are apart).
+    fn end_epoch(&mut self, at: At) -> Result<()> {
+        let row = self.state.tracker.row(at.epoch, at.ti);
+        self.unit.logs[EPOCHS].row(&row)?;
+        let tb = &mut self.unit.tb;
+        let step = at.epoch as i64;
+        if let Some(t) = self.state.tracker.time_to_learn {
+            tb.add_scalar("epoch/time_to_learn", t as f32, step)?;
+        }
+        if let Some(r) = row[3] {
+            tb.add_scalar("epoch/mean_train_return", r as f32, step)?;
+        }
+        if let Some((diff, mag)) = self.agent.chain_stats() {
+            tb.add_scalar("chain/mean_abs_u1_minus_u2", diff as f32, step)?;
+            tb.add_scalar("chain/mean_abs_u2", mag as f32, step)?;
+        }
+        Ok(())
+    }
+
+    /// Take a checkpoint of the agent, the environments' random streams and the logs; a
+    /// weight no longer finite ends the run instead, keeping the last checkpoint.
+    fn checkpoint(&mut self, finished: bool) -> Result<()> {
+        let last = self.state.episode - 1;
+        self.agent
+            .check_finite()
+            .map_err(|d| diverged(&self.unit, d, last))?;
+        let st = &mut self.state;
+        st.agent = self.agent.state();
+        st.env_rngs = self.envs.iter().map(|e| e.rng().clone()).collect();
+        st.test_env_rngs = self.test_envs.iter().map(|e| e.rng().clone()).collect();
+        let named = self.agent.tensors();
+        let tensors: Vec<(&str, Tensor<'_>)> = named
+            .iter()
+            .map(|(n, t)| (n.as_str(), Tensor::F32(t)))
+            .collect();
+        self.unit.checkpoint(st, finished, &tensors)
+    }
+}
+
+/// Restore the agent and the environments' random streams from `ck`. A unit lengthened
+/// (`cascade extend`) after stopping mid-epoch goes on with that epoch, so the row its early
+/// end wrote to `epochs.csv` is dropped.
+fn restore(
+    ck: &mut Loaded<RunState>,
+    agent: &mut SoftQ,
+    envs: &mut [TaskEnv],
+    test_envs: &mut [TaskEnv],
+    epe: u64,
+    dir: &Path,
+) -> Result<()> {
+    let ck_path = LAYOUT.checkpoint_path(dir);
+    let st = &ck.state;
+    agent
+        .restore(&st.agent, &ck.f32s)
+        .map_err(|e| Error::Invalid {
+            path: ck_path.clone(),
+            message: format!("{e} (was the config changed?)"),
+        })?;
+    if st.env_rngs.len() != envs.len() || st.test_env_rngs.len() != test_envs.len() {
+        return Err(Error::Invalid {
+            path: ck_path,
+            message: "checkpoint tasks do not match the config's".into(),
+        });
+    }
+    for (e, r) in envs.iter_mut().zip(&st.env_rngs) {
+        e.set_rng(r.clone());
+    }
+    for (e, r) in test_envs.iter_mut().zip(&st.test_env_rngs) {
+        e.set_rng(r.clone());
+    }
+    if ck.state.finished && !ck.state.episode.is_multiple_of(epe) {
+        let path = dir.join(files::EPOCHS);
+        ck.state.epochs_csv_len = rundir::len_before_last_row(&path, ck.state.epochs_csv_len)?;
+    }
+    Ok(())
+}
+
+/// The error ending a unit whose agent diverged (`d`) in training episode `episode`.
+fn diverged(unit: &Unit<3>, d: Diverged, episode: u64) -> Error {
+    unit.diverged(&format!(
+        "{} is not finite after {} gradient updates (training episode {episode})",
+        d.what, d.updates
+    ))
 }
 
 /// Which policy plays an episode.
@@ -1294,6 +1477,7 @@ fn play(
     }
 }
 
+/// Fold `s` into `total`: losses and means weighted by their updates.
 fn merge(total: &mut TrainStats, s: &TrainStats) {
     let n = (total.updates + s.updates).max(1) as f64;
     let (a, b) = (total.updates as f64 / n, s.updates as f64 / n);
@@ -1313,6 +1497,7 @@ struct TbAccumulator {
 }
 
 impl TbAccumulator {
+    /// Add one training episode.
     fn add(&mut self, ret: f64, length: u64, s: &TrainStats) {
         self.episodes += 1;
         self.ret += ret;
@@ -1320,6 +1505,7 @@ impl TbAccumulator {
         merge(&mut self.stats, s);
     }
 
+    /// Write the means at `step` and start over.
     fn write(&mut self, tb: &mut EventWriter, step: i64, epsilon: f64) -> Result<()> {
         let n = self.episodes as f64;
         tb.add_scalar("episode/return_mean100", (self.ret / n) as f32, step)?;

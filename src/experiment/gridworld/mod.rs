@@ -359,6 +359,7 @@ struct EpochTracker {
 }
 
 impl EpochTracker {
+    /// Record one episode: its length, whether it was rewarded, its return.
     fn record(&mut self, length: u64, rewarded: bool, ret: f64, m: &GridMetrics) {
         self.steps += length;
         self.episodes += 1;
@@ -379,6 +380,7 @@ impl EpochTracker {
         }
     }
 
+    /// The epoch's row of `epochs.csv` ([`EPOCH_COLUMNS`]).
     fn row(&self, epoch: u64, task: usize) -> [Option<f64>; 7] {
         let n = self.episodes.max(1) as f64;
         [
@@ -459,7 +461,9 @@ const LAYOUT: Layout<2> = Layout {
     tb_dir: files::TB_DIR,
     checkpoint: files::CHECKPOINT,
 };
+/// `episodes.csv`.
 const EPISODES: usize = 0;
+/// `epochs.csv`.
 const EPOCHS: usize = 1;
 
 /// Run (or resume) one agent with one seed in `dir`; with `take_snapshot`, record the Fig 3.3
@@ -474,77 +478,152 @@ pub fn run_one(
     dir: &Path,
     ctl: &RunControl,
 ) -> Result<u64> {
-    let epe = cfg.episodes_per_epoch(scale);
-    let total_episodes = cfg.schedule.epochs * epe;
-    let switch = TaskSwitch {
-        episodes_per_epoch: epe,
-        n_tasks: cfg.schedule.goals.len(),
+    let Some(mut run) = GridRun::start(cfg, scale, agent_spec, seed, dir, ctl)? else {
+        return Ok(0);
     };
-    let ck_every = cfg.checkpoint_every.unwrap_or(epe);
-    let e = cfg.env;
-    let mut env = TimeLimit::new(
-        GridWorld::new(e.size, cfg.schedule.goals[0], e.pickup_reward),
-        e.max_steps,
-    );
-    let n_states = env.inner().n_states();
-    let mut params = cfg.q_lambda;
-    if let Some(lr) = agent_spec.learning_rate {
-        params.learning_rate = lr;
-    }
-    let mut agent = QLambda::new(
-        params,
-        agent_spec.consolidation(),
-        n_states,
-        grid_world::N_ACTIONS,
-        rng::stream(seed, "agent"),
-    )
-    .map_err(|err| Error::Run(format!("agent {}: {err}", agent_spec.name)))?;
-    let env_seed = rng::derive_seed(seed, "env");
-
-    let (mut state, mut unit) = match Unit::start::<RunState>(dir, &LAYOUT, ctl)? {
-        Start::Finished => return Ok(0),
-        Start::Resume(mut ck) => {
-            let ck_path = LAYOUT.checkpoint_path(dir);
-            restore_tables(&mut agent, &ck.f64s, &ck_path)?;
-            agent.set_rng(ck.state.agent_rng.clone());
-            env.inner_mut().set_rng(ck.state.env_rng.clone());
-            let unit = Unit::resume(dir, &LAYOUT, ctl, &mut ck.state)?;
-            (ck.state, unit)
-        }
-        Start::Fresh => {
-            let unit = Unit::create(dir, &LAYOUT, ctl)?;
-            let st = RunState {
-                episode: 0,
-                total_steps: 0,
-                agent_rng: agent.rng().clone(),
-                env_rng: env.inner().rng().clone(),
-                tracker: EpochTracker::default(),
-                episodes_csv_len: 0,
-                epochs_csv_len: 0,
-                tb_path: unit.tb_path(),
-                tb_len: 0,
-                finished: false,
-            };
-            (st, unit)
-        }
-    };
-    unit.progress(state.episode);
-
+    let (epe, total) = (run.epe, run.total_episodes);
     let snapshot_episode = (cfg.snapshot.epoch * epe
         + (cfg.snapshot.fraction * epe as f64).floor() as u64)
-        .min(total_episodes - 1);
-    let has_chain = agent.chain().is_some();
-    let mut steps_this_call = 0u64;
-    let mut tb_length_sum = 0u64;
+        .min(total - 1);
+    let take_snapshot = take_snapshot && run.agent.chain().is_some();
+    let ck_every = cfg.checkpoint_every.unwrap_or(epe);
+    while run.state.episode < total {
+        let ep = run.state.episode;
+        let (epoch, task) = (run.switch.epoch(ep), run.switch.task(ep));
+        run.episode(ep, epoch, task)?;
+        if take_snapshot && ep == snapshot_episode {
+            run.snapshot(ep, epoch, task, dir)?;
+        }
 
-    while state.episode < total_episodes {
-        let ep = state.episode;
-        let epoch = switch.epoch(ep);
-        let task = switch.task(ep);
-        env.inner_mut().set_goal(cfg.schedule.goals[task]);
+        run.state.episode += 1;
+        let epoch_done = run.state.episode % epe == 0;
+        if epoch_done {
+            run.end_epoch(epoch, task)?;
+        }
+        let finished = run.state.episode == total;
+        let interrupted = run.unit.interrupted();
+        if finished || interrupted || runloop::crossed(ck_every, ep, run.state.episode) {
+            run.checkpoint(finished)?;
+        }
+        run.unit.progress(1);
+        if interrupted || run.unit.stop_now(finished) {
+            break;
+        }
+    }
+    Ok(run.steps_this_call)
+}
 
-        // One episode (Gymnasium: seed the environment on its first reset only).
-        let mut s = env.reset((ep == 0).then_some(env_seed));
+/// One unit in progress: the agent, the grid world, the checkpointed state and the open
+/// logs; [`run_one`] calls its steps in order.
+struct GridRun<'a> {
+    /// The experiment's section.
+    cfg: &'a GridworldConfig,
+    /// The agent's entry.
+    spec: &'a AgentSpec,
+    /// Episodes per epoch at this scale.
+    epe: u64,
+    /// Episodes in the run.
+    total_episodes: u64,
+    /// Which goal each episode has.
+    switch: TaskSwitch,
+    /// The grid world inside its step limit.
+    env: TimeLimit<GridWorld>,
+    /// The Q(λ) agent.
+    agent: QLambda,
+    /// The environment's seed, given to its first reset.
+    env_seed: u64,
+    /// What the checkpoint holds besides the Q-tables.
+    state: RunState,
+    /// The unit's logs and checkpoint.
+    unit: Unit<2>,
+    /// Environment steps of this invocation.
+    steps_this_call: u64,
+    /// Steps of the episodes since TensorBoard's last 100-episode mean.
+    tb_length_sum: u64,
+}
+
+impl<'a> GridRun<'a> {
+    /// Build the agent and the grid world and open the unit, fresh or from its checkpoint;
+    /// `None` if the checkpoint says the unit finished.
+    fn start(
+        cfg: &'a GridworldConfig,
+        scale: f64,
+        spec: &'a AgentSpec,
+        seed: u64,
+        dir: &Path,
+        ctl: &RunControl,
+    ) -> Result<Option<Self>> {
+        let epe = cfg.episodes_per_epoch(scale);
+        let switch = TaskSwitch {
+            episodes_per_epoch: epe,
+            n_tasks: cfg.schedule.goals.len(),
+        };
+        let e = cfg.env;
+        let world = GridWorld::new(e.size, cfg.schedule.goals[0], e.pickup_reward);
+        let mut env = TimeLimit::new(world, e.max_steps);
+        let mut params = cfg.q_lambda;
+        if let Some(lr) = spec.learning_rate {
+            params.learning_rate = lr;
+        }
+        let mut agent = QLambda::new(
+            params,
+            spec.consolidation(),
+            env.inner().n_states(),
+            grid_world::N_ACTIONS,
+            rng::stream(seed, "agent"),
+        )
+        .map_err(|err| Error::Run(format!("agent {}: {err}", spec.name)))?;
+        let (state, unit) = match Unit::start::<RunState>(dir, &LAYOUT, ctl)? {
+            Start::Finished => return Ok(None),
+            Start::Resume(mut ck) => {
+                let ck_path = LAYOUT.checkpoint_path(dir);
+                restore_tables(&mut agent, &ck.f64s, &ck_path)?;
+                agent.set_rng(ck.state.agent_rng.clone());
+                env.inner_mut().set_rng(ck.state.env_rng.clone());
+                let unit = Unit::resume(dir, &LAYOUT, ctl, &mut ck.state)?;
+                (ck.state, unit)
+            }
+            Start::Fresh => {
+                let unit = Unit::create(dir, &LAYOUT, ctl)?;
+                let st = RunState {
+                    episode: 0,
+                    total_steps: 0,
+                    agent_rng: agent.rng().clone(),
+                    env_rng: env.inner().rng().clone(),
+                    tracker: EpochTracker::default(),
+                    episodes_csv_len: 0,
+                    epochs_csv_len: 0,
+                    tb_path: unit.tb_path(),
+                    tb_len: 0,
+                    finished: false,
+                };
+                (st, unit)
+            }
+        };
+        unit.progress(state.episode);
+        Ok(Some(Self {
+            cfg,
+            spec,
+            epe,
+            total_episodes: cfg.schedule.epochs * epe,
+            switch,
+            env,
+            agent,
+            env_seed: rng::derive_seed(seed, "env"),
+            state,
+            unit,
+            steps_this_call: 0,
+            tb_length_sum: 0,
+        }))
+    }
+
+    /// Episode `ep` with goal `task`, the agent learning at every step (Gymnasium: the
+    /// environment is seeded on its first reset only); logged to `episodes.csv` and the
+    /// epoch's measurements, and every 100 episodes their mean length to TensorBoard.
+    fn episode(&mut self, ep: u64, epoch: u64, task: usize) -> Result<()> {
+        let (env, agent) = (&mut self.env, &mut self.agent);
+        env.inner_mut().set_goal(self.cfg.schedule.goals[task]);
+        let mut s = env.reset((ep == 0).then_some(self.env_seed));
         let (mut length, mut ret) = (0u64, 0.0);
         let rewarded = loop {
             let a = agent.act(s);
@@ -558,84 +637,85 @@ pub fn run_one(
             }
         };
         agent.end_episode();
-        state.total_steps += length;
-        steps_this_call += length;
-        state.tracker.record(length, rewarded, ret, &cfg.metrics);
-        unit.logs[EPISODES].row(&[
+        let st = &mut self.state;
+        st.total_steps += length;
+        self.steps_this_call += length;
+        st.tracker.record(length, rewarded, ret, &self.cfg.metrics);
+        self.unit.logs[EPISODES].row(&[
             Some(ep as f64),
             Some(epoch as f64),
             Some(task as f64),
             Some(length as f64),
             Some(ret),
-            Some(state.total_steps as f64),
+            Some(st.total_steps as f64),
         ])?;
-        tb_length_sum += length;
-        if (ep + 1) % 100 == 0 {
-            unit.tb.add_scalar(
-                "episode/length_mean100",
-                tb_length_sum as f32 / 100.0,
-                ep as i64,
-            )?;
-            tb_length_sum = 0;
+        self.tb_length_sum += length;
+        if (ep + 1).is_multiple_of(100) {
+            let mean = self.tb_length_sum as f32 / 100.0;
+            self.unit
+                .tb
+                .add_scalar("episode/length_mean100", mean, ep as i64)?;
+            self.tb_length_sum = 0;
         }
-
-        if take_snapshot && has_chain && ep == snapshot_episode {
-            let snap = ValueSnapshot {
-                epoch,
-                episode: ep,
-                goal: cfg.schedule.goals[task],
-                size: e.size,
-                values: (1..=agent_spec.n_variables)
-                    .map(|k| agent.values(k))
-                    .collect(),
-            };
-            rundir::write_json_atomic(&dir.join(files::SNAPSHOT), &snap)?;
-        }
-
-        state.episode += 1;
-        let epoch_done = state.episode % epe == 0;
-        if epoch_done {
-            let row = state.tracker.row(epoch, task);
-            unit.logs[EPOCHS].row(&row)?;
-            let tb = &mut unit.tb;
-            let step = epoch as i64;
-            let t = &state.tracker;
-            for (tag, v) in [
-                ("epoch/time_to_first_reward", t.first_reward),
-                ("epoch/time_to_good_policy", t.good_policy),
-            ] {
-                if let Some(v) = v {
-                    tb.add_scalar(tag, v as f32, step)?;
-                }
-            }
-            tb.add_scalar("epoch/mean_length", row[4].unwrap_or(0.0) as f32, step)?;
-            let n_tables = if has_chain { agent_spec.n_variables } else { 1 };
-            for k in 1..=n_tables {
-                let tab = agent.table(k);
-                let mean_abs = tab.iter().map(|v| v.abs()).sum::<f64>() / tab.len() as f64;
-                tb.add_scalar(&format!("chain/mean_abs_q{k}"), mean_abs as f32, step)?;
-            }
-            state.tracker = EpochTracker::default();
-        }
-        let finished = state.episode == total_episodes;
-        let interrupted = unit.interrupted();
-        if finished || interrupted || runloop::crossed(ck_every, ep, state.episode) {
-            state.agent_rng = agent.rng().clone();
-            state.env_rng = env.inner().rng().clone();
-            let mut tensors = vec![("q", Tensor::F64(agent.q()))];
-            if let Some(chain) = agent.chain() {
-                tensors.push(("hidden", Tensor::F64(chain.hidden_all())));
-            }
-            unit.checkpoint(&mut state, finished, &tensors)?;
-        }
-        unit.progress(1);
-        if interrupted || unit.stop_now(finished) {
-            return Ok(steps_this_call);
-        }
+        Ok(())
     }
-    Ok(steps_this_call)
+
+    /// Write Fig 3.3's snapshot: every chain variable's value function after episode `ep`.
+    fn snapshot(&self, ep: u64, epoch: u64, task: usize, dir: &Path) -> Result<()> {
+        let snap = ValueSnapshot {
+            epoch,
+            episode: ep,
+            goal: self.cfg.schedule.goals[task],
+            size: self.cfg.env.size,
+            values: (1..=self.spec.n_variables)
+                .map(|k| self.agent.values(k))
+                .collect(),
+        };
+        rundir::write_json_atomic(&dir.join(files::SNAPSHOT), &snap)
+    }
+
+    /// The epoch's end: its row of `epochs.csv` and its TensorBoard scalars (each table's
+    /// mean |Q|); the next epoch's measurements start.
+    fn end_epoch(&mut self, epoch: u64, task: usize) -> Result<()> {
+        let row = self.state.tracker.row(epoch, task);
+        self.unit.logs[EPOCHS].row(&row)?;
+        let tb = &mut self.unit.tb;
+        let step = epoch as i64;
+        let t = &self.state.tracker;
+        for (tag, v) in [
+            ("epoch/time_to_first_reward", t.first_reward),
+            ("epoch/time_to_good_policy", t.good_policy),
+        ] {
+            if let Some(v) = v {
+                tb.add_scalar(tag, v as f32, step)?;
+            }
+        }
+        tb.add_scalar("epoch/mean_length", row[4].unwrap_or(0.0) as f32, step)?;
+        let has_chain = self.agent.chain().is_some();
+        let n_tables = if has_chain { self.spec.n_variables } else { 1 };
+        for k in 1..=n_tables {
+            let tab = self.agent.table(k);
+            let mean_abs = tab.iter().map(|v| v.abs()).sum::<f64>() / tab.len() as f64;
+            tb.add_scalar(&format!("chain/mean_abs_q{k}"), mean_abs as f32, step)?;
+        }
+        self.state.tracker = EpochTracker::default();
+        Ok(())
+    }
+
+    /// Take a checkpoint: the Q-tables (with a chain, its hidden variables), the random
+    /// streams and the logs.
+    fn checkpoint(&mut self, finished: bool) -> Result<()> {
+        self.state.agent_rng = self.agent.rng().clone();
+        self.state.env_rng = self.env.inner().rng().clone();
+        let mut tensors = vec![("q", Tensor::F64(self.agent.q()))];
+        if let Some(chain) = self.agent.chain() {
+            tensors.push(("hidden", Tensor::F64(chain.hidden_all())));
+        }
+        self.unit.checkpoint(&mut self.state, finished, &tensors)
+    }
 }
 
+/// Restore the Q-tables (with a chain, its hidden variables) from a checkpoint's 64-bit tensors.
 fn restore_tables(
     agent: &mut QLambda,
     f64s: &std::collections::HashMap<String, Vec<f64>>,
