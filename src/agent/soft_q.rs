@@ -26,8 +26,9 @@
 //!   episode, never below `epsilon_min` (0). Test episodes act greedily (`argmax Q`; the soft
 //!   policy is configurable). Acting runs at batch 1 with no allocation.
 //! - **Training** ([`TrainEvery`]): `episode` (§3.3.2): experiences go into a FIFO replay of
-//!   2000, cleared at every epoch end ([`SoftQ::begin_epoch`]); at the end of every episode
-//!   64 experiences are sampled *without replacement* and applied as 64 sequential
+//!   2000 ([`crate::memory::replay::Fifo`]), cleared at every epoch end
+//!   ([`SoftQ::begin_epoch`]); at the end of every episode 64 experiences are sampled
+//!   *without replacement* (by age, from this agent's generator) and applied as 64 sequential
 //!   single-sample Adam updates (Table 3.2: "sequentially as in stochastic gradient descent,
 //!   not all in one go as a minibatch"). Training starts once the replay holds at least
 //!   `min_replay` (default: the batch size) experiences. `step` (§3.3.3, §3.7.3): after every
@@ -52,12 +53,14 @@
 //! any parameter is changed. [`SoftQ::check_finite`] scans every parameter (the experiment
 //! calls it before writing a checkpoint, so the last checkpoint is always finite).
 
+use std::borrow::Cow;
 use std::collections::HashMap;
 
 use rand::Rng as _;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
+use crate::memory::replay::{Dims, Fifo, ReplayBuffer, Storage, Transition};
 use crate::memory::{BennaFusiChain, ChainError, ChainParams};
 use crate::nn::checkpoint::{self, Named, TensorError};
 use crate::nn::{Adam, AdamParams, Mlp, Workspace, soft_update};
@@ -399,59 +402,6 @@ impl TrainStats {
     }
 }
 
-/// A FIFO replay of fixed-width rows (observations as f32).
-#[derive(Debug, Clone)]
-struct Replay {
-    capacity: usize,
-    obs_dim: usize,
-    len: usize,
-    /// Next slot to write.
-    head: usize,
-    obs: Vec<f32>,
-    next_obs: Vec<f32>,
-    action: Vec<f32>,
-    reward: Vec<f32>,
-    /// 1 where the target does not bootstrap.
-    done: Vec<f32>,
-}
-
-impl Replay {
-    fn new(capacity: usize, obs_dim: usize) -> Self {
-        Self {
-            capacity,
-            obs_dim,
-            len: 0,
-            head: 0,
-            obs: vec![0.0; capacity * obs_dim],
-            next_obs: vec![0.0; capacity * obs_dim],
-            action: vec![0.0; capacity],
-            reward: vec![0.0; capacity],
-            done: vec![0.0; capacity],
-        }
-    }
-
-    fn clear(&mut self) {
-        self.len = 0;
-        self.head = 0;
-    }
-
-    fn push(&mut self, obs: &[f32], action: usize, reward: f32, next_obs: &[f32], done: bool) {
-        let (i, d) = (self.head, self.obs_dim);
-        self.obs[i * d..(i + 1) * d].copy_from_slice(obs);
-        self.next_obs[i * d..(i + 1) * d].copy_from_slice(next_obs);
-        self.action[i] = action as f32;
-        self.reward[i] = reward;
-        self.done[i] = if done { 1.0 } else { 0.0 };
-        self.head = (self.head + 1) % self.capacity;
-        self.len = (self.len + 1).min(self.capacity);
-    }
-
-    /// Slot of the `j`-th oldest experience.
-    fn slot(&self, j: usize) -> usize {
-        (self.head + self.capacity - self.len + j) % self.capacity
-    }
-}
-
 /// Everything besides the tensors that a checkpoint must restore.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SoftQState {
@@ -532,7 +482,9 @@ pub struct SoftQ {
     /// One Adam per task's block of gains and biases.
     task_adam: Vec<Adam>,
     chain: Option<Chains>,
-    replay: Replay,
+    /// The experience replay: a FIFO of `replay_size` transitions, the action (an index)
+    /// stored as an `f32` and the terminated flag set where the target does not bootstrap.
+    replay: Fifo,
     epsilon: f64,
     updates: u64,
     since_chain_step: u64,
@@ -579,6 +531,8 @@ impl SoftQ {
         if params.hidden.contains(&0) {
             return bad("hidden layer widths must be positive".into());
         }
+        let replay = Fifo::new(Dims::without_behaviour(obs_dim, 1), params.replay_size)
+            .map_err(|e| SoftQError::Invalid(format!("replay_size: {e}")))?;
         let mut sizes = vec![obs_dim];
         sizes.extend(&params.hidden);
         sizes.push(n_actions);
@@ -628,7 +582,7 @@ impl SoftQ {
             }
         };
         Ok(Self {
-            replay: Replay::new(params.replay_size, obs_dim),
+            replay,
             epsilon: params.epsilon_start,
             gamma: params.gamma,
             obs_dim,
@@ -684,7 +638,7 @@ impl SoftQ {
 
     /// Experiences in the replay.
     pub fn replay_len(&self) -> usize {
-        self.replay.len
+        self.replay.len()
     }
 
     /// Switch to task `task` (its gains and biases) with discount `gamma`.
@@ -773,8 +727,17 @@ impl SoftQ {
         to_f32(&mut self.s.x, obs);
         to_f32(&mut self.s.x_next, next_obs);
         let done = terminated || (truncated && self.params.truncation == Truncation::Terminal);
-        self.replay
-            .push(&self.s.x, action, reward as f32, &self.s.x_next, done);
+        let t = Transition {
+            obs: &self.s.x,
+            action: &[action as f32],
+            reward: reward as f32,
+            next_obs: &self.s.x_next,
+            terminated: done,
+            mean: &[],
+            log_std: &[],
+        };
+        // A FIFO draws nothing from the generator.
+        self.replay.push(&t, &mut self.rng);
         if self.params.train_every == TrainEvery::Step {
             self.train()
         } else {
@@ -811,7 +774,7 @@ impl SoftQ {
     /// [`Self::end_episode`] or [`Self::observe`] per [`TrainEvery`]; public for benchmarks.
     /// Does nothing (`Ok(None)`) while the replay holds fewer than `min_replay` experiences.
     pub fn train(&mut self) -> Result<Option<TrainStats>, Diverged> {
-        let len = self.replay.len;
+        let len = self.replay.len();
         if len < self.params.min_replay() {
             return Ok(None);
         }
@@ -834,7 +797,7 @@ impl SoftQ {
         let mut stats = TrainStats::default();
         let mut result = Ok(());
         for &j in &sample {
-            let slot = self.replay.slot(j as usize);
+            let slot = self.replay.oldest(j as usize);
             match self.update_one(slot) {
                 Ok(one) => stats.add(&one),
                 Err(e) => {
@@ -851,7 +814,7 @@ impl SoftQ {
     /// buffers (zeroed first). Returns `(loss, Q(s, a), y)`. (Training fuses the backward
     /// pass into its Adam step instead, [`Mlp::backward_adam`].)
     #[cfg(test)]
-    fn loss_and_grad(&mut self, slot: usize) -> (f32, f32, f32) {
+    fn loss_and_grad(&mut self, slot: u32) -> (f32, f32, f32) {
         let out = self.loss_head(slot);
         let d_out = std::mem::take(&mut self.s.d_out);
         self.q.backward_fresh(&d_out, self.task, &mut self.s.ws_q);
@@ -861,14 +824,11 @@ impl SoftQ {
 
     /// The forward passes and the loss of replay slot `slot`: returns `(loss, Q(s, a), y)`
     /// and leaves `∂loss/∂Q(s, ·)` in `s.d_out` (the online network's forward in `s.ws_q`).
-    fn loss_head(&mut self, slot: usize) -> (f32, f32, f32) {
+    fn loss_head(&mut self, slot: u32) -> (f32, f32, f32) {
         let d = self.obs_dim;
-        let r = &self.replay;
-        let a = r.action[slot] as usize;
-        let (s_obs, s_next) = (
-            &r.obs[slot * d..(slot + 1) * d],
-            &r.next_obs[slot * d..(slot + 1) * d],
-        );
+        let r = self.replay.storage();
+        let a = r.action(slot)[0] as usize;
+        let (s_obs, s_next) = (r.obs(slot), r.next_obs(slot));
         // The target network at s' (and at s, for the other actions' targets), both rows in
         // one pass over its weights.
         let ignore_others = self.params.other_actions == OtherActions::Ignore;
@@ -885,7 +845,8 @@ impl SoftQ {
         let (q_next, q_target_s) = q_target.split_at(self.n_actions);
         // Soft value of s' under the target network (eq. 3.11).
         let v_next = soft_value(q_next, self.params.alpha);
-        let y = r.reward[slot] + self.gamma * (1.0 - r.done[slot]) * v_next;
+        let done = if r.terminated(slot) { 1.0 } else { 0.0 };
+        let y = r.reward(slot) + self.gamma * (1.0 - done) * v_next;
         // Targets: y for the action taken, Q⁻(s, a') (or nothing) for the others.
         let targets = &mut self.s.targets;
         targets.clear();
@@ -917,7 +878,7 @@ impl SoftQ {
     }
 
     /// One single-sample update on replay slot `slot`.
-    fn update_one(&mut self, slot: usize) -> Result<TrainStats, Diverged> {
+    fn update_one(&mut self, slot: u32) -> Result<TrainStats, Diverged> {
         let (loss, q, y) = self.loss_head(slot);
         if !loss.is_finite() {
             return Err(Diverged {
@@ -1021,8 +982,8 @@ impl SoftQ {
             since_chain_step: self.since_chain_step,
             adam_t: self.adam.t,
             task_adam_t: self.task_adam.iter().map(|a| a.t).collect(),
-            replay_len: self.replay.len,
-            replay_head: self.replay.head,
+            replay_len: self.replay.len(),
+            replay_head: self.replay.write_position(),
             task: self.task,
             gamma: self.gamma,
             rng: self.rng.clone(),
@@ -1039,20 +1000,13 @@ impl SoftQ {
             t.extend(checkpoint::adam_tensors(&format!("task_adam.{c}"), a));
         }
         if let Some(c) = self.chain() {
-            t.push(("chain.hidden".into(), c.hidden_all()));
+            t.push(("chain.hidden".into(), Cow::Borrowed(c.hidden_all())));
         }
         if let Some(c) = self.task_chain() {
-            t.push(("chain.task_hidden".into(), c.hidden_all()));
+            t.push(("chain.task_hidden".into(), Cow::Borrowed(c.hidden_all())));
         }
-        let r = &self.replay;
-        for (name, v) in [
-            ("replay.obs", &r.obs),
-            ("replay.next_obs", &r.next_obs),
-            ("replay.action", &r.action),
-            ("replay.reward", &r.reward),
-            ("replay.done", &r.done),
-        ] {
-            t.push((name.into(), &v[..]));
+        for (name, column) in replay_columns(&self.replay) {
+            t.push((name.into(), Cow::Owned(column)));
         }
         t
     }
@@ -1084,21 +1038,7 @@ impl SoftQ {
             }
             chains.set_gates(state.updates, chains.spec.step_every(&self.params));
         }
-        let r = &mut self.replay;
-        checkpoint::restore_into(tensors, "replay.obs", &mut r.obs)?;
-        checkpoint::restore_into(tensors, "replay.next_obs", &mut r.next_obs)?;
-        checkpoint::restore_into(tensors, "replay.action", &mut r.action)?;
-        checkpoint::restore_into(tensors, "replay.reward", &mut r.reward)?;
-        checkpoint::restore_into(tensors, "replay.done", &mut r.done)?;
-        if state.replay_len > r.capacity || state.replay_head >= r.capacity {
-            return Err(TensorError::Length {
-                name: "replay".into(),
-                found: state.replay_len,
-                expected: r.capacity,
-            });
-        }
-        r.len = state.replay_len;
-        r.head = state.replay_head;
+        self.restore_replay(state, tensors)?;
         self.epsilon = state.epsilon;
         self.updates = state.updates;
         self.since_chain_step = state.since_chain_step;
@@ -1107,6 +1047,68 @@ impl SoftQ {
         self.rng = state.rng.clone();
         Ok(())
     }
+
+    /// Restore the replay from [`replay_columns`] and the state's fill and write position:
+    /// slot `i` gets row `i` of every field (the slots beyond the fill too, as they were).
+    fn restore_replay(
+        &mut self,
+        state: &SoftQState,
+        tensors: &HashMap<String, Vec<f32>>,
+    ) -> Result<(), TensorError> {
+        let (n, d) = (self.replay.capacity(), self.obs_dim);
+        let column = |name: &str, width: usize| {
+            let mut v = vec![0.0; n * width];
+            checkpoint::restore_into(tensors, name, &mut v).map(|()| v)
+        };
+        let obs = column("replay.obs", d)?;
+        let next_obs = column("replay.next_obs", d)?;
+        let action = column("replay.action", 1)?;
+        let reward = column("replay.reward", 1)?;
+        let done = column("replay.done", 1)?;
+        let bad = || TensorError::Length {
+            name: "replay".into(),
+            found: state.replay_len,
+            expected: n,
+        };
+        if state.replay_len > n || state.replay_head >= n {
+            return Err(bad());
+        }
+        self.replay.clear();
+        for i in 0..n {
+            let t = Transition {
+                obs: &obs[i * d..(i + 1) * d],
+                action: &action[i..i + 1],
+                reward: reward[i],
+                next_obs: &next_obs[i * d..(i + 1) * d],
+                terminated: done[i] != 0.0,
+                mean: &[],
+                log_std: &[],
+            };
+            self.replay.push(&t, &mut self.rng);
+        }
+        self.replay
+            .set_position(state.replay_head, state.replay_len)
+            .map_err(|_| bad())
+    }
+}
+
+/// The replay's fields as the checkpoint names them, one row per slot in slot order (every
+/// slot, filled or not): `replay.obs` and `replay.next_obs` (`obs_dim` values a row),
+/// `replay.action` (the action's index), `replay.reward` and `replay.done` (1 where the target
+/// does not bootstrap, else 0). The replay's insertion steps are not kept (soft-Q reads none).
+fn replay_columns(replay: &Fifo) -> [(&'static str, Vec<f32>); 5] {
+    let (r, n) = (replay.storage(), replay.capacity() as u32);
+    let rows = |field: fn(&Storage, u32) -> &[f32]| -> Vec<f32> {
+        (0..n).flat_map(|i| field(r, i).iter().copied()).collect()
+    };
+    let done = |i| if r.terminated(i) { 1.0 } else { 0.0 };
+    [
+        ("replay.obs", rows(Storage::obs)),
+        ("replay.next_obs", rows(Storage::next_obs)),
+        ("replay.action", rows(Storage::action)),
+        ("replay.reward", (0..n).map(|i| r.reward(i)).collect()),
+        ("replay.done", (0..n).map(done).collect()),
+    ]
 }
 
 /// `α log Σ_a exp(q_a / α)` (eq. 3.11), computed as `m + α log Σ exp((q_a − m) / α)`.
@@ -1201,6 +1203,14 @@ mod tests {
         .unwrap()
     }
 
+    /// Overwrite the reward stored in replay slot `slot` (through a checkpoint of the agent).
+    fn set_reward(a: &mut SoftQ, slot: u32, reward: f32) {
+        let mut map = checkpoint::to_map(&a.tensors());
+        map.get_mut("replay.reward").unwrap()[slot as usize] = reward;
+        let state = a.state();
+        a.restore(&state, &map).unwrap();
+    }
+
     fn fill(agent: &mut SoftQ, n: usize, seed: u64) {
         let mut r = crate::rng::stream(seed, "data");
         for i in 0..n {
@@ -1231,7 +1241,7 @@ mod tests {
         let (mut worst, mut checked, mut kinks) = (0.0f64, 0usize, 0usize);
         for slot in [0, 3, 7] {
             if loss == Loss::Huber {
-                a.replay.reward[slot] = if slot == 3 { 0.3 } else { 5.0 };
+                set_reward(&mut a, slot, if slot == 3 { 0.3 } else { 5.0 });
             }
             let l0 = a.loss_and_grad(slot).0 as f64;
             assert!(l0.is_finite());
@@ -1328,9 +1338,8 @@ mod tests {
             *v *= 0.5;
         }
         a.loss_and_grad(1);
-        let act = a.replay.action[1] as usize;
-        let d = a.obs_dim;
-        let s = a.replay.obs[d..2 * d].to_vec();
+        let act = a.replay.storage().action(1)[0] as usize;
+        let s = a.replay.storage().obs(1).to_vec();
         let q = a.q.forward(&s, 1, 0, &mut Workspace::default()).to_vec();
         let qt = a
             .target
@@ -1468,7 +1477,8 @@ mod tests {
             a.observe(&s, 0, 1.0, &s, false, true).unwrap();
             a.observe(&s, 0, 1.0, &s, true, false).unwrap();
             a.observe(&s, 0, 1.0, &s, false, false).unwrap();
-            assert_eq!(a.replay.done[..3], [want, 1.0, 0.0], "{truncation:?}");
+            let done = &replay_columns(&a.replay)[4].1;
+            assert_eq!(done[..3], [want, 1.0, 0.0], "{truncation:?}");
         }
         assert_eq!(SoftQParams::default().truncation, Truncation::Bootstrap);
     }
@@ -1483,7 +1493,7 @@ mod tests {
         };
         let mut a = agent(params, Consolidation::None, 6);
         fill(&mut a, 4, 6);
-        a.replay.reward[2] = f32::NAN;
+        set_reward(&mut a, 2, f32::NAN);
         let before = a.q.params().to_vec();
         let err = loop {
             match a.end_episode() {

@@ -8,6 +8,7 @@
 //! integer and belongs in the checkpoint's JSON state, not in a tensor.
 //! (`experiment::rundir::save_checkpoint` writes the tensors; this module knows no files.)
 
+use std::borrow::Cow;
 use std::collections::HashMap;
 
 use thiserror::Error;
@@ -32,22 +33,26 @@ pub enum TensorError {
     },
 }
 
-/// A borrowed named tensor.
-pub type Named<'a> = (String, &'a [f32]);
+/// A named tensor: borrowed from the model, or owned where it is gathered for the checkpoint
+/// (a replay field collected from its slab).
+pub type Named<'a> = (String, Cow<'a, [f32]>);
 
 /// The network's tensors: `<prefix>.params` and `<prefix>.task_params`.
 pub fn mlp_tensors<'a>(prefix: &str, net: &'a Mlp) -> Vec<Named<'a>> {
     vec![
-        (format!("{prefix}.params"), net.params()),
-        (format!("{prefix}.task_params"), net.task_params()),
+        (format!("{prefix}.params"), Cow::Borrowed(net.params())),
+        (
+            format!("{prefix}.task_params"),
+            Cow::Borrowed(net.task_params()),
+        ),
     ]
 }
 
 /// Adam's moments: `<prefix>.m` and `<prefix>.v`.
 pub fn adam_tensors<'a>(prefix: &str, adam: &'a Adam) -> Vec<Named<'a>> {
     vec![
-        (format!("{prefix}.m"), &adam.m[..]),
-        (format!("{prefix}.v"), &adam.v[..]),
+        (format!("{prefix}.m"), Cow::Borrowed(&adam.m[..])),
+        (format!("{prefix}.v"), Cow::Borrowed(&adam.v[..])),
     ]
 }
 
@@ -98,7 +103,7 @@ pub fn restore_adam(
     Ok(())
 }
 
-/// Own a list of borrowed tensors (tests, and callers that need a map).
+/// Own a list of named tensors (tests, and callers that need a map).
 pub fn to_map(named: &[Named<'_>]) -> HashMap<String, Vec<f32>> {
     named.iter().map(|(n, t)| (n.clone(), t.to_vec())).collect()
 }

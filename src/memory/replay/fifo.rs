@@ -18,6 +18,30 @@ impl Fifo {
             fifo: FifoSlots::new(0, capacity),
         })
     }
+
+    /// Empty the buffer: the next transition goes to slot 0 (the slab keeps its records,
+    /// unread, and [`ReplayBuffer::inserted`] goes on counting).
+    pub fn clear(&mut self) {
+        self.fifo = FifoSlots::new(self.fifo.base, self.fifo.cap);
+    }
+
+    /// The slot of the `j`-th oldest transition (`j < len`), for callers that sample by age.
+    pub fn oldest(&self, j: usize) -> u32 {
+        self.fifo.oldest(j)
+    }
+
+    /// The slot the next transition goes to.
+    pub fn write_position(&self) -> usize {
+        self.fifo.next
+    }
+
+    /// Set the write position and the length, as [`Fifo::write_position`] and
+    /// [`ReplayBuffer::len`] gave them (restoring a checkpoint kept in another form than
+    /// [`ReplayParts`]); refused unless they describe a FIFO of this capacity.
+    pub fn set_position(&mut self, next: usize, len: usize) -> Result<(), ReplayError> {
+        self.fifo = FifoSlots::restore(self.fifo.base, self.fifo.cap, next, len)?;
+        Ok(())
+    }
 }
 
 impl ReplayBuffer for Fifo {

@@ -71,6 +71,11 @@ impl FifoSlots {
         self.base + j as u32
     }
 
+    /// The `j`-th oldest filled slot (`j < len`).
+    pub(super) fn oldest(&self, j: usize) -> u32 {
+        self.base + ((self.next + self.cap - self.len + j) % self.cap) as u32
+    }
+
     pub(super) fn restore(
         base: u32,
         cap: usize,

@@ -345,3 +345,33 @@ fn memory_stays_near_the_raw_transition_bytes() {
         assert_eq!(b.heap_bytes(), bytes, "{kind}");
     }
 }
+
+#[test]
+fn fifo_ages_clear_and_position_follow_the_ring() {
+    let mut rng = rng::stream(2, "replay");
+    let mut b = Fifo::new(DIMS, 5).unwrap();
+    // Not yet full: the j-th oldest is slot j.
+    for i in 0..3 {
+        push_numbered(&mut b, i, &mut rng);
+    }
+    let ages = |b: &Fifo| -> Vec<u64> {
+        (0..b.len())
+            .map(|j| b.storage().step(b.oldest(j)))
+            .collect()
+    };
+    assert_eq!((ages(&b), b.write_position()), (vec![0, 1, 2], 3));
+    // Wrapped: oldest first from the write position.
+    for i in 3..8 {
+        push_numbered(&mut b, i, &mut rng);
+    }
+    assert_eq!((ages(&b), b.write_position()), (vec![3, 4, 5, 6, 7], 3));
+    // A position set from another buffer's reads back the same.
+    let mut c = b.clone();
+    c.clear();
+    assert_eq!((c.len(), c.write_position(), c.inserted()), (0, 0, 8));
+    c.set_position(3, 5).unwrap();
+    assert_eq!(c, b);
+    assert!(c.set_position(5, 5).is_err() && c.set_position(2, 1).is_err());
+    c.set_position(1, 1).unwrap();
+    assert_eq!(c.storage().step(c.oldest(0)), 5);
+}
