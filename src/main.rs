@@ -93,6 +93,23 @@ enum Command {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// Every qualitative claim of the thesis' figures (experiments/claims.toml) checked
+    /// against the run directories found under DIRs, matched to each figure by their
+    /// resolved config (kind and settings, not folder names): per claim the effect with its
+    /// 95 % bootstrap interval, the run's scale as a fraction of the thesis', the seed count
+    /// and a verdict (supported / refuted / inconclusive / not run). Reads only; prints the
+    /// ledger. docs/results/CLAIMS.md is `cascade claims docs/results --format md`.
+    Claims {
+        /// Directories searched (recursively) for run directories, e.g. docs/results.
+        #[arg(required = true)]
+        dirs: Vec<PathBuf>,
+        /// What to print: md, json or html.
+        #[arg(long, default_value = "md", value_parser = claims_format)]
+        format: cascade_rl::analysis::claims::Format,
+        /// A claims file instead of the built-in experiments/claims.toml.
+        #[arg(long)]
+        claims: Option<PathBuf>,
+    },
     /// Submit an experiment's grid to a Slurm cluster: a job array of shards (one unit each by
     /// default) into one run directory, and a plot job that waits for the array. Scripts go to
     /// `<run>/slurm/`; resubmitting resumes unfinished units and skips finished ones.
@@ -325,6 +342,11 @@ fn finite(text: &str) -> Result<f64, String> {
 
 /// `--format` of `cascade report`.
 fn report_format(text: &str) -> Result<report::Format, String> {
+    text.trim().parse()
+}
+
+/// `cascade claims --format`: md, json or html.
+fn claims_format(text: &str) -> Result<cascade_rl::analysis::claims::Format, String> {
     text.trim().parse()
 }
 
@@ -627,6 +649,12 @@ fn main() -> ExitCode {
             };
             cascade_rl::run::report::run(run_dirs, &opts, *format).map(|text| print!("{text}"))
         }
+        Command::Claims {
+            dirs,
+            format,
+            claims,
+        } => cascade_rl::analysis::claims::run(dirs, claims.as_deref(), *format)
+            .map(|text| print!("{text}")),
         Command::Submit {
             target,
             slurm: _,

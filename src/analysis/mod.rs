@@ -4,6 +4,7 @@
 //! | module | what |
 //! | --- | --- |
 //! | [`stats`] | mean ± s.d. over seeds |
+//! | [`claims`] | the thesis' claims as checked statements over run directories: the ledger |
 //! | [`cl_metrics`] | continual-learning metrics over evaluation curves, bootstrap intervals over seeds |
 //! | [`partial`] | how far each unit of an unfinished run got; what its figures and reports measure |
 //! | [`report`] | the metrics' tables (Markdown, CSV, JSON, HTML) |
@@ -13,6 +14,7 @@
 //! | [`curves`] | step-indexed learning curves: binning, last tenth, horizons |
 
 pub mod cl_metrics;
+pub mod claims;
 pub mod curves;
 pub mod metrics;
 pub mod partial;
