@@ -348,7 +348,7 @@ pub fn parse(text: &str, file: &str) -> Result<Vec<Claim>> {
             }
             Direction::Within => match c.range {
                 None => return err("range", "missing: [low, high], e.g. [-0.95, -0.8]".into()),
-                Some([lo, hi]) if !(lo < hi) => {
+                Some([lo, hi]) if lo.partial_cmp(&hi) != Some(std::cmp::Ordering::Less) => {
                     return err("range", format!("[{lo}, {hi}]: expected low < high"));
                 }
                 _ => {}
