@@ -154,7 +154,10 @@ fn one_seed_ranks_nothing() {
         &claim("one", "modified_benna_fusi", &["control"]),
         tmp.path(),
     );
-    assert_eq!((v, label.as_str()), (Verdict::Inconclusive, "inconclusive"));
+    assert_eq!(
+        (v, label.as_str()),
+        (Verdict::Inconclusive, "inconclusive — 1 seed")
+    );
     let e = &l.claims[0].evaluations[0];
     assert_eq!(e.seeds, 1);
     assert!(

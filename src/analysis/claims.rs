@@ -631,10 +631,13 @@ fn against_constant(
 fn scale_of(c: &Claim, f: &Found, m: Option<&RunMetrics>, agents: &[&str]) -> f64 {
     let mut frac = f.cfg.scale.min(1.0);
     if let (Some(thesis), Some(g)) = (c.thesis.length, f.cfg.grid()) {
+        // The claim's agents' units; for a claim on a summary number (pointers, not agents),
+        // every unit of the grid.
         let len = agents
             .iter()
             .filter_map(|a| g.agents.iter().find(|(n, _)| n == a).map(|x| x.1))
-            .min();
+            .min()
+            .or_else(|| g.agents.iter().map(|x| x.1).min());
         if let Some(len) = len {
             frac = frac.min(len as f64 / thesis as f64);
         }
@@ -827,6 +830,8 @@ fn evaluate_run(c: &Claim, f: &Found) -> Result<Evaluation> {
     let mut quals = Vec::new();
     if exact {
         quals.push("a computation, no seeds".to_string());
+    } else if !effects.is_empty() && seeds < MIN_SEEDS {
+        quals.push(format!("{seeds} seed{}", if seeds == 1 { "" } else { "s" }));
     }
     if scale < 0.999 {
         quals.push(format!("reduced ({})", percent(scale)));
