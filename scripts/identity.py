@@ -103,6 +103,8 @@ def digest(run: Path) -> dict[str, str]:
 def configs(only: str | None, kinds: list[str] | None = None) -> list[Path]:
     found = sorted((REPO / "experiments").glob("*.toml")) + sorted((REPO / "docs/results").rglob("config.toml"))
     found = [p for p in found if only is None or only in str(p.relative_to(REPO))]
+    # Not every TOML there is an experiment (experiments/claims.toml is `cascade claims`' data).
+    found = [p for p in found if any(isinstance(v, dict) for v in tomllib.loads(p.read_text()).values())]
     return [p for p in found if not kinds or kind_of(tomllib.loads(p.read_text())) in kinds]
 
 

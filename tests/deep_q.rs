@@ -404,7 +404,7 @@ fn bad_deep_config_gets_one_clear_line() {
     );
     check(
         TINY.replace("replay_size = 200", "replay_size = 8"),
-        &["deep_q.agents[0].replay_size", "batch_size"],
+        &["deep_q.agents[0].buffer_size", "batch_size"],
     );
     check(
         TINY.replace("\"catcher\"]", "\"pong\"]"),

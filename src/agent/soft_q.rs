@@ -33,7 +33,7 @@
 //!   not all in one go as a minibatch"). Training starts once the replay holds at least
 //!   `min_replay` (default: the batch size) experiences. `step` (§3.3.3, §3.7.3): after every
 //!   environment step, `batch_size` (1) experiences are sampled and applied; with
-//!   `replay_size = 1` this is the purely online agent trained on its latest transition.
+//!   `buffer_size = 1` this is the purely online agent trained on its latest transition.
 //! - **Optimiser**: Adam with PyTorch's rule on the shared parameters; each task's gains and
 //!   biases have their own Adam state and are only stepped while their task is trained (as
 //!   parameters without a gradient are skipped by PyTorch's optimisers).
@@ -175,8 +175,10 @@ pub struct SoftQParams {
     pub adam_eps: f32,
     /// Hidden layer widths (Table 3.2: 400, 200 multi-task; 100, 50 single task).
     pub hidden: Vec<usize>,
-    /// Replay capacity (Table 3.2: 2000 multi-task; 1 online).
-    pub replay_size: usize,
+    /// Replay capacity (Table 3.2: 2000 multi-task; 1 online). SB3's name; `replay_size`,
+    /// this crate's name before, is read too.
+    #[serde(alias = "replay_size")]
+    pub buffer_size: usize,
     /// Experiences sampled per training call, applied one by one (Table 3.2: 64; 1 online).
     pub batch_size: usize,
     /// Train only once the replay holds this many experiences (default: `batch_size`).
@@ -213,7 +215,7 @@ impl Default for SoftQParams {
             adam_beta2: 0.999,
             adam_eps: 1e-8,
             hidden: vec![400, 200],
-            replay_size: 2000,
+            buffer_size: 2000,
             batch_size: 64,
             min_replay: None,
             train_every: TrainEvery::Episode,
@@ -234,7 +236,7 @@ impl SoftQParams {
     pub fn online() -> Self {
         Self {
             hidden: vec![100, 50],
-            replay_size: 1,
+            buffer_size: 1,
             batch_size: 1,
             train_every: TrainEvery::Step,
             ..Self::default()
@@ -269,7 +271,7 @@ impl SoftQParams {
                 "must list at least one positive layer width".into(),
             );
         }
-        at_least_one("replay_size", self.replay_size)?;
+        at_least_one("buffer_size", self.buffer_size)?;
         at_least_one("batch_size", self.batch_size)?;
         within("epsilon_start", self.epsilon_start, 0.0, 1.0)?;
         within("epsilon_decay", self.epsilon_decay, 0.0, 1.0)?;
@@ -517,7 +519,7 @@ pub struct SoftQ {
     /// One Adam per task's block of gains and biases.
     task_adam: Vec<Adam>,
     chain: Option<Chains>,
-    /// The experience replay: a FIFO of `replay_size` transitions, the action (an index)
+    /// The experience replay: a FIFO of `buffer_size` transitions, the action (an index)
     /// stored as an `f32` and the terminated flag set where the target does not bootstrap.
     replay: Fifo,
     epsilon: f64,
@@ -546,28 +548,28 @@ impl SoftQ {
                 "need obs_dim, n_actions and n_tasks ≥ 1, got {obs_dim}, {n_actions}, {n_tasks}"
             ));
         }
-        if params.replay_size == 0 || params.batch_size == 0 {
-            return bad("replay_size and batch_size must be at least 1".into());
+        if params.buffer_size == 0 || params.batch_size == 0 {
+            return bad("buffer_size and batch_size must be at least 1".into());
         }
-        if params.train_every == TrainEvery::Episode && params.batch_size > params.replay_size {
+        if params.train_every == TrainEvery::Episode && params.batch_size > params.buffer_size {
             return bad(format!(
-                "batch_size {} exceeds replay_size {} (experiences are sampled without \
+                "batch_size {} exceeds buffer_size {} (experiences are sampled without \
                  replacement)",
-                params.batch_size, params.replay_size
+                params.batch_size, params.buffer_size
             ));
         }
-        if params.min_replay() > params.replay_size {
+        if params.min_replay() > params.buffer_size {
             return bad(format!(
-                "min_replay {} exceeds replay_size {}",
+                "min_replay {} exceeds buffer_size {}",
                 params.min_replay(),
-                params.replay_size
+                params.buffer_size
             ));
         }
         if params.hidden.contains(&0) {
             return bad("hidden layer widths must be positive".into());
         }
-        let replay = Fifo::new(Dims::without_behaviour(obs_dim, 1), params.replay_size)
-            .map_err(|e| SoftQError::Invalid(format!("replay_size: {e}")))?;
+        let replay = Fifo::new(Dims::without_behaviour(obs_dim, 1), params.buffer_size)
+            .map_err(|e| SoftQError::Invalid(format!("buffer_size: {e}")))?;
         let mut sizes = vec![obs_dim];
         sizes.extend(&params.hidden);
         sizes.push(n_actions);
@@ -817,7 +819,7 @@ impl SoftQ {
         let mut sample = std::mem::take(&mut self.s.sample);
         sample.clear();
         if k == 1 {
-            // The online agent: with replay_size 1 this is the latest transition.
+            // The online agent: with buffer_size 1 this is the latest transition.
             sample.push(self.rng.random_range(0..len) as u32);
         } else {
             // k of len without replacement: a partial Fisher-Yates shuffle of 0..len, in a
@@ -1445,7 +1447,7 @@ mod tests {
     fn episode_mode_makes_one_batch_of_sequential_updates_and_one_chain_step() {
         let params = SoftQParams {
             hidden: vec![8, 4],
-            replay_size: 50,
+            buffer_size: 50,
             batch_size: 16,
             ..SoftQParams::default()
         };
@@ -1522,7 +1524,7 @@ mod tests {
     fn nan_loss_stops_before_touching_the_parameters() {
         let params = SoftQParams {
             hidden: vec![4],
-            replay_size: 4,
+            buffer_size: 4,
             batch_size: 4,
             ..SoftQParams::default()
         };
@@ -1553,7 +1555,7 @@ mod tests {
     fn state_and_tensors_restore_bit_for_bit() {
         let params = SoftQParams {
             hidden: vec![8, 4],
-            replay_size: 30,
+            buffer_size: 30,
             batch_size: 8,
             ..SoftQParams::default()
         };
@@ -1599,7 +1601,7 @@ mod tests {
     fn benna_fusi_with_closed_gates_is_the_control_bit_for_bit() {
         let params = SoftQParams {
             hidden: vec![12, 6],
-            replay_size: 64,
+            buffer_size: 64,
             batch_size: 8,
             ..SoftQParams::default()
         };
@@ -1631,7 +1633,7 @@ mod tests {
     fn episode_target_update_moves_the_target_once_per_episode_and_copies_it_per_epoch() {
         let params = SoftQParams {
             hidden: vec![12, 6],
-            replay_size: 64,
+            buffer_size: 64,
             batch_size: 8,
             target_update: TargetUpdate::Episode,
             ..SoftQParams::default()
@@ -1675,7 +1677,7 @@ mod tests {
         };
         let params = |weight_init| SoftQParams {
             hidden: vec![400],
-            replay_size: 64,
+            buffer_size: 64,
             batch_size: 8,
             weight_init,
             ..SoftQParams::default()
@@ -1714,7 +1716,7 @@ mod tests {
         };
         let params = SoftQParams {
             hidden: vec![6],
-            replay_size: 64,
+            buffer_size: 64,
             batch_size: 8,
             ..SoftQParams::default()
         };
@@ -1730,7 +1732,7 @@ mod tests {
         // Δt = batch = 8 and g12 = 0.1 / 8: Δt · g12 = 0.1, gate 1 opens for the 11th step.
         let params = SoftQParams {
             hidden: vec![6],
-            replay_size: 64,
+            buffer_size: 64,
             batch_size: 8,
             ..SoftQParams::default()
         };
@@ -1756,7 +1758,7 @@ mod tests {
         // One state, action 1 pays 1, action 0 pays 0, every transition terminal: Q → (0, 1).
         let params = SoftQParams {
             hidden: vec![16],
-            replay_size: 100,
+            buffer_size: 100,
             batch_size: 32,
             learning_rate: 1e-2,
             epsilon_decay: 0.9,
@@ -1786,7 +1788,7 @@ mod tests {
     fn rejects_inconsistent_settings() {
         let bad = SoftQParams {
             batch_size: 10,
-            replay_size: 5,
+            buffer_size: 5,
             ..SoftQParams::default()
         };
         assert!(

@@ -234,7 +234,7 @@ impl ContinualSacConfig {
             // A transition: two observations (up to 64 floats each for the bodies here),
             // the action, reward and flags.
             c.fits(
-                &f("replay.capacity"),
+                &f("replay.buffer_size"),
                 o.replay.capacity as f64 * 4.0 * (2.0 * 64.0 + 8.0),
                 "the replay buffer",
             )?;

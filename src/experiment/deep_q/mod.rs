@@ -380,7 +380,7 @@ pub enum DeepConsolidation {
 
 /// `[[deep_q.agents]]`: one agent of the comparison: its name, its consolidation and
 /// schedule ([`DeepOptions`]), and any [`SoftQParams`] field it changes of `[deep_q.agent]`
-/// (e.g. `learning_rate`, `replay_size`, `epsilon_min`).
+/// (e.g. `learning_rate`, `buffer_size`, `epsilon_min`).
 pub type DeepAgentSpec = AgentEntry<DeepOptions>;
 
 /// The deep Q-learning experiment's options per agent.
@@ -554,8 +554,8 @@ impl DeepQConfig {
         a.check()
             .map_err(|(f, m)| Error::config(c.file, format!("deep_q.agent.{f}"), m))?;
         c.fits(
-            "deep_q.agent.replay_size",
-            a.replay_size as f64 * TRANSITION_BYTES,
+            "deep_q.agent.buffer_size",
+            a.buffer_size as f64 * TRANSITION_BYTES,
             "the replay buffer",
         )
     }
@@ -564,7 +564,8 @@ impl DeepQConfig {
     fn validate_agent(&self, c: &Check<'_>, i: usize, s: &DeepAgentSpec) -> Result<()> {
         let f = |name: &str| format!("deep_q.agents[{i}].{name}");
         // A shared value the agent keeps is named where it was written.
-        let at = |name: &str| match s.sets(name) {
+        let at = |name: &str| match s.sets(name) || (name == "buffer_size" && s.sets("replay_size"))
+        {
             true => f(name),
             false => format!("deep_q.agent.{name}"),
         };
@@ -591,8 +592,8 @@ impl DeepQConfig {
             .and_then(|p| p.check().map(|()| p))
             .map_err(|(n, m)| Error::config(c.file, at(&n), m))?;
         c.fits(
-            &at("replay_size"),
-            params.replay_size as f64 * TRANSITION_BYTES,
+            &at("buffer_size"),
+            params.buffer_size as f64 * TRANSITION_BYTES,
             "the replay buffer",
         )?;
         if o.consolidation == DeepConsolidation::BennaFusi {
@@ -612,8 +613,8 @@ impl DeepQConfig {
                 .map_err(|err| Error::config(c.file, f("chain.g12"), err.to_string()))?;
         }
         c.ensure(
-            params.train_every == TrainEvery::Step || params.batch_size <= params.replay_size,
-            &f("replay_size"),
+            params.train_every == TrainEvery::Step || params.batch_size <= params.buffer_size,
+            &f("buffer_size"),
             &format!(
                 "must be at least agent.batch_size ({}): experiences are sampled \
                  without replacement",
@@ -621,11 +622,11 @@ impl DeepQConfig {
             ),
         )?;
         c.ensure(
-            params.min_replay() <= params.replay_size,
+            params.min_replay() <= params.buffer_size,
             "deep_q.agent.min_replay",
             &format!(
                 "must not exceed the replay size ({}) of agent '{}'",
-                params.replay_size, s.name
+                params.buffer_size, s.name
             ),
         )?;
         if self.report.kind == ReportKind::EpochLengths {

@@ -145,7 +145,7 @@ pub fn expected_fill_insertions(capacity: usize, nb: usize, beta_mtr: f64) -> f6
 #[derive(Debug, Clone, PartialEq, Error)]
 pub enum ReplayError {
     /// The capacity `N` is out of range.
-    #[error("capacity must be in {min}..={max}, got {got}")]
+    #[error("buffer_size (the capacity) must be in {min}..={max}, got {got}")]
     Capacity {
         /// The smallest capacity this buffer kind supports.
         min: usize,
@@ -201,7 +201,9 @@ impl std::fmt::Display for ReplayKind {
 pub struct ReplayConfig {
     /// Which buffer.
     pub kind: ReplayKind,
-    /// `N`: the most transitions the database holds (Table 5.1: 1e6).
+    /// `N`: the most transitions the database holds (Table 5.1: 1e6). `buffer_size` in a
+    /// config (SB3's name, as soft-Q's); `capacity`, the name before, is read too.
+    #[serde(rename = "buffer_size", alias = "capacity")]
     pub capacity: usize,
     /// `nb`: MTR sub-buffers (Table 5.1: 20; MTR only).
     pub nb: usize,
