@@ -46,13 +46,13 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use crate::agent::sac::{Act, BatchRef, Behaviour, Sac, SacParams, scale_action};
+use crate::agent::sac::{Act, BatchRef, Behaviour, Sac, SacParams, SacStats, scale_action};
 use crate::analysis::metrics::agents;
 use crate::analysis::report::RunMetrics;
 use crate::env::pendulum::Pendulum;
 use crate::env::schedule::ValueSchedule;
 use crate::env::wrappers::Gravity;
-use crate::env::{Env, Space, TimeLimit};
+use crate::env::{Env, Space, Step, TimeLimit};
 use crate::error::{Error, Result};
 use crate::experiment::agents::AgentEntry;
 use crate::experiment::check::Check;
@@ -203,10 +203,12 @@ pub struct ContinualSacConfig {
     pub figure_note: Option<String>,
 }
 
+/// `log_every`'s default.
 fn default_log_every() -> u64 {
     1000
 }
 
+/// `checkpoint_every`'s default.
 fn default_checkpoint_every() -> u64 {
     50_000
 }
@@ -356,6 +358,7 @@ fn make_mujoco(env: SacEnv, _episode_steps: Option<u64>) -> Result<Box<dyn Conti
     unreachable!("check_available fails without the mujoco feature")
 }
 
+/// The bounds of a box action space.
 fn bounds(space: &Space) -> (Vec<f64>, Vec<f64>) {
     match space {
         Space::Box { low, high } => (low.clone(), high.clone()),
@@ -377,8 +380,11 @@ pub mod files {
     pub const TB_DIR: &str = "tb";
 }
 
+/// `episodes.csv`'s columns.
 const EPISODE_COLUMNS: [&str; 5] = ["episode", "step", "return", "length", "gravity"];
+/// `evals.csv`'s columns.
 const EVAL_COLUMNS: [&str; 4] = ["episode", "step", "gravity", "return"];
+/// `updates.csv`'s columns (after `step`, also TensorBoard's `update/…` scalars).
 const UPDATE_COLUMNS: [&str; 14] = [
     "step",
     "q_loss",
@@ -448,10 +454,12 @@ impl Resumable<3> for RunState {
     }
 }
 
+/// `refer_beta`'s default in a checkpoint written before it was saved.
 fn one() -> f32 {
     1.0
 }
 
+/// `obs` as the agent sees it, in `out`: as f32, with the gravity `gravity` appended if given.
 fn obs_f32(obs: &[f64], gravity: Option<f64>, out: &mut Vec<f32>) {
     out.clear();
     out.extend(obs.iter().map(|&v| v as f32));
@@ -469,242 +477,29 @@ pub fn run_one(
     dir: &Path,
     ctl: &RunControl,
 ) -> Result<u64> {
-    let total = cfg.total_steps(scale);
-    let schedule = cfg.schedule(scale);
-    let mut env = make_env(cfg.env, cfg.episode_steps)?;
-    let mut eval_env = make_env(cfg.env, cfg.episode_steps)?;
-    let (low, high) = bounds(&env.action_space());
-    let base_obs = match env.observation_space() {
-        Space::Box { low, .. } => low.len(),
-        Space::Discrete(_) => unreachable!("SAC environments have box observations"),
-    };
-    let obs_dim = base_obs + cfg.append_gravity as usize;
-    let act_dim = low.len();
-    let mut agent = Sac::new(
-        obs_dim,
-        act_dim,
-        spec.run_params(&cfg.sac)?,
-        rng::stream(seed, "agent"),
-    );
-    let dims = Dims::new(obs_dim, act_dim);
-    let mut replay = spec
-        .options
-        .replay
-        .build(dims)
-        .map_err(|e| Error::Run(format!("{}: {e}", spec.name)))?;
-    let mut replay_rng = rng::stream(seed, "replay");
-    let mut eval_rng = rng::stream(seed, "eval");
-    let env_seed = rng::derive_seed(seed, "env");
-    let ck_path = LAYOUT.checkpoint_path(dir);
-
-    let (mut st, mut unit) = match Unit::start::<RunState>(dir, &LAYOUT, ctl)? {
-        Start::Finished => return Ok(0),
-        Start::Resume(mut ck) => {
-            let st = &ck.state;
-            restore_agent(&mut agent, &ck.f32s, st, &ck_path)?;
-            replay = restore_replay(st.replay.clone(), &ck.f32s, &ck_path)?;
-            env.set_rng_state(st.env_rng.clone());
-            replay_rng = st.replay_rng.clone();
-            eval_rng = st.eval_rng.clone();
-            let unit = Unit::resume(dir, &LAYOUT, ctl, &mut ck.state)?;
-            (ck.state, unit)
-        }
-        Start::Fresh => {
-            let unit = Unit::create(dir, &LAYOUT, ctl)?;
-            let st = RunState {
-                step: 0,
-                episode: 0,
-                agent_rng: agent.rng().clone(),
-                env_rng: env.rng_state(),
-                eval_rng: eval_rng.clone(),
-                replay_rng: replay_rng.clone(),
-                log_alpha: agent.log_alpha(),
-                refer_beta: agent.refer_beta(),
-                adam_t: Vec::new(),
-                replay: replay.to_parts(),
-                episodes_len: 0,
-                evals_len: 0,
-                updates_len: 0,
-                tb_path: unit.tb_path(),
-                tb_len: 0,
-                finished: false,
-            };
-            (st, unit)
-        }
+    let mut run = SacRun::new(cfg, scale, spec, seed)?;
+    let Some((mut st, mut unit)) = run.start_or_resume(dir, ctl)? else {
+        return Ok(0);
     };
     unit.progress(st.step);
-
-    let mut batch = Batch::new(dims, cfg.sac.batch_size);
-    let nb = replay.as_mtr().map(|m| m.nb()).unwrap_or(0);
-    let mut irm_batches: Vec<Batch> = (0..if spec.options.irm { nb } else { 0 })
-        .map(|_| Batch::new(dims, cfg.sac.batch_size))
-        .collect();
-    let (mut obs, mut next) = (Vec::with_capacity(obs_dim), Vec::with_capacity(obs_dim));
+    let mut bufs = run.buffers();
     let mut steps_this_call = 0u64;
-    let append = cfg.append_gravity;
 
-    while st.step < total {
+    while st.step < run.total {
         let episode_start = st.step;
-        // One episode (the environment is seeded on the run's first reset only).
-        let g = schedule.value_at_seeded(st.step, seed);
-        env.set_gravity(g);
-        let raw = env.reset((st.step == 0).then_some(env_seed));
-        obs_f32(&raw, append.then_some(g), &mut obs);
-        let (mut ret, mut len) = (0.0f64, 0u64);
-        loop {
-            let g = schedule.value_at_seeded(st.step, seed);
-            if g != env.gravity() {
-                env.set_gravity(g);
-            }
-            let Act {
-                action,
-                mean,
-                log_std,
-            } = if st.step < cfg.sac.learning_starts {
-                agent.random_act(&obs)
-            } else {
-                agent.act(&obs, false)
-            };
-            let step = env.step(&scale_action(&action, &low, &high));
-            obs_f32(&step.obs, append.then_some(env.gravity()), &mut next);
-            replay.push(
-                &Transition {
-                    obs: &obs,
-                    action: &action,
-                    reward: step.reward as f32,
-                    next_obs: &next,
-                    terminated: step.terminated,
-                    mean: &mean,
-                    log_std: &log_std,
-                },
-                &mut replay_rng,
-            );
-            st.step += 1;
-            steps_this_call += 1;
-            ret += step.reward;
-            len += 1;
-            std::mem::swap(&mut obs, &mut next);
-
-            if st.step > cfg.sac.learning_starts {
-                replay.sample(cfg.sac.batch_size, &mut replay_rng, &mut batch);
-                let mut irm = Vec::new();
-                if let (true, Some(mtr)) = (spec.options.irm, replay.as_mtr()) {
-                    let cascade = mtr.cascade_len().max(1) as f32;
-                    for (i, b) in irm_batches.iter_mut().enumerate() {
-                        let sub = mtr.sub_buffer(i).len();
-                        if sub > 0 {
-                            mtr.sample_from(i, cfg.sac.batch_size, &mut replay_rng, b);
-                            irm.push((sub as f32 / cascade, i));
-                        }
-                    }
-                }
-                let irm_refs: Vec<(f32, BatchRef<'_>)> = irm
-                    .iter()
-                    .map(|&(w, i)| (w, batch_ref(&irm_batches[i])))
-                    .collect();
-                let behaviour = Behaviour {
-                    mean: batch.mean(),
-                    log_std: batch.log_std(),
-                };
-                let stats =
-                    agent.update_off_policy(&batch_ref(&batch), Some(&behaviour), &irm_refs);
-                let losses = [
-                    ("q_loss", f64::from(stats.q_loss)),
-                    ("v_loss", f64::from(stats.v_loss)),
-                    ("policy_loss", f64::from(stats.policy_loss)),
-                ];
-                if let Some(bad) = runloop::non_finite(&losses) {
-                    return Err(unit.diverged(&format!("step {} ({bad})", st.step)));
-                }
-                if st.step % cfg.log_every == 0 {
-                    let row = [
-                        st.step as f64,
-                        stats.q_loss as f64,
-                        stats.v_loss as f64,
-                        stats.policy_loss as f64,
-                        stats.irm_penalty as f64,
-                        stats.alpha as f64,
-                        stats.entropy as f64,
-                        stats.q_mean as f64,
-                        stats.v_mean as f64,
-                        replay.len() as f64,
-                        stats.is_weight_max as f64,
-                        stats.far_fraction as f64,
-                        stats.refer_beta as f64,
-                        stats.brac_kl as f64,
-                    ];
-                    unit.logs[UPDATES].row(&row.map(Some))?;
-                    let tb = &mut unit.tb;
-                    for (name, v) in UPDATE_COLUMNS.iter().zip(row).skip(1) {
-                        tb.add_scalar(&format!("update/{name}"), v as f32, st.step as i64)?;
-                    }
-                    for (label, n) in replay.occupancy_labels().iter().zip(replay.occupancy()) {
-                        tb.add_scalar(&format!("replay/{label}"), n as f32, st.step as i64)?;
-                    }
-                }
-            }
-            if step.done() || st.step >= total {
-                break;
-            }
-        }
-        unit.progress(len);
-        unit.logs[EPISODES].row(&[
-            Some(st.episode as f64),
-            Some(st.step as f64),
-            Some(ret),
-            Some(len as f64),
-            Some(env.gravity()),
-        ])?;
-        unit.tb
-            .add_scalar("episode/return", ret as f32, st.step as i64)?;
+        let (ret, len) = run.episode(&mut st, &mut unit, &mut bufs)?;
+        steps_this_call += len;
+        run.log_episode(&st, &mut unit, ret, len)?;
         st.episode += 1;
-
         if st.episode % cfg.eval.every_episodes == 0 {
-            let gravities = if cfg.eval.gravities.is_empty() {
-                vec![env.gravity()]
-            } else {
-                cfg.eval.gravities.clone()
-            };
-            for g in gravities {
-                for _ in 0..cfg.eval.episodes {
-                    let r = evaluate(
-                        &mut agent,
-                        eval_env.as_mut(),
-                        g,
-                        append,
-                        &low,
-                        &high,
-                        &mut eval_rng,
-                    );
-                    unit.logs[EVALS].row(&[
-                        Some(st.episode as f64),
-                        Some(st.step as f64),
-                        Some(g),
-                        Some(r),
-                    ])?;
-                    unit.tb
-                        .add_scalar(&format!("eval/return_g{g}"), r as f32, st.step as i64)?;
-                }
-            }
+            run.evaluate_and_log(&st, &mut unit)?;
         }
-        let finished = st.step >= total;
+        let finished = st.step >= run.total;
         // At the first episode boundary after each `checkpoint_every` steps.
         let interrupted = unit.interrupted();
         if finished || interrupted || runloop::crossed(cfg.checkpoint_every, episode_start, st.step)
         {
-            let named = save(
-                &mut st,
-                &mut agent,
-                &replay,
-                env.as_ref(),
-                &replay_rng,
-                &eval_rng,
-            );
-            let tensors: Vec<(&str, Tensor<'_>)> = named
-                .iter()
-                .map(|(n, v)| (n.as_str(), Tensor::F32(v)))
-                .collect();
-            unit.checkpoint(&mut st, finished, &tensors)?;
+            run.checkpoint(&mut st, &mut unit, finished)?;
         }
         if interrupted || unit.stop_now(finished) {
             return Ok(steps_this_call);
@@ -713,6 +508,377 @@ pub fn run_one(
     Ok(steps_this_call)
 }
 
+/// One unit in play: its training and evaluation envs, the agent, its replay database and
+/// the random streams a checkpoint saves.
+struct SacRun<'a> {
+    /// The experiment's section.
+    cfg: &'a ContinualSacConfig,
+    /// The agent run.
+    spec: &'a SacAgentSpec,
+    /// The unit's seed.
+    seed: u64,
+    /// Environment steps of the run at its scale.
+    total: u64,
+    /// The gravity over training, at the run's scale.
+    schedule: ValueSchedule,
+    /// The training env.
+    env: Box<dyn ContinuousEnv>,
+    /// The evaluation env.
+    eval_env: Box<dyn ContinuousEnv>,
+    /// Lower action bounds (the agent acts in [−1, 1]).
+    low: Vec<f64>,
+    /// Upper action bounds.
+    high: Vec<f64>,
+    /// The agent.
+    agent: Sac,
+    /// The replay database's transition sizes.
+    dims: Dims,
+    /// The replay database.
+    replay: AnyReplay,
+    /// The replay database's random stream (insertion and sampling).
+    replay_rng: Rng,
+    /// The evaluation episodes' seeds.
+    eval_rng: Rng,
+    /// The training env's seed at the run's first reset.
+    env_seed: u64,
+}
+
+/// What the loop reuses from step to step: the update's batch, one batch per MTR
+/// sub-buffer for the IRM penalty, and the current and next observations.
+struct Buffers {
+    /// The update's batch.
+    batch: Batch,
+    /// One batch per sub-buffer of the cascade (MTR-IRM only; empty otherwise).
+    irm: Vec<Batch>,
+    /// The current observation (with the gravity if appended).
+    obs: Vec<f32>,
+    /// The next observation.
+    next: Vec<f32>,
+}
+
+impl<'a> SacRun<'a> {
+    /// Build the envs, the agent and its replay database for `spec` with `seed`.
+    fn new(
+        cfg: &'a ContinualSacConfig,
+        scale: f64,
+        spec: &'a SacAgentSpec,
+        seed: u64,
+    ) -> Result<Self> {
+        let total = cfg.total_steps(scale);
+        let schedule = cfg.schedule(scale);
+        let env = make_env(cfg.env, cfg.episode_steps)?;
+        let eval_env = make_env(cfg.env, cfg.episode_steps)?;
+        let (low, high) = bounds(&env.action_space());
+        let base_obs = match env.observation_space() {
+            Space::Box { low, .. } => low.len(),
+            Space::Discrete(_) => unreachable!("SAC environments have box observations"),
+        };
+        let obs_dim = base_obs + cfg.append_gravity as usize;
+        let act_dim = low.len();
+        let agent = Sac::new(
+            obs_dim,
+            act_dim,
+            spec.run_params(&cfg.sac)?,
+            rng::stream(seed, "agent"),
+        );
+        let dims = Dims::new(obs_dim, act_dim);
+        let replay = spec
+            .options
+            .replay
+            .build(dims)
+            .map_err(|e| Error::Run(format!("{}: {e}", spec.name)))?;
+        Ok(Self {
+            cfg,
+            spec,
+            seed,
+            total,
+            schedule,
+            env,
+            eval_env,
+            low,
+            high,
+            agent,
+            dims,
+            replay,
+            replay_rng: rng::stream(seed, "replay"),
+            eval_rng: rng::stream(seed, "eval"),
+            env_seed: rng::derive_seed(seed, "env"),
+        })
+    }
+
+    /// Open the unit in `dir`: restore the agent, the replay database and the random streams
+    /// from its checkpoint, or start fresh; `None` if the checkpoint says it finished.
+    fn start_or_resume(
+        &mut self,
+        dir: &Path,
+        ctl: &RunControl,
+    ) -> Result<Option<(RunState, Unit<3>)>> {
+        let ck_path = LAYOUT.checkpoint_path(dir);
+        Ok(Some(match Unit::start::<RunState>(dir, &LAYOUT, ctl)? {
+            Start::Finished => return Ok(None),
+            Start::Resume(mut ck) => {
+                let st = &ck.state;
+                restore_agent(&mut self.agent, &ck.f32s, st, &ck_path)?;
+                self.replay = restore_replay(st.replay.clone(), &ck.f32s, &ck_path)?;
+                self.env.set_rng_state(st.env_rng.clone());
+                self.replay_rng = st.replay_rng.clone();
+                self.eval_rng = st.eval_rng.clone();
+                let unit = Unit::resume(dir, &LAYOUT, ctl, &mut ck.state)?;
+                (ck.state, unit)
+            }
+            Start::Fresh => {
+                let unit = Unit::create(dir, &LAYOUT, ctl)?;
+                (self.fresh_state(&unit), unit)
+            }
+        }))
+    }
+
+    /// The state of a run not started yet, logging to `unit`.
+    fn fresh_state(&self, unit: &Unit<3>) -> RunState {
+        RunState {
+            step: 0,
+            episode: 0,
+            agent_rng: self.agent.rng().clone(),
+            env_rng: self.env.rng_state(),
+            eval_rng: self.eval_rng.clone(),
+            replay_rng: self.replay_rng.clone(),
+            log_alpha: self.agent.log_alpha(),
+            refer_beta: self.agent.refer_beta(),
+            adam_t: Vec::new(),
+            replay: self.replay.to_parts(),
+            episodes_len: 0,
+            evals_len: 0,
+            updates_len: 0,
+            tb_path: unit.tb_path(),
+            tb_len: 0,
+            finished: false,
+        }
+    }
+
+    /// The loop's buffers, sized for the (possibly restored) replay database.
+    fn buffers(&self) -> Buffers {
+        let batch_size = self.cfg.sac.batch_size;
+        let nb = self.replay.as_mtr().map(|m| m.nb()).unwrap_or(0);
+        Buffers {
+            batch: Batch::new(self.dims, batch_size),
+            irm: (0..if self.spec.options.irm { nb } else { 0 })
+                .map(|_| Batch::new(self.dims, batch_size))
+                .collect(),
+            obs: Vec::with_capacity(self.dims.obs),
+            next: Vec::with_capacity(self.dims.obs),
+        }
+    }
+
+    /// One training episode (the env is seeded on the run's first reset only; the gravity
+    /// follows the schedule, mid-episode too), each step followed by one update once
+    /// `learning_starts` steps have been taken (Table 5.1); its return and length.
+    fn episode(
+        &mut self,
+        st: &mut RunState,
+        unit: &mut Unit<3>,
+        bufs: &mut Buffers,
+    ) -> Result<(f64, u64)> {
+        let g = self.schedule.value_at_seeded(st.step, self.seed);
+        self.env.set_gravity(g);
+        let raw = self.env.reset((st.step == 0).then_some(self.env_seed));
+        obs_f32(&raw, self.cfg.append_gravity.then_some(g), &mut bufs.obs);
+        let (mut ret, mut len) = (0.0f64, 0u64);
+        loop {
+            let g = self.schedule.value_at_seeded(st.step, self.seed);
+            if g != self.env.gravity() {
+                self.env.set_gravity(g);
+            }
+            let step = self.act_and_store(st.step, bufs);
+            st.step += 1;
+            ret += step.reward;
+            len += 1;
+            std::mem::swap(&mut bufs.obs, &mut bufs.next);
+            if st.step > self.cfg.sac.learning_starts {
+                self.update_and_log(st.step, unit, bufs)?;
+            }
+            if step.done() || st.step >= self.total {
+                return Ok((ret, len));
+            }
+        }
+    }
+
+    /// Act on `bufs.obs` at step `step` (uniformly at random before `learning_starts`), step
+    /// the env, put its next observation in `bufs.next` and the transition, with the
+    /// behaviour policy's mean and log-std, in the replay database; the env's step.
+    fn act_and_store(&mut self, step: u64, bufs: &mut Buffers) -> Step<Vec<f64>> {
+        let Act {
+            action,
+            mean,
+            log_std,
+        } = if step < self.cfg.sac.learning_starts {
+            self.agent.random_act(&bufs.obs)
+        } else {
+            self.agent.act(&bufs.obs, false)
+        };
+        let step = self.env.step(&scale_action(&action, &self.low, &self.high));
+        let g = self.cfg.append_gravity.then_some(self.env.gravity());
+        obs_f32(&step.obs, g, &mut bufs.next);
+        self.replay.push(
+            &Transition {
+                obs: &bufs.obs,
+                action: &action,
+                reward: step.reward as f32,
+                next_obs: &bufs.next,
+                terminated: step.terminated,
+                mean: &mean,
+                log_std: &log_std,
+            },
+            &mut self.replay_rng,
+        );
+        step
+    }
+
+    /// One update after step `step`; a non-finite loss ends the run ([`Unit::diverged`]);
+    /// every `log_every` steps its diagnostics and the database's occupancy are logged.
+    fn update_and_log(&mut self, step: u64, unit: &mut Unit<3>, bufs: &mut Buffers) -> Result<()> {
+        let stats = self.update(bufs);
+        let losses = [
+            ("q_loss", f64::from(stats.q_loss)),
+            ("v_loss", f64::from(stats.v_loss)),
+            ("policy_loss", f64::from(stats.policy_loss)),
+        ];
+        if let Some(bad) = runloop::non_finite(&losses) {
+            return Err(unit.diverged(&format!("step {step} ({bad})")));
+        }
+        if step.is_multiple_of(self.cfg.log_every) {
+            self.log_update(step, &stats, unit)?;
+        }
+        Ok(())
+    }
+
+    /// One update from a batch of the replay database, with the behaviour policy of each
+    /// transition; with the IRM penalty (eq. 5.12) also a batch from every non-empty MTR
+    /// sub-buffer, weighted by its share of the cascade's transitions.
+    fn update(&mut self, bufs: &mut Buffers) -> SacStats {
+        let batch_size = self.cfg.sac.batch_size;
+        self.replay
+            .sample(batch_size, &mut self.replay_rng, &mut bufs.batch);
+        let mut irm = Vec::new();
+        if let (true, Some(mtr)) = (self.spec.options.irm, self.replay.as_mtr()) {
+            let cascade = mtr.cascade_len().max(1) as f32;
+            for (i, b) in bufs.irm.iter_mut().enumerate() {
+                let sub = mtr.sub_buffer(i).len();
+                if sub > 0 {
+                    mtr.sample_from(i, batch_size, &mut self.replay_rng, b);
+                    irm.push((sub as f32 / cascade, i));
+                }
+            }
+        }
+        let irm_refs: Vec<(f32, BatchRef<'_>)> = irm
+            .iter()
+            .map(|&(w, i)| (w, batch_ref(&bufs.irm[i])))
+            .collect();
+        let behaviour = Behaviour {
+            mean: bufs.batch.mean(),
+            log_std: bufs.batch.log_std(),
+        };
+        self.agent
+            .update_off_policy(&batch_ref(&bufs.batch), Some(&behaviour), &irm_refs)
+    }
+
+    /// One row of `updates.csv` at step `step` and the same values, with the replay
+    /// database's occupancy, in TensorBoard.
+    fn log_update(&self, step: u64, stats: &SacStats, unit: &mut Unit<3>) -> Result<()> {
+        let row = [
+            step as f64,
+            stats.q_loss as f64,
+            stats.v_loss as f64,
+            stats.policy_loss as f64,
+            stats.irm_penalty as f64,
+            stats.alpha as f64,
+            stats.entropy as f64,
+            stats.q_mean as f64,
+            stats.v_mean as f64,
+            self.replay.len() as f64,
+            stats.is_weight_max as f64,
+            stats.far_fraction as f64,
+            stats.refer_beta as f64,
+            stats.brac_kl as f64,
+        ];
+        unit.logs[UPDATES].row(&row.map(Some))?;
+        let tb = &mut unit.tb;
+        for (name, v) in UPDATE_COLUMNS.iter().zip(row).skip(1) {
+            tb.add_scalar(&format!("update/{name}"), v as f32, step as i64)?;
+        }
+        let replay = &self.replay;
+        for (label, n) in replay.occupancy_labels().iter().zip(replay.occupancy()) {
+            tb.add_scalar(&format!("replay/{label}"), n as f32, step as i64)?;
+        }
+        Ok(())
+    }
+
+    /// The episode just ended (return `ret`, `len` steps): the progress bar, one row of
+    /// `episodes.csv` and its return in TensorBoard.
+    fn log_episode(&self, st: &RunState, unit: &mut Unit<3>, ret: f64, len: u64) -> Result<()> {
+        unit.progress(len);
+        unit.logs[EPISODES].row(&[
+            Some(st.episode as f64),
+            Some(st.step as f64),
+            Some(ret),
+            Some(len as f64),
+            Some(self.env.gravity()),
+        ])?;
+        unit.tb
+            .add_scalar("episode/return", ret as f32, st.step as i64)
+    }
+
+    /// `eval.episodes` deterministic episodes at each evaluation gravity (default: the
+    /// training gravity of the moment), one row of `evals.csv` and a scalar each.
+    fn evaluate_and_log(&mut self, st: &RunState, unit: &mut Unit<3>) -> Result<()> {
+        let cfg = self.cfg;
+        let gravities = if cfg.eval.gravities.is_empty() {
+            vec![self.env.gravity()]
+        } else {
+            cfg.eval.gravities.clone()
+        };
+        for g in gravities {
+            for _ in 0..cfg.eval.episodes {
+                let r = evaluate(
+                    &mut self.agent,
+                    self.eval_env.as_mut(),
+                    g,
+                    cfg.append_gravity,
+                    &self.low,
+                    &self.high,
+                    &mut self.eval_rng,
+                );
+                unit.logs[EVALS].row(&[
+                    Some(st.episode as f64),
+                    Some(st.step as f64),
+                    Some(g),
+                    Some(r),
+                ])?;
+                unit.tb
+                    .add_scalar(&format!("eval/return_g{g}"), r as f32, st.step as i64)?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Write the checkpoint ([`save`]'s tensors beside `st`), `finished` or not.
+    fn checkpoint(&mut self, st: &mut RunState, unit: &mut Unit<3>, finished: bool) -> Result<()> {
+        let named = save(
+            st,
+            &mut self.agent,
+            &self.replay,
+            self.env.as_ref(),
+            &self.replay_rng,
+            &self.eval_rng,
+        );
+        let tensors: Vec<(&str, Tensor<'_>)> = named
+            .iter()
+            .map(|(n, v)| (n.as_str(), Tensor::F32(v)))
+            .collect();
+        unit.checkpoint(st, finished, &tensors)
+    }
+}
+
+/// The agent's view of a sampled batch.
 fn batch_ref(b: &Batch) -> BatchRef<'_> {
     BatchRef {
         obs: b.obs(),
@@ -783,6 +949,8 @@ fn save(
     named
 }
 
+/// Restore the agent's networks, Adam moments, scalars and random stream from a checkpoint
+/// (`path`, for errors) written by [`save`].
 fn restore_agent(
     agent: &mut Sac,
     f32s: &std::collections::HashMap<String, Vec<f32>>,
@@ -819,6 +987,8 @@ fn restore_agent(
     Ok(())
 }
 
+/// The replay database of a checkpoint (`path`, for errors): its bookkeeping `parts` and
+/// the slab `replay.data`.
 fn restore_replay(
     mut parts: ReplayParts,
     f32s: &std::collections::HashMap<String, Vec<f32>>,

@@ -40,7 +40,7 @@ use crate::experiment::ppo_shared::{
     Owned, PpoAgentSpec, agent_tensors, check_agents, log_update, restore_agent, update_header,
 };
 use crate::rng::{self, Rng};
-use crate::run::rundir::{RunControl, Tensor};
+use crate::run::rundir::{Loaded, RunControl, Tensor};
 use crate::run::runloop::{self, Layout, Marks, Resumable, Start, Unit};
 use std::any::Any;
 
@@ -60,10 +60,12 @@ pub struct EvalConfig {
     pub all_policies: bool,
 }
 
+/// `eval.episodes`' default.
 fn one() -> u64 {
     1
 }
 
+/// `eval.all_policies`' default.
 fn yes() -> bool {
     true
 }
@@ -102,10 +104,12 @@ pub struct PolicyConsolidationConfig {
     pub figure_note: Option<String>,
 }
 
+/// `switch_every`'s default (Table 4.1: 1 M steps).
 fn default_switch() -> u64 {
     1_000_000
 }
 
+/// `checkpoint_every`'s default.
 fn default_checkpoint_every() -> u64 {
     100_000
 }
@@ -184,6 +188,7 @@ const ENV_IDS: [&str; 9] = [
     "Ant-v5",
 ];
 
+/// That `id` at `field` is one of [`ENV_IDS`].
 fn check_env_id(c: &Check<'_>, field: &str, id: &str) -> Result<()> {
     c.ensure(
         ENV_IDS.contains(&id),
@@ -264,6 +269,7 @@ fn make_mujoco(id: &str, _episode_steps: Option<u64>) -> Result<Box<dyn PpoEnv>>
     )))
 }
 
+/// The bounds of a box space.
 fn box_bounds(space: &Space) -> Result<(Vec<f64>, Vec<f64>)> {
     match space {
         Space::Box { low, high } => Ok((low.clone(), high.clone())),
@@ -364,86 +370,166 @@ pub fn run_one(
     dir: &Path,
     ctl: &RunControl,
 ) -> Result<u64> {
-    let total = cfg.total_steps(scale);
-    let switch_every = cfg.switch_every(spec);
-    let params = spec.run_params(&cfg.ppo)?;
-    let mut envs = cfg
-        .tasks
-        .iter()
-        .map(|t| make_env(t, cfg.episode_steps))
-        .collect::<Result<Vec<_>>>()?;
-    let obs_dim = match envs[0].observation_space() {
-        Space::Box { low, .. } => low.len(),
-        Space::Discrete(_) => return Err(Error::Run("PPO needs box observations".into())),
+    let mut run = PcRun::new(cfg, scale, spec, seed)?;
+    let Some((mut st, mut unit)) = run.start_or_resume(dir, ctl)? else {
+        return Ok(0);
     };
-    let (low, high) = box_bounds(&envs[0].action_space())?;
-    for (t, e) in cfg.tasks.iter().zip(&envs) {
-        let same = matches!(e.observation_space(), Space::Box { low: l, .. } if l.len() == obs_dim)
-            && box_bounds(&e.action_space())?.0.len() == low.len();
-        if !same {
-            return Err(Error::Run(format!(
-                "{}: task {t} has other observation or action sizes than {}",
-                spec.name, cfg.tasks[0]
-            )));
+    unit.progress(st.step.min(run.total));
+    // A resumed observation was counted before its checkpoint.
+    run.agent
+        .normalise_obs(&run.raw_obs, st.step == 0, &mut run.obs_n);
+
+    while st.step < run.total {
+        // A task switch at a rollout boundary: cut the episode, reset the new task's env.
+        let task = task_at(st.step, run.switch_every, run.envs.len());
+        if task != st.task {
+            run.switch_task(&mut st, task);
+        }
+        let rollout_start = (st.step, std::time::Instant::now());
+        if run.rollout(&mut st, &mut unit, task)? {
+            return Ok(run.steps_this_call);
+        }
+        run.update_and_log(&mut st, &mut unit, task, rollout_start)?;
+
+        // Evaluations (Fig 4.4a) and the checkpoint, on their cadences.
+        run.evaluate_and_log(&st, &mut unit, rollout_start.0)?;
+        let finished = st.step >= run.total;
+        // SIGINT / SIGTERM: checkpoint after this update, then return.
+        let interrupted = unit.interrupted();
+        if finished
+            || interrupted
+            || runloop::crossed(cfg.checkpoint_every, rollout_start.0, st.step)
+        {
+            run.checkpoint(&mut st, &mut unit, finished)?;
+        }
+        if interrupted {
+            break;
         }
     }
-    let mut eval_env = cfg
-        .eval
-        .as_ref()
-        .map(|e| make_env(&e.env, cfg.episode_steps))
-        .transpose()?;
-    let mut agent = Ppo::new(
-        obs_dim,
-        &low,
-        &high,
-        params.clone(),
-        rng::stream(seed, "agent"),
-    );
-    let n_nets = agent.nets().len();
-    let mut eval_rng = rng::stream(seed, "eval");
+    Ok(run.steps_this_call)
+}
 
-    let (mut raw_obs, mut ep_return, mut st, mut unit) =
-        match Unit::start::<RunState>(dir, &LAYOUT, ctl)? {
-            Start::Finished => return Ok(0),
+/// One unit in play: one env per task, the optional evaluation env, the agent, the
+/// current episode and the buffers the loop reuses.
+struct PcRun<'a> {
+    /// The experiment's section.
+    cfg: &'a PolicyConsolidationConfig,
+    /// The unit's seed.
+    seed: u64,
+    /// Environment steps of the run at its scale.
+    total: u64,
+    /// The agent's switching period.
+    switch_every: u64,
+    /// The agent's hyperparameters.
+    params: PpoParams,
+    /// One env per task.
+    envs: Vec<Box<dyn PpoEnv>>,
+    /// The observation's length.
+    obs_dim: usize,
+    /// The evaluation env (Fig 4.4a), if any.
+    eval_env: Option<Box<dyn PpoEnv>>,
+    /// The agent.
+    agent: Ppo,
+    /// The number of policies of the cascade.
+    n_nets: usize,
+    /// The evaluation episodes' seeds.
+    eval_rng: Rng,
+    /// The current raw observation.
+    raw_obs: Vec<f64>,
+    /// The current episode's raw return so far.
+    ep_return: f64,
+    /// The current observation, normalised.
+    obs_n: Vec<f32>,
+    /// A truncated episode's final observation, normalised (to bootstrap from).
+    final_n: Vec<f32>,
+    /// The evaluations' scratch observation.
+    scratch: Vec<f32>,
+    /// Environment steps taken by this invocation.
+    steps_this_call: u64,
+}
+
+impl<'a> PcRun<'a> {
+    /// Build every task's env (all of the same observation and action sizes), the
+    /// evaluation env and the agent for `spec` with `seed`.
+    fn new(
+        cfg: &'a PolicyConsolidationConfig,
+        scale: f64,
+        spec: &PpoAgentSpec,
+        seed: u64,
+    ) -> Result<Self> {
+        let params = spec.run_params(&cfg.ppo)?;
+        let envs = cfg
+            .tasks
+            .iter()
+            .map(|t| make_env(t, cfg.episode_steps))
+            .collect::<Result<Vec<_>>>()?;
+        let obs_dim = match envs[0].observation_space() {
+            Space::Box { low, .. } => low.len(),
+            Space::Discrete(_) => return Err(Error::Run("PPO needs box observations".into())),
+        };
+        let (low, high) = box_bounds(&envs[0].action_space())?;
+        for (t, e) in cfg.tasks.iter().zip(&envs) {
+            let same = matches!(e.observation_space(), Space::Box { low: l, .. } if l.len() == obs_dim)
+                && box_bounds(&e.action_space())?.0.len() == low.len();
+            if !same {
+                return Err(Error::Run(format!(
+                    "{}: task {t} has other observation or action sizes than {}",
+                    spec.name, cfg.tasks[0]
+                )));
+            }
+        }
+        let eval_env = cfg
+            .eval
+            .as_ref()
+            .map(|e| make_env(&e.env, cfg.episode_steps))
+            .transpose()?;
+        let agent = Ppo::new(
+            obs_dim,
+            &low,
+            &high,
+            params.clone(),
+            rng::stream(seed, "agent"),
+        );
+        Ok(Self {
+            cfg,
+            seed,
+            total: cfg.total_steps(scale),
+            switch_every: cfg.switch_every(spec),
+            params,
+            envs,
+            obs_dim,
+            eval_env,
+            n_nets: agent.nets().len(),
+            agent,
+            eval_rng: rng::stream(seed, "eval"),
+            raw_obs: Vec::new(),
+            ep_return: 0.0,
+            obs_n: Vec::with_capacity(obs_dim),
+            final_n: Vec::with_capacity(obs_dim),
+            scratch: Vec::with_capacity(obs_dim),
+            steps_this_call: 0,
+        })
+    }
+
+    /// Open the unit in `dir`: resume from its checkpoint ([`Self::restore`]) or start
+    /// fresh (the first task's env seeded on its first reset, as Gymnasium); `None` if the
+    /// checkpoint says it finished.
+    fn start_or_resume(
+        &mut self,
+        dir: &Path,
+        ctl: &RunControl,
+    ) -> Result<Option<(RunState, Unit<4>)>> {
+        Ok(Some(match Unit::start::<RunState>(dir, &LAYOUT, ctl)? {
+            Start::Finished => return Ok(None),
             Start::Resume(mut ck) => {
-                let path = LAYOUT.checkpoint_path(dir);
-                let bad = |m: String| Error::Invalid {
-                    path: path.clone(),
-                    message: m,
-                };
-                let f64s = |name: &str| {
-                    ck.f64s
-                        .get(name)
-                        .ok_or_else(|| bad(format!("checkpoint lacks {name}")))
-                };
-                restore_agent(&mut agent, &ck.f32s, &ck.state.adam_t).map_err(bad)?;
-                let obs_rms = RunningMeanStd::from_flat(f64s("obs_rms")?, obs_dim)
-                    .ok_or_else(|| bad("obs_rms has the wrong size".into()))?;
-                let ret_rms = RunningMeanStd::from_flat(f64s("ret_rms")?, 1)
-                    .ok_or_else(|| bad("ret_rms has the wrong size".into()))?;
-                let [ret, beta, ep_return] = f64s("scalars")?[..] else {
-                    return Err(bad("scalars must hold 3 values".into()));
-                };
-                agent.set_normaliser_state(obs_rms, ret_rms, &[ret], beta);
-                agent.set_rng(ck.state.agent_rng.clone());
-                eval_rng = ck.state.eval_rng.clone();
-                if ck.state.env_rngs.len() != envs.len() || ck.state.env_elapsed.len() != envs.len()
-                {
-                    return Err(bad("checkpoint has another number of tasks".into()));
-                }
-                for (k, e) in envs.iter_mut().enumerate() {
-                    let phys = f64s(&format!("env{k}.physics"))?;
-                    e.restore(ck.state.env_rngs[k].clone(), ck.state.env_elapsed[k], phys)?;
-                }
-                let raw_obs = f64s("obs")?.clone();
+                self.restore(&ck, &LAYOUT.checkpoint_path(dir))?;
                 let unit = Unit::resume(dir, &LAYOUT, ctl, &mut ck.state)?;
-                (raw_obs, ep_return, ck.state, unit)
+                (ck.state, unit)
             }
             Start::Fresh => {
                 let unit = Unit::create(dir, &LAYOUT, ctl)?;
-                // The first task's env, seeded on its first reset (Gymnasium).
-                let raw_obs = envs[0].reset(Some(rng::derive_seed(seed, "env0")));
-                let mut env_started = vec![false; envs.len()];
+                self.raw_obs = self.envs[0].reset(Some(rng::derive_seed(self.seed, "env0")));
+                let mut env_started = vec![false; self.envs.len()];
                 env_started[0] = true;
                 let st = RunState {
                     step: 0,
@@ -451,8 +537,8 @@ pub fn run_one(
                     episode: 0,
                     task: 0,
                     ep_len: 0,
-                    agent_rng: agent.rng().clone(),
-                    eval_rng: eval_rng.clone(),
+                    agent_rng: self.agent.rng().clone(),
+                    eval_rng: self.eval_rng.clone(),
                     env_rngs: Vec::new(),
                     env_elapsed: Vec::new(),
                     env_started,
@@ -465,93 +551,147 @@ pub fn run_one(
                     tb_len: 0,
                     finished: false,
                 };
-                (raw_obs, 0.0, st, unit)
+                (st, unit)
             }
+        }))
+    }
+
+    /// Restore the agent, its normalisers, the evaluation stream, every env mid-episode and
+    /// the current observation and return from checkpoint `ck` (at `path`, for errors).
+    fn restore(&mut self, ck: &Loaded<RunState>, path: &Path) -> Result<()> {
+        let bad = |m: String| Error::Invalid {
+            path: path.to_owned(),
+            message: m,
         };
-    unit.progress(st.step.min(total));
-    let mut obs_n = Vec::with_capacity(obs_dim);
-    // A resumed observation was counted before its checkpoint.
-    agent.normalise_obs(&raw_obs, st.step == 0, &mut obs_n);
-    let (mut final_n, mut scratch) = (Vec::with_capacity(obs_dim), Vec::with_capacity(obs_dim));
-    let mut steps_this_call = 0u64;
-
-    while st.step < total {
-        // A task switch at a rollout boundary: cut the episode, reset the new task's env.
-        let task = task_at(st.step, switch_every, envs.len());
-        if task != st.task {
-            st.task = task;
-            if cfg.reset_normaliser_at_switch {
-                agent.reset_normalisers();
-            }
-            let first = !std::mem::replace(&mut st.env_started[task], true);
-            raw_obs =
-                envs[task].reset(first.then(|| rng::derive_seed(seed, &format!("env{task}"))));
-            ep_return = 0.0;
-            st.ep_len = 0;
-            agent.normalise_obs(&raw_obs, true, &mut obs_n);
+        let f64s = |name: &str| {
+            ck.f64s
+                .get(name)
+                .ok_or_else(|| bad(format!("checkpoint lacks {name}")))
+        };
+        let agent = &mut self.agent;
+        restore_agent(agent, &ck.f32s, &ck.state.adam_t).map_err(bad)?;
+        let obs_rms = RunningMeanStd::from_flat(f64s("obs_rms")?, self.obs_dim)
+            .ok_or_else(|| bad("obs_rms has the wrong size".into()))?;
+        let ret_rms = RunningMeanStd::from_flat(f64s("ret_rms")?, 1)
+            .ok_or_else(|| bad("ret_rms has the wrong size".into()))?;
+        let [ret, beta, ep_return] = f64s("scalars")?[..] else {
+            return Err(bad("scalars must hold 3 values".into()));
+        };
+        agent.set_normaliser_state(obs_rms, ret_rms, &[ret], beta);
+        agent.set_rng(ck.state.agent_rng.clone());
+        self.eval_rng = ck.state.eval_rng.clone();
+        let n = self.envs.len();
+        if ck.state.env_rngs.len() != n || ck.state.env_elapsed.len() != n {
+            return Err(bad("checkpoint has another number of tasks".into()));
         }
+        for (k, e) in self.envs.iter_mut().enumerate() {
+            let phys = f64s(&format!("env{k}.physics"))?;
+            e.restore(ck.state.env_rngs[k].clone(), ck.state.env_elapsed[k], phys)?;
+        }
+        self.raw_obs = f64s("obs")?.clone();
+        self.ep_return = ep_return;
+        Ok(())
+    }
 
-        // Collect a rollout with π1; one row per finished episode.
-        let rollout_start = (st.step, std::time::Instant::now());
-        let env = &mut envs[task];
-        while !agent.rollout_full() {
-            let action = agent.act(&obs_n).to_vec();
+    /// Switch to `task` (its env reset, seeded on its first reset; optionally the
+    /// normalisers forgotten); the episode in progress is cut and not logged.
+    fn switch_task(&mut self, st: &mut RunState, task: usize) {
+        st.task = task;
+        if self.cfg.reset_normaliser_at_switch {
+            self.agent.reset_normalisers();
+        }
+        let first = !std::mem::replace(&mut st.env_started[task], true);
+        let seed = self.seed;
+        self.raw_obs =
+            self.envs[task].reset(first.then(|| rng::derive_seed(seed, &format!("env{task}"))));
+        self.ep_return = 0.0;
+        st.ep_len = 0;
+        self.agent
+            .normalise_obs(&self.raw_obs, true, &mut self.obs_n);
+    }
+
+    /// Collect a rollout with π1 on `task`'s env; one row per finished episode. Whether
+    /// `stop_after` asks to stop at an episode's end (then without a checkpoint, as if
+    /// killed).
+    fn rollout(&mut self, st: &mut RunState, unit: &mut Unit<4>, task: usize) -> Result<bool> {
+        let env = &mut self.envs[task];
+        while !self.agent.rollout_full() {
+            let action = self.agent.act(&self.obs_n).to_vec();
             let step = env.step(&action);
             st.step += 1;
-            steps_this_call += 1;
+            self.steps_this_call += 1;
             st.ep_len += 1;
-            ep_return += step.reward;
+            self.ep_return += step.reward;
             let done = step.done();
-            let bootstrap =
-                (step.truncated && !step.terminated && params.truncation == Truncation::Bootstrap)
-                    .then(|| {
-                        agent.normalise_obs(&step.obs, false, &mut final_n);
-                        agent.value(&final_n)
-                    });
-            let r = agent.normalise_reward(0, step.reward, done);
-            agent.observe(r, done, bootstrap);
+            let bootstrap = (step.truncated
+                && !step.terminated
+                && self.params.truncation == Truncation::Bootstrap)
+                .then(|| {
+                    self.agent
+                        .normalise_obs(&step.obs, false, &mut self.final_n);
+                    self.agent.value(&self.final_n)
+                });
+            let r = self.agent.normalise_reward(0, step.reward, done);
+            self.agent.observe(r, done, bootstrap);
             if done {
                 let row = [
                     st.episode as f64,
                     st.step as f64,
                     task as f64,
-                    ep_return,
+                    self.ep_return,
                     st.ep_len as f64,
                 ];
                 unit.logs[EPISODES].row(&row.map(Some))?;
                 st.episode += 1;
-                ep_return = 0.0;
+                self.ep_return = 0.0;
                 st.ep_len = 0;
-                raw_obs = env.reset(None);
+                self.raw_obs = env.reset(None);
                 if unit.stop_now(false) {
-                    return Ok(steps_this_call);
+                    return Ok(true);
                 }
             } else {
-                raw_obs = step.obs;
+                self.raw_obs = step.obs;
             }
-            agent.normalise_obs(&raw_obs, true, &mut obs_n);
+            self.agent
+                .normalise_obs(&self.raw_obs, true, &mut self.obs_n);
         }
+        Ok(false)
+    }
 
-        // One update of every network, then its diagnostics.
-        let stats = agent.update(&obs_n);
+    /// One update of every network, then its diagnostics ([`log_update`]).
+    fn update_and_log(
+        &mut self,
+        st: &mut RunState,
+        unit: &mut Unit<4>,
+        task: usize,
+        rollout_start: (u64, std::time::Instant),
+    ) -> Result<()> {
+        let stats = self.agent.update(&self.obs_n);
         st.update += 1;
         let ids = [st.update as f64, st.step as f64, task as f64];
-        log_update(
-            &mut unit,
-            [UPDATES, CASCADE_KL],
-            &ids,
-            &stats,
-            rollout_start,
-        )?;
-        let s = st.step as i64;
+        log_update(unit, [UPDATES, CASCADE_KL], &ids, &stats, rollout_start)
+    }
 
-        // Evaluations (Fig 4.4a) and the checkpoint, on their cadences.
-        if let (Some(e), Some(env)) = (&cfg.eval, eval_env.as_mut())
-            && runloop::crossed(e.every, rollout_start.0, st.step)
+    /// If the rollout from step `from` crossed a multiple of `eval.every`: evaluate every
+    /// policy of the cascade (or π1 alone) on the evaluation env (Fig 4.4a), one row and a
+    /// scalar each.
+    fn evaluate_and_log(&mut self, st: &RunState, unit: &mut Unit<4>, from: u64) -> Result<()> {
+        let s = st.step as i64;
+        if let (Some(e), Some(env)) = (&self.cfg.eval, self.eval_env.as_mut())
+            && runloop::crossed(e.every, from, st.step)
         {
-            for k in 0..if e.all_policies { n_nets } else { 1 } {
+            for k in 0..if e.all_policies { self.n_nets } else { 1 } {
                 let sum: f64 = (0..e.episodes)
-                    .map(|_| evaluate(&mut agent, k, env.as_mut(), &mut eval_rng, &mut scratch))
+                    .map(|_| {
+                        let agent = &mut self.agent;
+                        evaluate(
+                            agent,
+                            k,
+                            env.as_mut(),
+                            &mut self.eval_rng,
+                            &mut self.scratch,
+                        )
+                    })
                     .sum();
                 let ret = sum / e.episodes as f64;
                 unit.logs[EVALS].row(&[Some(st.step as f64), Some((k + 1) as f64), Some(ret)])?;
@@ -559,26 +699,19 @@ pub fn run_one(
                     .add_scalar(&format!("eval/policy_{}", k + 1), ret as f32, s)?;
             }
         }
-        let finished = st.step >= total;
-        // SIGINT / SIGTERM: checkpoint after this update, then return.
-        let interrupted = unit.interrupted();
-        if finished
-            || interrupted
-            || runloop::crossed(cfg.checkpoint_every, rollout_start.0, st.step)
-        {
-            st.eval_rng = eval_rng.clone();
-            let tensors = state_tensors(&mut st, &agent, &envs, &raw_obs, ep_return);
-            let views: Vec<(&str, Tensor<'_>)> = tensors
-                .iter()
-                .map(|(n, t)| (n.as_str(), t.view()))
-                .collect();
-            unit.checkpoint(&mut st, finished, &views)?;
-        }
-        if interrupted {
-            break;
-        }
+        Ok(())
     }
-    Ok(steps_this_call)
+
+    /// Write the checkpoint ([`state_tensors`] beside `st`), `finished` or not.
+    fn checkpoint(&mut self, st: &mut RunState, unit: &mut Unit<4>, finished: bool) -> Result<()> {
+        st.eval_rng = self.eval_rng.clone();
+        let tensors = state_tensors(st, &self.agent, &self.envs, &self.raw_obs, self.ep_return);
+        let views: Vec<(&str, Tensor<'_>)> = tensors
+            .iter()
+            .map(|(n, t)| (n.as_str(), t.view()))
+            .collect();
+        unit.checkpoint(st, finished, &views)
+    }
 }
 
 /// The update log's header here: the update, its step and task, then the diagnostics.

@@ -74,14 +74,17 @@ pub struct SelfPlayConfig {
     pub figure_note: Option<String>,
 }
 
+/// `curriculum_fraction`'s default (§4.7.2: 0.15).
 fn default_curriculum() -> f64 {
     0.15
 }
 
+/// `checkpoint_every`'s default.
 fn default_checkpoint_every() -> u64 {
     1_000_000
 }
 
+/// `episode_steps`' default (RoboSumo's 500).
 fn default_episode_steps() -> u32 {
     500
 }
@@ -283,24 +286,32 @@ pub fn checked_snapshots(
     Ok(snaps)
 }
 
-/// Summarise every unit under `root` (`summary.json`) and draw `training.{png,svg}`: per
-/// agent, player 0's curriculum return and episode length over steps (episodes binned by
-/// the step they ended at), mean ± s.d. over seeds. Units not started are listed as such
-/// (with empty curves); a run not finished gets a `partial` field and its figure says so
-/// ([`crate::analysis::partial`]). A non-finite value in a column read here is refused
-/// ([`crate::run::rundir::require_finite`]).
-pub fn report(cfg: &SelfPlayConfig, scale: f64, seeds: &[u64], root: &Path) -> Result<()> {
+/// Per agent: its name, the bin centres, and player 0's return, episode length and draw
+/// fraction per bin across seeds.
+type Curves = Vec<(String, Vec<f64>, [crate::analysis::stats::AcrossSeeds; 3])>;
+
+/// Every unit's `episodes.csv` under `root` binned by step ([`report`]'s curves), the units
+/// not started (`<agent>/seed_<seed>`) and every unit's progress.
+fn training_curves(
+    cfg: &SelfPlayConfig,
+    scale: f64,
+    seeds: &[u64],
+    root: &Path,
+) -> Result<(
+    Curves,
+    Vec<String>,
+    Vec<crate::analysis::partial::UnitProgress>,
+)> {
     use crate::analysis::curves::{bin_centres, binned, bins_for, last_step};
-    use crate::analysis::partial::{self, Completeness, Counts};
-    use crate::analysis::plot::{self, Figure, Panel, Series, scale_note};
-    use crate::analysis::stats::{self, AcrossSeeds};
+    use crate::analysis::partial;
+    use crate::analysis::stats;
     use crate::run::rundir::{self, run_dir};
 
     let total = cfg.total_steps(scale) as f64;
     let mut not_started = Vec::new();
     let mut units = Vec::new();
     // Per agent: (bin centres, return, length, draw fraction) across seeds.
-    let mut curves: Vec<(String, Vec<f64>, [AcrossSeeds; 3])> = Vec::new();
+    let mut curves: Curves = Vec::new();
     for a in &cfg.agents {
         let mut per: [Vec<Vec<Option<f64>>>; 3] = Default::default();
         let mut bins = 1;
@@ -334,6 +345,22 @@ pub fn report(cfg: &SelfPlayConfig, scale: f64, seeds: &[u64], root: &Path) -> R
         let [r, l, d] = per.map(stats::across_seeds);
         curves.push((a.name.clone(), bin_centres(bins, total), [r, l, d]));
     }
+    Ok((curves, not_started, units))
+}
+
+/// Summarise every unit under `root` (`summary.json`) and draw `training.{png,svg}`: per
+/// agent, player 0's curriculum return and episode length over steps (episodes binned by
+/// the step they ended at), mean ± s.d. over seeds. Units not started are listed as such
+/// (with empty curves); a run not finished gets a `partial` field and its figure says so
+/// ([`crate::analysis::partial`]). A non-finite value in a column read here is refused
+/// ([`crate::run::rundir::require_finite`]).
+pub fn report(cfg: &SelfPlayConfig, scale: f64, seeds: &[u64], root: &Path) -> Result<()> {
+    use crate::analysis::partial::{self, Completeness, Counts};
+    use crate::analysis::plot::{self, Figure, Panel, Series, scale_note};
+    use crate::run::rundir;
+
+    let total = cfg.total_steps(scale) as f64;
+    let (curves, not_started, units) = training_curves(cfg, scale, seeds, root)?;
     let partial = Completeness::of(Counts::Steps, units);
     let mut summary = serde_json::json!({
         "scale": scale,
@@ -430,12 +457,13 @@ mod imp {
         Owned, PpoAgentSpec, agent_tensors, log_update, restore_agent, update_header,
     };
     use crate::rng::{self, Rng};
-    use crate::run::rundir::{self, Role, RunControl, Tensor};
+    use crate::run::rundir::{self, Loaded, Role, RunControl, Tensor};
     use crate::run::runloop::{self, Layout, Marks, Resumable, Start, Unit};
 
     /// The update log's header: the update and its step, then the diagnostics.
     const UPDATE_HEADER: [&str; 11] = update_header(&["update", "step"]);
 
+    /// The unit's logs (indices below), event file and checkpoint.
     const LAYOUT: Layout<3> = Layout {
         logs: [
             (
@@ -496,6 +524,7 @@ mod imp {
         ret: f64,
     }
 
+    /// A RoboSumo player's action bounds.
     fn bounds() -> (Vec<f64>, Vec<f64>) {
         (vec![-1.0; ACT_DIM], vec![1.0; ACT_DIM])
     }
@@ -516,142 +545,218 @@ mod imp {
         dir: &Path,
         ctl: &RunControl,
     ) -> Result<u64> {
-        let total = cfg.total_steps(scale);
-        let params = spec.run_params(&cfg.ppo)?;
-        let n = params.num_envs;
-        let mut agent = new_agent(params, rng::stream(seed, "agent"));
-        let mut rings = (0..n)
-            .map(|_| {
-                Ok(Ring {
-                    env: RoboSumo::new(cfg.episode_steps)?,
-                    obs: [Vec::new(), Vec::new()],
-                    ret: 0.0,
-                })
-            })
-            .collect::<Result<Vec<_>>>()?;
-
-        // Player 0's normalised observation per ring, normalised when it arrived (with the
-        // statistics of that moment: the checkpoint keeps it as it was).
-        let mut obs0: Vec<Vec<f32>> = vec![Vec::with_capacity(OBS_DIM); n];
-        let (mut st, mut unit) = match Unit::start::<RunState>(dir, &LAYOUT, ctl)? {
-            Start::Finished => return Ok(0),
-            Start::Resume(mut ck) => {
-                let path = LAYOUT.checkpoint_path(dir);
-                let bad = |m: String| Error::Invalid {
-                    path: path.clone(),
-                    message: m,
-                };
-                let f64s = |name: &str, len: usize| {
-                    ck.f64s
-                        .get(name)
-                        .filter(|v| v.len() == len)
-                        .ok_or_else(|| bad(format!("checkpoint lacks {name} of {len} values")))
-                };
-                restore_agent(&mut agent, &ck.f32s, &ck.state.adam_t).map_err(bad)?;
-                let obs_rms = RunningMeanStd::from_flat(f64s("obs_rms", 2 * OBS_DIM + 1)?, OBS_DIM)
-                    .ok_or_else(|| bad("obs_rms has the wrong size".into()))?;
-                let ret_rms = RunningMeanStd::from_flat(f64s("ret_rms", 3)?, 1)
-                    .ok_or_else(|| bad("ret_rms has the wrong size".into()))?;
-                let beta = f64s("beta", 1)?[0];
-                agent.set_normaliser_state(obs_rms, ret_rms, f64s("ret", n)?, beta);
-                agent.set_rng(ck.state.agent_rng.clone());
-                let s = &ck.state;
-                if s.env_rngs.len() != n || s.env_steps.len() != n || s.ep_len.len() != n {
-                    return Err(bad("checkpoint has another number of rings".into()));
-                }
-                let obs = f64s("obs", n * 2 * OBS_DIM)?;
-                let ep_ret = f64s("ep_return", n)?;
-                let obs0_n = ck
-                    .f32s
-                    .get("obs0_normalised")
-                    .filter(|v| v.len() == n * OBS_DIM)
-                    .ok_or_else(|| bad("checkpoint lacks obs0_normalised".into()))?;
-                for (o, v) in obs0.iter_mut().zip(obs0_n.chunks_exact(OBS_DIM)) {
-                    o.extend_from_slice(v);
-                }
-                for (e, r) in rings.iter_mut().enumerate() {
-                    let name = format!("env{e}.physics");
-                    let phys = ck
-                        .f64s
-                        .get(&name)
-                        .ok_or_else(|| bad(format!("checkpoint lacks {name}")))?;
-                    r.env.set_physics_state(phys, s.env_steps[e])?;
-                    r.env.set_rng(s.env_rngs[e].clone());
-                    let o = &obs[e * 2 * OBS_DIM..(e + 1) * 2 * OBS_DIM];
-                    r.obs = [o[..OBS_DIM].to_vec(), o[OBS_DIM..].to_vec()];
-                    r.ret = ep_ret[e];
-                }
-                let unit = Unit::resume(dir, &LAYOUT, ctl, &mut ck.state)?;
-                (ck.state, unit)
-            }
-            Start::Fresh => {
-                let unit = Unit::create(dir, &LAYOUT, ctl)?;
-                for (e, r) in rings.iter_mut().enumerate() {
-                    r.obs = r
-                        .env
-                        .reset(Some(rng::derive_seed(seed, &format!("ring{e}"))));
-                    agent.normalise_obs(&r.obs[0], true, &mut obs0[e]);
-                }
-                write_snapshot(dir, &agent, 0, 0, ctl)?;
-                let st = RunState {
-                    step: 0,
-                    update: 0,
-                    episode: 0,
-                    agent_rng: agent.rng().clone(),
-                    env_rngs: Vec::new(),
-                    env_steps: Vec::new(),
-                    ep_len: vec![0; n],
-                    adam_t: Vec::new(),
-                    episodes_len: 0,
-                    updates_len: 0,
-                    cascade_kl_len: 0,
-                    tb_path: unit.tb_path(),
-                    tb_len: 0,
-                    finished: false,
-                };
-                (st, unit)
-            }
+        let mut run = SelfPlayRun::new(cfg, scale, spec, seed, dir, ctl)?;
+        let Some((mut st, mut unit)) = run.start_or_resume()? else {
+            return Ok(0);
         };
-        unit.progress(st.step.min(total));
+        unit.progress(st.step.min(run.total));
 
-        let mut scratch = Vec::with_capacity(OBS_DIM);
-        let mut actions = vec![[vec![0.0; ACT_DIM], vec![0.0; ACT_DIM]]; n];
-        let mut steps_this_call = 0u64;
-
-        while st.step < total {
+        while st.step < run.total {
             let rollout_start = (st.step, std::time::Instant::now());
-            while !agent.rollout_full() {
-                let alpha = cfg.alpha(st.step, total);
-                for (e, r) in rings.iter().enumerate() {
-                    actions[e][0].copy_from_slice(agent.act(&obs0[e]));
-                    agent.normalise_obs(&r.obs[1], false, &mut scratch);
-                    actions[e][1].copy_from_slice(agent.sample(&scratch));
-                }
-                // Every ring steps (and, at an episode's end, resets) on its own state.
-                let steps: Vec<SumoStep> = rings
-                    .par_iter_mut()
-                    .zip(&actions)
-                    .map(|(r, [a0, a1])| {
-                        let mut step = r.env.step([a0, a1]);
-                        // The ring keeps the observations (moved, not copied: below only the
-                        // step's rewards and outcome are read).
-                        r.obs = if step.done() {
-                            r.env.reset(None)
-                        } else {
-                            std::mem::take(&mut step.obs)
-                        };
-                        step
+            run.rollout(&mut st, &mut unit)?;
+            run.update_and_log(&mut st, &mut unit, rollout_start)?;
+
+            let finished = st.step >= run.total;
+            let interrupted = unit.interrupted();
+            let stop = unit.stop_now(finished);
+            if finished
+                || interrupted
+                || stop
+                || runloop::crossed(cfg.checkpoint_every, rollout_start.0, st.step)
+            {
+                run.checkpoint(&mut st, &mut unit, finished)?;
+            }
+            if interrupted || stop {
+                break;
+            }
+        }
+        Ok(run.steps_this_call)
+    }
+
+    /// One unit in play: the rings, the agent playing both sides, player 0's normalised
+    /// observations and the buffers the loop reuses.
+    struct SelfPlayRun<'a> {
+        /// The experiment's section.
+        cfg: &'a SelfPlayConfig,
+        /// The unit's seed.
+        seed: u64,
+        /// The unit's directory (snapshots go under it).
+        dir: &'a Path,
+        /// The unit's identity (stamped on snapshots) and stop request.
+        ctl: &'a RunControl,
+        /// Steps of the run at its scale.
+        total: u64,
+        /// The number of rings (`ppo.num_envs`).
+        n: usize,
+        /// The agent.
+        agent: Ppo,
+        /// The rings.
+        rings: Vec<Ring>,
+        /// Player 0's normalised observation per ring, normalised when it arrived (with the
+        /// statistics of that moment: the checkpoint keeps it as it was).
+        obs0: Vec<Vec<f32>>,
+        /// Player 1's observation, normalised.
+        scratch: Vec<f32>,
+        /// Both players' actions per ring.
+        actions: Vec<[Vec<f64>; 2]>,
+        /// Steps (player 0's) taken by this invocation.
+        steps_this_call: u64,
+    }
+
+    impl<'a> SelfPlayRun<'a> {
+        /// Build the agent for `spec` with `seed` and `ppo.num_envs` rings.
+        fn new(
+            cfg: &'a SelfPlayConfig,
+            scale: f64,
+            spec: &PpoAgentSpec,
+            seed: u64,
+            dir: &'a Path,
+            ctl: &'a RunControl,
+        ) -> Result<Self> {
+            let params = spec.run_params(&cfg.ppo)?;
+            let n = params.num_envs;
+            let agent = new_agent(params, rng::stream(seed, "agent"));
+            let rings = (0..n)
+                .map(|_| {
+                    Ok(Ring {
+                        env: RoboSumo::new(cfg.episode_steps)?,
+                        obs: [Vec::new(), Vec::new()],
+                        ret: 0.0,
                     })
-                    .collect();
-                for (e, (step, r)) in steps.iter().zip(&mut rings).enumerate() {
+                })
+                .collect::<Result<Vec<_>>>()?;
+            Ok(Self {
+                cfg,
+                seed,
+                dir,
+                ctl,
+                total: cfg.total_steps(scale),
+                n,
+                agent,
+                rings,
+                obs0: vec![Vec::with_capacity(OBS_DIM); n],
+                scratch: Vec::with_capacity(OBS_DIM),
+                actions: vec![[vec![0.0; ACT_DIM], vec![0.0; ACT_DIM]]; n],
+                steps_this_call: 0,
+            })
+        }
+
+        /// Open the unit: resume from its checkpoint ([`Self::restore`]) or start fresh (every
+        /// ring seeded on its first reset, snapshot 0 written); `None` if the checkpoint says
+        /// it finished.
+        fn start_or_resume(&mut self) -> Result<Option<(RunState, Unit<3>)>> {
+            let (dir, ctl) = (self.dir, self.ctl);
+            Ok(Some(match Unit::start::<RunState>(dir, &LAYOUT, ctl)? {
+                Start::Finished => return Ok(None),
+                Start::Resume(mut ck) => {
+                    self.restore(&ck, &LAYOUT.checkpoint_path(dir))?;
+                    let unit = Unit::resume(dir, &LAYOUT, ctl, &mut ck.state)?;
+                    (ck.state, unit)
+                }
+                Start::Fresh => {
+                    let unit = Unit::create(dir, &LAYOUT, ctl)?;
+                    for (e, r) in self.rings.iter_mut().enumerate() {
+                        r.obs = r
+                            .env
+                            .reset(Some(rng::derive_seed(self.seed, &format!("ring{e}"))));
+                        self.agent.normalise_obs(&r.obs[0], true, &mut self.obs0[e]);
+                    }
+                    write_snapshot(dir, &self.agent, 0, 0, ctl)?;
+                    let st = RunState {
+                        step: 0,
+                        update: 0,
+                        episode: 0,
+                        agent_rng: self.agent.rng().clone(),
+                        env_rngs: Vec::new(),
+                        env_steps: Vec::new(),
+                        ep_len: vec![0; self.n],
+                        adam_t: Vec::new(),
+                        episodes_len: 0,
+                        updates_len: 0,
+                        cascade_kl_len: 0,
+                        tb_path: unit.tb_path(),
+                        tb_len: 0,
+                        finished: false,
+                    };
+                    (st, unit)
+                }
+            }))
+        }
+
+        /// Restore the agent, its normalisers, player 0's normalised observations and every
+        /// ring mid-episode from checkpoint `ck` (at `path`, for errors).
+        fn restore(&mut self, ck: &Loaded<RunState>, path: &Path) -> Result<()> {
+            let n = self.n;
+            let bad = |m: String| Error::Invalid {
+                path: path.to_owned(),
+                message: m,
+            };
+            let f64s = |name: &str, len: usize| {
+                ck.f64s
+                    .get(name)
+                    .filter(|v| v.len() == len)
+                    .ok_or_else(|| bad(format!("checkpoint lacks {name} of {len} values")))
+            };
+            let agent = &mut self.agent;
+            restore_agent(agent, &ck.f32s, &ck.state.adam_t).map_err(bad)?;
+            let obs_rms = RunningMeanStd::from_flat(f64s("obs_rms", 2 * OBS_DIM + 1)?, OBS_DIM)
+                .ok_or_else(|| bad("obs_rms has the wrong size".into()))?;
+            let ret_rms = RunningMeanStd::from_flat(f64s("ret_rms", 3)?, 1)
+                .ok_or_else(|| bad("ret_rms has the wrong size".into()))?;
+            let beta = f64s("beta", 1)?[0];
+            agent.set_normaliser_state(obs_rms, ret_rms, f64s("ret", n)?, beta);
+            agent.set_rng(ck.state.agent_rng.clone());
+            let s = &ck.state;
+            if s.env_rngs.len() != n || s.env_steps.len() != n || s.ep_len.len() != n {
+                return Err(bad("checkpoint has another number of rings".into()));
+            }
+            let obs = f64s("obs", n * 2 * OBS_DIM)?;
+            let ep_ret = f64s("ep_return", n)?;
+            let obs0_n = ck
+                .f32s
+                .get("obs0_normalised")
+                .filter(|v| v.len() == n * OBS_DIM)
+                .ok_or_else(|| bad("checkpoint lacks obs0_normalised".into()))?;
+            for (o, v) in self.obs0.iter_mut().zip(obs0_n.chunks_exact(OBS_DIM)) {
+                o.extend_from_slice(v);
+            }
+            for (e, r) in self.rings.iter_mut().enumerate() {
+                let name = format!("env{e}.physics");
+                let phys = ck
+                    .f64s
+                    .get(&name)
+                    .ok_or_else(|| bad(format!("checkpoint lacks {name}")))?;
+                r.env.set_physics_state(phys, s.env_steps[e])?;
+                r.env.set_rng(s.env_rngs[e].clone());
+                let o = &obs[e * 2 * OBS_DIM..(e + 1) * 2 * OBS_DIM];
+                r.obs = [o[..OBS_DIM].to_vec(), o[OBS_DIM..].to_vec()];
+                r.ret = ep_ret[e];
+            }
+            Ok(())
+        }
+
+        /// Collect a rollout: every ring steps with both players acting by π1 (player 1's
+        /// action drawn from the same stream, not recorded); player 0's experience, under the
+        /// curriculum's reward (§4.7.2), enters the rollout; one row per finished episode.
+        fn rollout(&mut self, st: &mut RunState, unit: &mut Unit<3>) -> Result<()> {
+            while !self.agent.rollout_full() {
+                let alpha = self.cfg.alpha(st.step, self.total);
+                for (e, r) in self.rings.iter().enumerate() {
+                    self.actions[e][0].copy_from_slice(self.agent.act(&self.obs0[e]));
+                    self.agent
+                        .normalise_obs(&r.obs[1], false, &mut self.scratch);
+                    self.actions[e][1].copy_from_slice(self.agent.sample(&self.scratch));
+                }
+                let steps = self.step_rings();
+                for (e, (step, r)) in steps.iter().zip(&mut self.rings).enumerate() {
                     st.step += 1;
-                    steps_this_call += 1;
+                    self.steps_this_call += 1;
                     st.ep_len[e] += 1;
                     let reward = step.reward(0, alpha);
                     r.ret += reward;
                     let done = step.done();
-                    let rn = agent.normalise_reward(e, reward, done);
-                    agent.observe(rn, done, None);
+                    let rn = self.agent.normalise_reward(e, reward, done);
+                    self.agent.observe(rn, done, None);
                     if let Some(outcome) = step.outcome {
                         let row = [
                             st.episode as f64,
@@ -668,55 +773,74 @@ mod imp {
                         st.ep_len[e] = 0;
                         r.ret = 0.0;
                     }
-                    agent.normalise_obs(&r.obs[0], true, &mut obs0[e]);
+                    self.agent.normalise_obs(&r.obs[0], true, &mut self.obs0[e]);
                 }
             }
+            Ok(())
+        }
 
-            let next: Vec<f32> = obs0.concat();
-            let stats = agent.update(&next);
+        /// Step every ring with its actions (and, at an episode's end, reset it), each on its
+        /// own state, in parallel; the steps.
+        fn step_rings(&mut self) -> Vec<SumoStep> {
+            self.rings
+                .par_iter_mut()
+                .zip(&self.actions)
+                .map(|(r, [a0, a1])| {
+                    let mut step = r.env.step([a0, a1]);
+                    // The ring keeps the observations (moved, not copied: the caller reads only
+                    // the step's rewards and outcome).
+                    r.obs = if step.done() {
+                        r.env.reset(None)
+                    } else {
+                        std::mem::take(&mut step.obs)
+                    };
+                    step
+                })
+                .collect()
+        }
+
+        /// One update of every network, its diagnostics ([`log_update`]) and the curriculum's
+        /// α; a snapshot of π1 every `snapshot_every` updates.
+        fn update_and_log(
+            &mut self,
+            st: &mut RunState,
+            unit: &mut Unit<3>,
+            rollout_start: (u64, std::time::Instant),
+        ) -> Result<()> {
+            let next: Vec<f32> = self.obs0.concat();
+            let stats = self.agent.update(&next);
             st.update += 1;
             let ids = [st.update as f64, st.step as f64];
-            log_update(
-                &mut unit,
-                [UPDATES, CASCADE_KL],
-                &ids,
-                &stats,
-                rollout_start,
-            )?;
+            log_update(unit, [UPDATES, CASCADE_KL], &ids, &stats, rollout_start)?;
             let s = st.step as i64;
-            unit.tb.add_scalar(
-                "charts/alpha",
-                cfg.alpha(st.step.min(total), total) as f32,
-                s,
-            )?;
-            if st.update.is_multiple_of(cfg.snapshot_every) {
-                write_snapshot(dir, &agent, st.update, st.step, ctl)?;
+            let alpha = self.cfg.alpha(st.step.min(self.total), self.total);
+            unit.tb.add_scalar("charts/alpha", alpha as f32, s)?;
+            if st.update.is_multiple_of(self.cfg.snapshot_every) {
+                write_snapshot(self.dir, &self.agent, st.update, st.step, self.ctl)?;
             }
-
-            let finished = st.step >= total;
-            let interrupted = unit.interrupted();
-            let stop = unit.stop_now(finished);
-            if finished
-                || interrupted
-                || stop
-                || runloop::crossed(cfg.checkpoint_every, rollout_start.0, st.step)
-            {
-                if finished && !st.update.is_multiple_of(cfg.snapshot_every) {
-                    write_snapshot(dir, &agent, st.update, st.step, ctl)?;
-                }
-                let mut tensors = state_tensors(&mut st, &agent, &rings);
-                tensors.push(("obs0_normalised".into(), Owned::F32(obs0.concat())));
-                let views: Vec<(&str, Tensor<'_>)> = tensors
-                    .iter()
-                    .map(|(n, t)| (n.as_str(), t.view()))
-                    .collect();
-                unit.checkpoint(&mut st, finished, &views)?;
-            }
-            if interrupted || stop {
-                break;
-            }
+            Ok(())
         }
-        Ok(steps_this_call)
+
+        /// Write the checkpoint ([`state_tensors`] and player 0's normalised observations
+        /// beside `st`), `finished` or not; a finished run also gets a last snapshot if its
+        /// last update had none.
+        fn checkpoint(
+            &mut self,
+            st: &mut RunState,
+            unit: &mut Unit<3>,
+            finished: bool,
+        ) -> Result<()> {
+            if finished && !st.update.is_multiple_of(self.cfg.snapshot_every) {
+                write_snapshot(self.dir, &self.agent, st.update, st.step, self.ctl)?;
+            }
+            let mut tensors = state_tensors(st, &self.agent, &self.rings);
+            tensors.push(("obs0_normalised".into(), Owned::F32(self.obs0.concat())));
+            let views: Vec<(&str, Tensor<'_>)> = tensors
+                .iter()
+                .map(|(n, t)| (n.as_str(), t.view()))
+                .collect();
+            unit.checkpoint(st, finished, &views)
+        }
     }
 
     /// Everything a resumed run needs beside the state's JSON.
