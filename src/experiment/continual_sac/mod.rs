@@ -49,10 +49,9 @@ use serde::{Deserialize, Serialize};
 use crate::agent::sac::{Act, BatchRef, Behaviour, Sac, SacParams, SacStats, scale_action};
 use crate::analysis::metrics::agents;
 use crate::analysis::report::RunMetrics;
-use crate::env::pendulum::Pendulum;
+use crate::env::continuous::{self, ContinuousEnv};
 use crate::env::schedule::ValueSchedule;
-use crate::env::wrappers::Gravity;
-use crate::env::{Env, Space, Step, TimeLimit};
+use crate::env::{Space, Step};
 use crate::error::{Error, Result};
 use crate::experiment::agents::AgentEntry;
 use crate::experiment::check::Check;
@@ -302,63 +301,12 @@ impl ContinualSacConfig {
     }
 }
 
-/// An environment SAC can drive: continuous observations and actions, a gravity knob, and a
-/// random stream that checkpoints can save.
-pub trait ContinuousEnv: Env<Obs = Vec<f64>, Action = Vec<f64>> + Gravity + Send {
-    /// The environment's random stream.
-    fn rng_state(&self) -> Rng;
-    /// Restore the random stream.
-    fn set_rng_state(&mut self, rng: Rng);
-}
-
-impl ContinuousEnv for TimeLimit<Pendulum> {
-    fn rng_state(&self) -> Rng {
-        self.inner().rng().clone()
-    }
-    fn set_rng_state(&mut self, rng: Rng) {
-        self.inner_mut().set_rng(rng);
-    }
-}
-
-#[cfg(feature = "mujoco")]
-impl ContinuousEnv for TimeLimit<crate::env::mujoco::MujocoEnv> {
-    fn rng_state(&self) -> Rng {
-        self.inner().rng().clone()
-    }
-    fn set_rng_state(&mut self, rng: Rng) {
-        self.inner_mut().set_rng(rng);
-    }
-}
-
 /// Make an environment, limited to `episode_steps` per episode (default: its own limit).
 pub fn make_env(env: SacEnv, episode_steps: Option<u64>) -> Result<Box<dyn ContinuousEnv>> {
     env.check_available()?;
-    match env {
-        SacEnv::Pendulum => {
-            let e = Pendulum::new(crate::env::pendulum::DEFAULT_GRAVITY);
-            Ok(match episode_steps {
-                Some(n) => Box::new(TimeLimit::new(e, n)),
-                None => Box::new(e.with_time_limit()),
-            })
-        }
-        _ => make_mujoco(env, episode_steps),
-    }
+    continuous::make(env.id(), episode_steps)
 }
 
-#[cfg(feature = "mujoco")]
-fn make_mujoco(env: SacEnv, episode_steps: Option<u64>) -> Result<Box<dyn ContinuousEnv>> {
-    let e = crate::env::mujoco::MujocoEnv::make(env.id())?;
-    let n = episode_steps.unwrap_or(crate::env::mujoco::MAX_STEPS);
-    Ok(Box::new(TimeLimit::new(e, n)))
-}
-
-#[cfg(not(feature = "mujoco"))]
-fn make_mujoco(env: SacEnv, _episode_steps: Option<u64>) -> Result<Box<dyn ContinuousEnv>> {
-    env.check_available()?;
-    unreachable!("check_available fails without the mujoco feature")
-}
-
-/// The bounds of a box action space.
 fn bounds(space: &Space) -> (Vec<f64>, Vec<f64>) {
     match space {
         Space::Box { low, high } => (low.clone(), high.clone()),

@@ -32,7 +32,8 @@ use serde::{Deserialize, Serialize};
 use crate::agent::ppo::{Ppo, PpoParams, RunningMeanStd, Truncation};
 use crate::analysis::metrics::agents;
 use crate::analysis::report::RunMetrics;
-use crate::env::{Env, Pendulum, Space, TimeLimit};
+use crate::env::continuous::{self, ContinuousEnv};
+use crate::env::Space;
 use crate::error::{Error, Result};
 use crate::experiment::check::Check;
 use crate::experiment::kind::{Experiment, Grid, UnitArgs};
@@ -159,7 +160,7 @@ impl PolicyConsolidationConfig {
     /// Fail with one line if this build cannot make one of the envs.
     fn check_envs(&self) -> Result<()> {
         for id in self.tasks.iter().chain(self.eval.iter().map(|e| &e.env)) {
-            make_env(id, None)?;
+            continuous::make(id, None)?;
         }
         Ok(())
     }
@@ -175,101 +176,11 @@ impl PolicyConsolidationConfig {
     }
 }
 
-/// Env ids these experiments accept.
-const ENV_IDS: [&str; 9] = [
-    "Pendulum-v1",
-    "HalfCheetah-v5",
-    "HalfCheetahBigLeg",
-    "Walker2d-v5",
-    "Walker2dBigLeg",
-    "Humanoid-v5",
-    "HumanoidSmallLeg",
-    "HumanoidBigLeg",
-    "Ant-v5",
-];
-
-/// That `id` at `field` is one of [`ENV_IDS`].
+/// That `id` at `field` is a continuous-control env of the registry.
 fn check_env_id(c: &Check<'_>, field: &str, id: &str) -> Result<()> {
-    c.ensure(
-        ENV_IDS.contains(&id),
-        field,
-        &format!("unknown env `{id}`, expected one of {}", ENV_IDS.join(", ")),
-    )
+    continuous::check_id(id).map_err(|m| Error::config(c.file, field, m))
 }
 
-/// An env PPO can drive and a checkpoint can freeze mid-episode.
-pub trait PpoEnv: Env<Obs = Vec<f64>, Action = Vec<f64>> + Send {
-    /// Everything needed to continue the current episode exactly: random stream, steps into
-    /// the episode, physics state.
-    fn snapshot(&self) -> (Rng, u64, Vec<f64>);
-    /// Restore a [`Self::snapshot`].
-    fn restore(&mut self, rng: Rng, elapsed: u64, physics: &[f64]) -> Result<()>;
-}
-
-impl PpoEnv for TimeLimit<Pendulum> {
-    fn snapshot(&self) -> (Rng, u64, Vec<f64>) {
-        let (th, thdot) = self.inner().state();
-        (self.inner().rng().clone(), self.elapsed(), vec![th, thdot])
-    }
-    fn restore(&mut self, rng: Rng, elapsed: u64, physics: &[f64]) -> Result<()> {
-        let [th, thdot] = physics else {
-            return Err(Error::Run(
-                "Pendulum-v1: physics state must have 2 values".into(),
-            ));
-        };
-        self.inner_mut().set_state(*th, *thdot);
-        self.inner_mut().set_rng(rng);
-        self.set_elapsed(elapsed);
-        Ok(())
-    }
-}
-
-#[cfg(feature = "mujoco")]
-impl PpoEnv for TimeLimit<crate::env::mujoco::MujocoEnv> {
-    fn snapshot(&self) -> (Rng, u64, Vec<f64>) {
-        (
-            self.inner().rng().clone(),
-            self.elapsed(),
-            self.inner().physics_state(),
-        )
-    }
-    fn restore(&mut self, rng: Rng, elapsed: u64, physics: &[f64]) -> Result<()> {
-        self.inner_mut().set_physics_state(physics)?;
-        self.inner_mut().set_rng(rng);
-        self.set_elapsed(elapsed);
-        Ok(())
-    }
-}
-
-/// Make env `id`, limited to `episode_steps` per episode (default: its own limit).
-pub fn make_env(id: &str, episode_steps: Option<u64>) -> Result<Box<dyn PpoEnv>> {
-    if id == "Pendulum-v1" {
-        let e = Pendulum::new(crate::env::pendulum::DEFAULT_GRAVITY);
-        return Ok(match episode_steps {
-            Some(n) => Box::new(TimeLimit::new(e, n)),
-            None => Box::new(e.with_time_limit()),
-        });
-    }
-    make_mujoco(id, episode_steps)
-}
-
-#[cfg(feature = "mujoco")]
-fn make_mujoco(id: &str, episode_steps: Option<u64>) -> Result<Box<dyn PpoEnv>> {
-    let e = crate::env::mujoco::MujocoEnv::make(id)?;
-    Ok(Box::new(TimeLimit::new(
-        e,
-        episode_steps.unwrap_or(crate::env::mujoco::MAX_STEPS),
-    )))
-}
-
-#[cfg(not(feature = "mujoco"))]
-fn make_mujoco(id: &str, _episode_steps: Option<u64>) -> Result<Box<dyn PpoEnv>> {
-    Err(Error::Run(format!(
-        "{id} needs MuJoCo: run scripts/setup_mujoco.sh, then build with --features mujoco"
-    )))
-}
-
-/// The bounds of a box space.
 fn box_bounds(space: &Space) -> Result<(Vec<f64>, Vec<f64>)> {
     match space {
         Space::Box { low, high } => Ok((low.clone(), high.clone())),
@@ -423,11 +334,11 @@ struct PcRun<'a> {
     /// The agent's hyperparameters.
     params: PpoParams,
     /// One env per task.
-    envs: Vec<Box<dyn PpoEnv>>,
+    envs: Vec<Box<dyn ContinuousEnv>>,
     /// The observation's length.
     obs_dim: usize,
     /// The evaluation env (Fig 4.4a), if any.
-    eval_env: Option<Box<dyn PpoEnv>>,
+    eval_env: Option<Box<dyn ContinuousEnv>>,
     /// The agent.
     agent: Ppo,
     /// The number of policies of the cascade.
@@ -461,7 +372,7 @@ impl<'a> PcRun<'a> {
         let envs = cfg
             .tasks
             .iter()
-            .map(|t| make_env(t, cfg.episode_steps))
+            .map(|t| continuous::make(t, cfg.episode_steps))
             .collect::<Result<Vec<_>>>()?;
         let obs_dim = match envs[0].observation_space() {
             Space::Box { low, .. } => low.len(),
@@ -481,7 +392,7 @@ impl<'a> PcRun<'a> {
         let eval_env = cfg
             .eval
             .as_ref()
-            .map(|e| make_env(&e.env, cfg.episode_steps))
+            .map(|e| continuous::make(&e.env, cfg.episode_steps))
             .transpose()?;
         let agent = Ppo::new(
             obs_dim,
@@ -721,7 +632,7 @@ const UPDATES_HEADER: [&str; 12] = update_header(&["update", "step", "task"]);
 fn evaluate(
     agent: &mut Ppo,
     k0: usize,
-    env: &mut dyn PpoEnv,
+    env: &mut dyn ContinuousEnv,
     rng: &mut Rng,
     scratch: &mut Vec<f32>,
 ) -> f64 {
@@ -744,7 +655,7 @@ fn evaluate(
 fn state_tensors(
     st: &mut RunState,
     agent: &Ppo,
-    envs: &[Box<dyn PpoEnv>],
+    envs: &[Box<dyn ContinuousEnv>],
     raw_obs: &[f64],
     ep_return: f64,
 ) -> Vec<(String, Owned)> {
