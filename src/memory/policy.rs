@@ -123,7 +123,10 @@ pub fn kl_grad(
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct CascadeParams {
-    /// β of eq. 4.8 (Table 4.1: 0.5); also fixed-KL PPO's β and adaptive-KL's initial one.
+    /// β of eq. 4.8; also fixed-KL PPO's β and adaptive-KL's initial one. Default 1 (the
+    /// adaptive-KL start of PPO's paper, and this crate's default since its first version, so
+    /// that a clip agent's logged β and checkpoints of agents that leave β unset stay as
+    /// they were); Table 4.1's PC β of 0.5 is set by every PC config.
     pub beta: f64,
     /// Direction of each policy's own term `D(π_k, π_k^old)` (eq. 4.8; thesis: new‖old);
     /// `kl_direction` in a config.
@@ -143,7 +146,7 @@ pub struct CascadeParams {
 impl Default for CascadeParams {
     fn default() -> Self {
         Self {
-            beta: 0.5,
+            beta: 1.0,
             own_direction: KlDirection::NewOld,
             n_policies: 8,
             omega: 4.0,
