@@ -57,11 +57,25 @@ impl<O> AgentEntry<O> {
         for (k, v) in &self.overrides {
             merged.insert(k.clone(), v.clone());
         }
-        serde_path_to_error::deserialize(toml::Value::Table(merged)).map_err(|e| {
-            let field = e.path().to_string();
-            let message = e.into_inner().message().to_string();
-            (if field == "." { String::new() } else { field }, message)
-        })
+        loop {
+            let err = match serde_path_to_error::deserialize(toml::Value::Table(merged.clone())) {
+                Ok(p) => return Ok(p),
+                Err(e) => e,
+            };
+            let field = err.path().to_string();
+            let message = err.into_inner().message().to_string();
+            // An agent key under a field's old name (an alias, e.g. `replay_size`) meets the
+            // shared value under its new one: the agent's wins.
+            if let Some(dup) = message
+                .strip_prefix("duplicate field `")
+                .and_then(|m| m.strip_suffix('`'))
+                && !self.overrides.contains_key(dup)
+                && merged.remove(dup).is_some()
+            {
+                continue;
+            }
+            return Err((if field == "." { String::new() } else { field }, message));
+        }
     }
 
     /// [`Self::params`] for a run that has been validated already: an error (which
@@ -119,6 +133,18 @@ mod tests {
             .params(&PpoParams::default())
             .unwrap_err();
         assert_eq!(f, "horizon", "{m}");
+    }
+
+    #[test]
+    fn an_old_name_in_the_agent_table_replaces_the_shared_value() {
+        let p = entry("name = \"a\"\nlr = 1e-5")
+            .params(&PpoParams::default())
+            .unwrap();
+        assert_eq!(p.learning_rate, 1e-5);
+        let (f, m) = entry("name = \"a\"\nlr = 1e-5\nlearning_rate = 1e-4")
+            .params(&PpoParams::default())
+            .unwrap_err();
+        assert!(m.contains("duplicate field"), "{f}: {m}");
     }
 
     #[test]
