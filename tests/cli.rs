@@ -130,6 +130,30 @@ fn killed_run_resumes_to_identical_metrics() {
 }
 
 #[test]
+fn diverging_gridworld_run_stops_with_a_message() {
+    let tmp = tempfile::tempdir().unwrap();
+    // Q(λ) with α = 1e300: the first reward puts ~1e300 into the table and the next
+    // bootstrapped target overflows it, well inside the first epoch.
+    let text = "name = \"nan\"\nseeds = [3]\nscale = 0.01\n[gridworld]\n\
+                [gridworld.q_lambda]\nlearning_rate = 1e300\n";
+    let cfg = write(tmp.path(), "nan.toml", text);
+    let out = cascade(&[
+        "run",
+        cfg.to_str().unwrap(),
+        "--out",
+        tmp.path().to_str().unwrap(),
+        "-q",
+    ]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!err.contains("panicked"), "{err}");
+    assert!(
+        err.starts_with("error: ") && err.contains("run diverged: episode "),
+        "{err}"
+    );
+}
+
+#[test]
 fn reproduce_makes_each_figure_at_small_scale() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().to_str().unwrap();

@@ -147,7 +147,9 @@ impl QLambda {
         })
     }
 
-    /// ε-greedy action in state `s`; ties between greedy actions are broken uniformly.
+    /// ε-greedy action in state `s`; ties between greedy actions are broken uniformly. A
+    /// row of NaNs (a diverged table, which the experiment's loop detects at the episode's
+    /// end) has no greedy action: the action is then uniform.
     pub fn act(&mut self, s: usize) -> usize {
         if self.rng.random::<f64>() < self.params.epsilon {
             return self.rng.random_range(0..self.n_actions);
@@ -155,6 +157,9 @@ impl QLambda {
         let row = &self.q[s * self.n_actions..(s + 1) * self.n_actions];
         let best = row.iter().copied().fold(f64::NEG_INFINITY, f64::max);
         let ties = row.iter().filter(|&&v| v == best).count();
+        if ties == 0 {
+            return self.rng.random_range(0..self.n_actions);
+        }
         let mut pick = if ties > 1 {
             self.rng.random_range(0..ties)
         } else {
@@ -305,6 +310,15 @@ mod tests {
         assert!((ag.q()[2] - 0.1 * delta).abs() < 1e-15);
         // (0, 1) got η δ γλ on top.
         assert!((ag.q()[1] - (1.0 + 0.1 * delta * 0.81)).abs() < 1e-15);
+    }
+
+    #[test]
+    fn a_row_of_nans_still_gives_an_action() {
+        let mut ag = agent(Consolidation::None);
+        ag.q_mut().fill(f64::NAN);
+        for _ in 0..50 {
+            assert!(ag.act(1) < 2);
+        }
     }
 
     #[test]

@@ -619,7 +619,8 @@ impl<'a> GridRun<'a> {
 
     /// Episode `ep` with goal `task`, the agent learning at every step (Gymnasium: the
     /// environment is seeded on its first reset only); logged to `episodes.csv` and the
-    /// epoch's measurements, and every 100 episodes their mean length to TensorBoard.
+    /// epoch's measurements, and every 100 episodes their mean length to TensorBoard. A
+    /// Q-table that stopped being finite ends the unit before the episode is logged.
     fn episode(&mut self, ep: u64, epoch: u64, task: usize) -> Result<()> {
         let (env, agent) = (&mut self.env, &mut self.agent);
         env.inner_mut().set_goal(self.cfg.schedule.goals[task]);
@@ -637,6 +638,13 @@ impl<'a> GridRun<'a> {
             }
         };
         agent.end_episode();
+        // Every chain variable feeds the visible table at each step, so a non-finite value
+        // anywhere shows here within one step ([`Unit::diverged`] keeps the last good
+        // checkpoint).
+        let mass: f64 = agent.q().iter().map(|v| v.abs()).sum();
+        if let Some(bad) = runloop::non_finite(&[("sum |Q|", mass)]) {
+            return Err(self.unit.diverged(&format!("episode {ep} ({bad})")));
+        }
         let st = &mut self.state;
         st.total_steps += length;
         self.steps_this_call += length;
