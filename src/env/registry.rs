@@ -374,18 +374,31 @@ where
 /// The largest gravity magnitude accepted, m/s² (Jupiter's is ≈ 25; the thesis goes to 17).
 pub const MAX_GRAVITY: f64 = 1000.0;
 
+/// MuJoCo's default gravity (the z component, m/s²).
+pub const MUJOCO_DEFAULT_GRAVITY: f64 = -9.81;
+
+/// The env's own gravity in its convention: a magnitude for CartPole (9.8) and Pendulum
+/// ([`super::pendulum::DEFAULT_GRAVITY`]), the z component for the MuJoCo bodies
+/// ([`MUJOCO_DEFAULT_GRAVITY`]); `None` for the grid world and Catcher, which have none.
+pub fn default_gravity(id: &str) -> Option<f64> {
+    match id {
+        "CartPole-v1" | "CartPoleLong" => Some(9.8),
+        "Pendulum-v1" => Some(super::pendulum::DEFAULT_GRAVITY),
+        "GridWorld" | "Catcher" => None,
+        _ => Some(MUJOCO_DEFAULT_GRAVITY),
+    }
+}
+
 /// Check a gravity `g` for env `id` in that env's own convention: Cart-Pole and Pendulum take
 /// the magnitude, pointing down (> 0, e.g. 9.8), the MuJoCo bodies the z component of the
 /// gravity vector (< 0, e.g. −9.81); at most [`MAX_GRAVITY`] in size. The error (the
 /// expected form) is for the caller to attach to its field or flag. Ids without a gravity
 /// knob pass: using the knob on them is refused where it is used.
 pub fn check_gravity(id: &str, g: f64) -> std::result::Result<(), String> {
-    let (down_positive, default) = match id {
-        "CartPole-v1" | "CartPoleLong" => (true, 9.8),
-        "Pendulum-v1" => (true, 10.0),
-        "GridWorld" | "Catcher" => return Ok(()),
-        _ => (false, -9.81),
+    let Some(default) = default_gravity(id) else {
+        return Ok(());
     };
+    let down_positive = default > 0.0;
     let ok =
         g.is_finite() && g.abs() <= MAX_GRAVITY && if down_positive { g > 0.0 } else { g < 0.0 };
     if ok {

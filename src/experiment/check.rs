@@ -115,6 +115,11 @@ impl Check<'_> {
         Ok(())
     }
 
+    /// `id` must be a continuous-control env of the registry ([`crate::env::continuous::ids`]).
+    pub fn continuous_env(&self, field: &str, id: &str) -> Result<()> {
+        crate::env::continuous::check_id(id).map_err(|m| Error::config(self.file, field, m))
+    }
+
     /// A count must be at least `min`.
     pub fn at_least(&self, field: &str, value: u64, min: u64) -> Result<()> {
         self.ensure(

@@ -286,7 +286,7 @@ fn draw(
                 partial,
                 format!(
                     "SAC on {}: training and evaluation return (mean ± s.e., {})",
-                    cfg.env.id(),
+                    &cfg.env,
                     plot::seeds(seeds.len())
                 ),
             ),
@@ -325,7 +325,7 @@ fn draw(
                     partial,
                     format!(
                         "SAC on {}: evaluation return at each gravity (mean ± s.e., {})",
-                        cfg.env.id(),
+                        &cfg.env,
                         plot::seeds(seeds.len())
                     ),
                 ),

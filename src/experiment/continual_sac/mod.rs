@@ -64,68 +64,6 @@ use crate::run::rundir::{RunControl, Tensor};
 use crate::run::runloop::{self, Layout, Marks, Resumable, Start, Unit};
 use std::any::Any;
 
-/// The environments this experiment can train on.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-pub enum SacEnv {
-    /// Gymnasium's Pendulum-v1 (gravity `g`, default 10).
-    #[serde(rename = "Pendulum-v1")]
-    Pendulum,
-    /// MuJoCo HalfCheetah-v5 (feature `mujoco`; gravity z, default −9.81).
-    #[serde(rename = "HalfCheetah-v5")]
-    HalfCheetah,
-    /// MuJoCo Ant-v5 (feature `mujoco`).
-    #[serde(rename = "Ant-v5")]
-    Ant,
-    /// MuJoCo Walker2d-v5 (feature `mujoco`).
-    #[serde(rename = "Walker2d-v5")]
-    Walker2d,
-    /// MuJoCo Humanoid-v5 (feature `mujoco`).
-    #[serde(rename = "Humanoid-v5")]
-    Humanoid,
-}
-
-/// MuJoCo's default gravity (z component, m/s²).
-pub const MUJOCO_DEFAULT_GRAVITY: f64 = -9.81;
-
-impl SacEnv {
-    /// Gymnasium's id.
-    pub fn id(self) -> &'static str {
-        match self {
-            SacEnv::Pendulum => "Pendulum-v1",
-            SacEnv::HalfCheetah => "HalfCheetah-v5",
-            SacEnv::Ant => "Ant-v5",
-            SacEnv::Walker2d => "Walker2d-v5",
-            SacEnv::Humanoid => "Humanoid-v5",
-        }
-    }
-
-    /// Whether the environment needs the `mujoco` feature.
-    pub fn needs_mujoco(self) -> bool {
-        self != SacEnv::Pendulum
-    }
-
-    /// The environment's own gravity.
-    pub fn default_gravity(self) -> f64 {
-        match self {
-            SacEnv::Pendulum => crate::env::pendulum::DEFAULT_GRAVITY,
-            _ => MUJOCO_DEFAULT_GRAVITY,
-        }
-    }
-
-    /// Fail with a one-line error if this build cannot make the environment.
-    pub fn check_available(self) -> Result<()> {
-        if self.needs_mujoco() && !crate::env::registry::HAS_MUJOCO {
-            return Err(Error::Env(format!(
-                "continual_sac.env = \"{id}\" needs MuJoCo: run `scripts/setup_mujoco.sh`, then \
-                 build with `--features mujoco` (e.g. `cargo run --release --features mujoco -- \
-                 reproduce …`)",
-                id = self.id()
-            )));
-        }
-        Ok(())
-    }
-}
-
 /// One agent of the comparison: its name, its replay database and IRM penalty, and any
 /// [`SacParams`] field it changes of `[continual_sac.sac]` (§5.8's `importance_sampling`,
 /// `refer`, `brac_alpha`, …).
@@ -168,8 +106,9 @@ impl Default for EvalConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ContinualSacConfig {
-    /// The environment.
-    pub env: SacEnv,
+    /// The environment: a continuous-control id of the registry
+    /// ([`crate::env::continuous::ids`]), Pendulum-v1 or a MuJoCo body (feature `mujoco`).
+    pub env: String,
     /// Environment steps per run at scale 1.
     pub total_steps: u64,
     /// The gravity over training (default: the environment's own, fixed).
@@ -215,6 +154,7 @@ fn default_checkpoint_every() -> u64 {
 impl ContinualSacConfig {
     /// Check every value.
     fn validate_section(&self, c: &Check<'_>) -> Result<()> {
+        c.continuous_env("continual_sac.env", &self.env)?;
         c.at_least("continual_sac.total_steps", self.total_steps, 1)?;
         c.at_most(
             "continual_sac.total_steps",
@@ -263,7 +203,7 @@ impl ContinualSacConfig {
                 _ => &[("from", g.from), ("to", g.to)],
             };
             for &(end, v) in ends {
-                crate::env::registry::check_gravity(self.env.id(), v).map_err(|m| {
+                crate::env::registry::check_gravity(&self.env, v).map_err(|m| {
                     Error::config(c.file, format!("continual_sac.gravity.{end}"), m)
                 })?;
             }
@@ -276,7 +216,7 @@ impl ContinualSacConfig {
             1,
         )?;
         for (i, &g) in self.eval.gravities.iter().enumerate() {
-            crate::env::registry::check_gravity(self.env.id(), g).map_err(|m| {
+            crate::env::registry::check_gravity(&self.env, g).map_err(|m| {
                 Error::config(c.file, format!("continual_sac.eval.gravities[{i}]"), m)
             })?;
         }
@@ -296,15 +236,12 @@ impl ContinualSacConfig {
                 g.steps = ((g.steps as f64 * scale).round() as u64).max(1);
                 g
             }
-            None => ValueSchedule::fixed(self.env.default_gravity()),
+            None => ValueSchedule::fixed(
+                crate::env::registry::default_gravity(&self.env)
+                    .expect("a continuous-control env has a gravity"),
+            ),
         }
     }
-}
-
-/// Make an environment, limited to `episode_steps` per episode (default: its own limit).
-pub fn make_env(env: SacEnv, episode_steps: Option<u64>) -> Result<Box<dyn ContinuousEnv>> {
-    env.check_available()?;
-    continuous::make(env.id(), episode_steps)
 }
 
 fn bounds(space: &Space) -> (Vec<f64>, Vec<f64>) {
@@ -514,8 +451,8 @@ impl<'a> SacRun<'a> {
     ) -> Result<Self> {
         let total = cfg.total_steps(scale);
         let schedule = cfg.schedule(scale);
-        let env = make_env(cfg.env, cfg.episode_steps)?;
-        let eval_env = make_env(cfg.env, cfg.episode_steps)?;
+        let env = continuous::make(&cfg.env, cfg.episode_steps)?;
+        let eval_env = continuous::make(&cfg.env, cfg.episode_steps)?;
         let (low, high) = bounds(&env.action_space());
         let base_obs = match env.observation_space() {
             Space::Box { low, .. } => low.len(),
@@ -965,7 +902,7 @@ impl Experiment for ContinualSacConfig {
     }
 
     fn check_available(&self) -> Result<()> {
-        self.env.check_available()
+        continuous::make(&self.env, None).map(|_| ())
     }
 
     fn grid(&self, scale: f64) -> Option<Grid> {

@@ -125,7 +125,7 @@ impl PolicyConsolidationConfig {
             "must list 1 to 16 env ids",
         )?;
         for (i, t) in self.tasks.iter().enumerate() {
-            check_env_id(c, &format!("{s}.tasks[{i}]"), t)?;
+            c.continuous_env(&format!("{s}.tasks[{i}]"), t)?;
         }
         c.at_least(&format!("{s}.total_steps"), self.total_steps, 1)?;
         c.ensure(
@@ -147,7 +147,7 @@ impl PolicyConsolidationConfig {
             }
         }
         if let Some(e) = &self.eval {
-            check_env_id(c, &format!("{s}.eval.env"), &e.env)?;
+            c.continuous_env(&format!("{s}.eval.env"), &e.env)?;
             c.at_least(&format!("{s}.eval.every"), e.every, 1)?;
             c.at_least(&format!("{s}.eval.episodes"), e.episodes, 1)?;
         }
@@ -174,11 +174,6 @@ impl PolicyConsolidationConfig {
     pub fn switch_every(&self, agent: &PpoAgentSpec) -> u64 {
         agent.options.switch_every.unwrap_or(self.switch_every)
     }
-}
-
-/// That `id` at `field` is a continuous-control env of the registry.
-fn check_env_id(c: &Check<'_>, field: &str, id: &str) -> Result<()> {
-    continuous::check_id(id).map_err(|m| Error::config(c.file, field, m))
 }
 
 fn box_bounds(space: &Space) -> Result<(Vec<f64>, Vec<f64>)> {
