@@ -14,6 +14,12 @@ use crate::error::{Error, Result};
 use crate::experiment::check::Check;
 use crate::run::rundir::RunControl;
 
+/// A length (steps, episodes, pulls) `n` of a config at `scale`: rounded to the nearest whole
+/// number, at least 1. Every kind sizes its runs with it.
+pub fn scaled(n: u64, scale: f64) -> u64 {
+    ((n as f64 * scale).round() as u64).max(1)
+}
+
 /// An experiment's grid of units: its agents with each one's length per seed.
 #[derive(Debug, Clone)]
 pub struct Grid {

@@ -15,7 +15,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
 use crate::experiment::check::Check;
-use crate::experiment::kind::{Experiment, Grid, UnitArgs};
+use crate::experiment::kind::{Experiment, Grid, UnitArgs, scaled};
 use crate::memory::{BennaFusiChain, ChainParams};
 use crate::rng::{self, Rng};
 use crate::run::rundir::{self, Tensor, run_dir};
@@ -81,7 +81,7 @@ impl Resumable<1> for State {
 
 impl BanditConfig {
     fn pulls(&self, scale: f64) -> u64 {
-        ((self.pulls as f64 * scale).round() as u64).max(1)
+        scaled(self.pulls, scale)
     }
 }
 

@@ -55,7 +55,7 @@ use crate::env::{Space, Step};
 use crate::error::{Error, Result};
 use crate::experiment::agents::AgentEntry;
 use crate::experiment::check::Check;
-use crate::experiment::kind::{Experiment, Grid, UnitArgs};
+use crate::experiment::kind::{Experiment, Grid, UnitArgs, scaled};
 use crate::memory::replay::{
     AnyReplay, Batch, Dims, ReplayBuffer, ReplayConfig, ReplayKind, ReplayParts, Transition,
 };
@@ -226,14 +226,14 @@ impl ContinualSacConfig {
 
     /// Steps per run at `scale`.
     pub fn total_steps(&self, scale: f64) -> u64 {
-        ((self.total_steps as f64 * scale).round() as u64).max(1)
+        scaled(self.total_steps, scale)
     }
 
     /// The gravity schedule at `scale`.
     pub fn schedule(&self, scale: f64) -> ValueSchedule {
         match self.gravity {
             Some(mut g) => {
-                g.steps = ((g.steps as f64 * scale).round() as u64).max(1);
+                g.steps = scaled(g.steps, scale);
                 g
             }
             None => ValueSchedule::fixed(

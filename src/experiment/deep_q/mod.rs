@@ -97,7 +97,7 @@ use crate::env::{CartPole, Catcher, Env, Step, TimeLimit, cart_pole, catcher};
 use crate::error::{Error, Result};
 use crate::experiment::agents::AgentEntry;
 use crate::experiment::check::Check;
-use crate::experiment::kind::{Experiment, Grid, UnitArgs};
+use crate::experiment::kind::{Experiment, Grid, UnitArgs, scaled};
 use crate::rng::{self, Rng};
 use crate::run::rundir::{self, Loaded, RunControl, Tensor};
 use crate::run::runloop::{self, Layout, Marks, Resumable, Start, Unit};
@@ -738,7 +738,7 @@ impl DeepQConfig {
         let tau = self.agent.tau;
         match self.scale_mode {
             ScaleMode::Epochs => {
-                let scaled = ((epe as f64 * scale).round() as u64).max(1);
+                let scaled = scaled(epe, scale);
                 // A factor kept per episode, so that `1/scale` thesis episodes' worth is kept
                 // per shortened one (exact at scale 1: `powf(1.0)`).
                 let per_episode = |keep: f64| keep.powf(epe as f64 / scaled as f64);
@@ -756,7 +756,7 @@ impl DeepQConfig {
                 }
             }
             ScaleMode::Truncate => {
-                let total = ((epe.saturating_mul(epochs) as f64 * scale).round() as u64).max(1);
+                let total = scaled(epe.saturating_mul(epochs), scale);
                 Schedule {
                     episodes_per_epoch: epe,
                     epochs: total.div_ceil(epe),

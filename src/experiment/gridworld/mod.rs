@@ -28,7 +28,7 @@ use crate::env::schedule::TaskSwitch;
 use crate::env::{Env, TimeLimit};
 use crate::error::{Error, Result};
 use crate::experiment::check::Check;
-use crate::experiment::kind::{Experiment, Grid, UnitArgs};
+use crate::experiment::kind::{Experiment, Grid, UnitArgs, scaled};
 use crate::memory::FlowScaling;
 use crate::rng::{self, Rng};
 use crate::run::rundir::{self, RunControl, Tensor};
@@ -322,7 +322,7 @@ impl GridworldConfig {
 
     /// Episodes per epoch at `scale`.
     pub fn episodes_per_epoch(&self, scale: f64) -> u64 {
-        ((self.schedule.episodes_per_epoch as f64 * scale).round() as u64).max(1)
+        scaled(self.schedule.episodes_per_epoch, scale)
     }
 }
 

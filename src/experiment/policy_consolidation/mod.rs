@@ -36,7 +36,7 @@ use crate::env::Space;
 use crate::env::continuous::{self, ContinuousEnv};
 use crate::error::{Error, Result};
 use crate::experiment::check::Check;
-use crate::experiment::kind::{Experiment, Grid, UnitArgs};
+use crate::experiment::kind::{Experiment, Grid, UnitArgs, scaled};
 use crate::experiment::ppo_shared::{
     Owned, PpoAgentSpec, agent_tensors, check_agents, log_update, restore_agent, update_header,
 };
@@ -167,7 +167,7 @@ impl PolicyConsolidationConfig {
 
     /// Steps per run at `scale`.
     pub fn total_steps(&self, scale: f64) -> u64 {
-        ((self.total_steps as f64 * scale).round() as u64).max(1)
+        scaled(self.total_steps, scale)
     }
 
     /// The switching period of `agent`.

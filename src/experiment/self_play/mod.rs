@@ -40,7 +40,7 @@ use serde::{Deserialize, Serialize};
 use crate::agent::ppo::PpoParams;
 use crate::error::{Error, Result};
 use crate::experiment::check::Check;
-use crate::experiment::kind::{Experiment, Grid, UnitArgs};
+use crate::experiment::kind::{Experiment, Grid, UnitArgs, scaled};
 use crate::experiment::ppo_shared::PpoAgentSpec;
 use std::any::Any;
 
@@ -138,7 +138,7 @@ impl SelfPlayConfig {
 
     /// Steps per run at `scale`.
     pub fn total_steps(&self, scale: f64) -> u64 {
-        ((self.total_steps as f64 * scale).round() as u64).max(1)
+        scaled(self.total_steps, scale)
     }
 
     /// The curriculum's α at `step` of a run of `total` steps.
