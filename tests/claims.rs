@@ -5,7 +5,7 @@
 
 use std::path::{Path, PathBuf};
 
-use cascade_rl::analysis::claims::{self, Claim, Verdict};
+use cascade_rl::analysis::claims::{self, Claim, Combined, Verdict};
 use cascade_rl::analysis::partial::{Completeness, Counts, UnitProgress, UnitState};
 use serde_json::Value;
 
@@ -18,8 +18,16 @@ fn repo(p: &str) -> PathBuf {
 /// A claim on the grid world's time to first reward over the revisits: `agent` better than
 /// `than`.
 fn claim(id: &str, agent: &str, than: &[&str]) -> Claim {
+    claims::parse(&claim_toml(id, agent, than), "test.toml")
+        .unwrap()
+        .claims
+        .remove(0)
+}
+
+/// [`claim`]'s `[[claim]]` entry as TOML.
+fn claim_toml(id: &str, agent: &str, than: &[&str]) -> String {
     let than: Vec<String> = than.iter().map(|s| format!("\"{s}\"")).collect();
-    let text = format!(
+    format!(
         r#"[[claim]]
 id = "{id}"
 figure = "3.2"
@@ -36,8 +44,7 @@ config = {{ kind = "gridworld", settings = {{ "gridworld.schedule.goals" = ["upp
 thesis = {{ length = 240000, seeds = 3, description = "24 epochs × 10,000 episodes" }}
 "#,
         than.join(", ")
-    );
-    claims::parse(&text, "test.toml").unwrap().remove(0)
+    )
 }
 
 /// A copy of the committed Fig 3.2 run under `root/name`, its summary changed by `edit`
@@ -69,7 +76,7 @@ fn agent<'a>(s: &'a mut Value, name: &str) -> &'a mut Value {
 }
 
 fn verdict(c: &Claim, dir: &Path) -> (Verdict, String, claims::Ledger) {
-    let l = claims::evaluate(std::slice::from_ref(c), &[dir.to_owned()]).unwrap();
+    let l = claims::evaluate(std::slice::from_ref(c), &[], &[dir.to_owned()]).unwrap();
     (l.claims[0].verdict, l.claims[0].label.clone(), l)
 }
 
@@ -92,32 +99,30 @@ fn a_clear_effect_is_supported_and_its_reverse_refuted() {
     assert_eq!(v, Verdict::Refuted);
 }
 
+/// The modified agent's times to first reward become the control's, one seed a little
+/// faster, one slower: the two overlap.
+fn modified_like_control(s: &mut Value) {
+    let control = agent(s, "control")["time_to_first_reward"].clone();
+    let mut mine = control.clone();
+    for (k, row) in mine["per_seed"]
+        .as_array_mut()
+        .unwrap()
+        .iter_mut()
+        .enumerate()
+    {
+        for v in row.as_array_mut().unwrap() {
+            if let Some(x) = v.as_f64() {
+                *v = (x * [0.9, 1.0, 1.1][k]).into();
+            }
+        }
+    }
+    agent(s, "modified_benna_fusi")["time_to_first_reward"] = mine;
+}
+
 #[test]
 fn overlapping_seeds_are_inconclusive() {
     let tmp = tempfile::tempdir().unwrap();
-    // The modified agent's times become the control's, one seed a little faster, one slower.
-    run_dir(
-        tmp.path(),
-        "r",
-        |s| {
-            let control = agent(s, "control")["time_to_first_reward"].clone();
-            let mut mine = control.clone();
-            for (k, row) in mine["per_seed"]
-                .as_array_mut()
-                .unwrap()
-                .iter_mut()
-                .enumerate()
-            {
-                for v in row.as_array_mut().unwrap() {
-                    if let Some(x) = v.as_f64() {
-                        *v = (x * [0.9, 1.0, 1.1][k]).into();
-                    }
-                }
-            }
-            agent(s, "modified_benna_fusi")["time_to_first_reward"] = mine;
-        },
-        |c| c,
-    );
+    run_dir(tmp.path(), "r", modified_like_control, |c| c);
     let (v, _, l) = verdict(
         &claim("overlap", "modified_benna_fusi", &["control"]),
         tmp.path(),
@@ -259,7 +264,7 @@ fn bad_claims_name_the_field_and_the_expected_form() {
 #[test]
 fn the_committed_results_agree_with_the_recomputation() {
     let claims = claims::parse(claims::CLAIMS_TOML, "experiments/claims.toml").unwrap();
-    let l = claims::evaluate(&claims, &[repo("docs/results")]).unwrap();
+    let l = claims::evaluate(&claims.claims, &claims.combined, &[repo("docs/results")]).unwrap();
     let get = |id: &str| l.claims.iter().find(|c| c.claim.id == id).unwrap();
     // Fig 3.2: modified Benna-Fusi fastest to the first reward over epochs 2–23.
     let r = get("fig3_2_modified_fastest_first_reward");
@@ -353,4 +358,200 @@ fn claims_md_is_what_the_command_generates() {
         err.contains("/no/such/dir") && !err.contains("panicked"),
         "{err}"
     );
+}
+
+/// A combined claim `id` of `all_of`.
+fn combined(id: &str, all_of: &[&str]) -> Combined {
+    Combined {
+        id: id.into(),
+        figure: "3.2".into(),
+        section: "3.3.1".into(),
+        quote: "q".into(),
+        statement: "s".into(),
+        all_of: all_of.iter().map(|p| p.to_string()).collect(),
+        hinges_on: Vec::new(),
+    }
+}
+
+/// The ledger of `parts` and `combined` over `dir`.
+fn ledger(parts: &[Claim], combined: &[Combined], dir: &Path) -> claims::Ledger {
+    let l = claims::evaluate(parts, combined, &[dir.to_owned()]).unwrap();
+    assert_eq!(
+        l.counts.values().sum::<usize>(),
+        parts.len() + combined.len(),
+        "each combined claim counts as one claim"
+    );
+    l
+}
+
+/// The verdict and label of the one combined claim `id` of `all_of` over `parts` on `dir`.
+fn combined_verdict(parts: &[Claim], id: &str, all_of: &[&str], dir: &Path) -> (Verdict, String) {
+    let l = ledger(parts, &[combined(id, all_of)], dir);
+    (l.combined[0].verdict, l.combined[0].label.clone())
+}
+
+#[test]
+fn a_combined_claim_takes_its_verdict_from_its_parts() {
+    let tmp = tempfile::tempdir().unwrap();
+    run_dir(tmp.path(), "r", |_| {}, |c| c);
+    let dir = tmp.path();
+    let mut elsewhere = claim("elsewhere", "benna_fusi", &["control_lr1e-3"]);
+    elsewhere.config.kind = "deep_q".into();
+    elsewhere.config.settings.clear();
+    let mut elsewhere2 = elsewhere.clone();
+    elsewhere2.id = "elsewhere2".into();
+    let parts = [
+        claim("modified", "modified_benna_fusi", &["control"]),
+        claim("bf", "benna_fusi", &["control"]),
+        claim("reverse", "control", &["modified_benna_fusi"]),
+        elsewhere,
+        elsewhere2,
+    ];
+    let verdicts: Vec<Verdict> = ledger(&parts, &[], dir)
+        .claims
+        .iter()
+        .map(|r| r.verdict)
+        .collect();
+    use Verdict::*;
+    assert_eq!(verdicts, [Supported, Supported, Refuted, NotRun, NotRun]);
+    // Every part supported: supported.
+    let v = combined_verdict(&parts, "c", &["modified", "bf"], dir);
+    assert_eq!(v, (Supported, "supported".into()));
+    // One part refuted: refuted, whatever the others are.
+    let v = combined_verdict(&parts, "c", &["modified", "reverse"], dir);
+    assert_eq!(v, (Refuted, "refuted".into()));
+    let v = combined_verdict(&parts, "c", &["reverse", "elsewhere"], dir);
+    assert_eq!(v, (Refuted, "refuted — 1 of 2 parts run".into()));
+    // No part run: not run.
+    let v = combined_verdict(&parts, "c", &["elsewhere", "elsewhere2"], dir);
+    assert_eq!(v, (NotRun, "not run".into()));
+    // Supported beside not run: inconclusive, saying how many parts ran.
+    let v = combined_verdict(&parts, "c", &["modified", "elsewhere"], dir);
+    assert_eq!(v, (Inconclusive, "inconclusive — 1 of 2 parts run".into()));
+    // The combined claim's columns: its parts' verdicts, how many ran, their seeds and runs.
+    let l = ledger(&parts, &[combined("c", &["modified", "elsewhere"])], dir);
+    let r = &l.combined[0];
+    assert_eq!(
+        (r.parts_run, r.seeds, r.runs.clone()),
+        (1, Some([3, 3]), vec!["r".to_string()])
+    );
+    let md = claims::markdown(&l);
+    assert!(
+        md.contains(
+            "| **inconclusive — 1 of 2 parts run** | modified: supported; elsewhere: not run \
+             | 1 of 2 parts run, down to 100 % | 3 | [r](r/) |"
+        ),
+        "{md}"
+    );
+    // A combined claim of combined claims, listed before its part: evaluated after it, and in
+    // the table right after the last of its parts.
+    let l = ledger(
+        &parts,
+        &[
+            combined("outer", &["inner", "reverse"]),
+            combined("inner", &["modified", "bf"]),
+        ],
+        dir,
+    );
+    let got: Vec<(&str, Verdict)> = l
+        .combined
+        .iter()
+        .map(|r| (r.claim.id.as_str(), r.verdict))
+        .collect();
+    assert_eq!(got, [("outer", Refuted), ("inner", Supported)]);
+    let md = claims::markdown(&l);
+    let row = |id: &str| md.find(&format!("| [{id}](#")).unwrap();
+    assert!(row("bf") < row("inner") && row("inner") < row("reverse"));
+    assert!(row("reverse") < row("outer") && row("outer") < row("elsewhere"));
+}
+
+#[test]
+fn a_combined_claim_of_a_supported_and_an_inconclusive_part_is_inconclusive() {
+    let tmp = tempfile::tempdir().unwrap();
+    run_dir(tmp.path(), "r", modified_like_control, |c| c);
+    let parts = [
+        claim("overlap", "modified_benna_fusi", &["control"]),
+        claim("bf", "benna_fusi", &["control"]),
+    ];
+    let l = ledger(&parts, &[combined("c", &["overlap", "bf"])], tmp.path());
+    let verdicts: Vec<Verdict> = l.claims.iter().map(|r| r.verdict).collect();
+    assert_eq!(verdicts, [Verdict::Inconclusive, Verdict::Supported]);
+    let r = &l.combined[0];
+    assert_eq!(
+        (r.verdict, r.label.as_str()),
+        (Verdict::Inconclusive, "inconclusive")
+    );
+    assert_eq!(r.parts_run, 2);
+}
+
+#[test]
+fn bad_combined_claims_name_the_claim_and_the_field() {
+    let parts = format!(
+        "{}\n{}",
+        claim_toml("a", "modified_benna_fusi", &["control"]),
+        claim_toml("b", "benna_fusi", &["control"])
+    );
+    let entry = |id: &str, all_of: &str| {
+        format!(
+            "\n[[combined]]\nid = \"{id}\"\nfigure = \"3.2\"\nsection = \"3.3.1\"\nquote = \"q\"\n\
+             statement = \"s\"\nall_of = {all_of}\n"
+        )
+    };
+    // A good one parses, placed anywhere in the file.
+    let good = format!("{}{}", entry("c", "[\"a\", \"b\"]"), parts);
+    let c = claims::parse(&good, "c.toml").unwrap();
+    assert_eq!((c.claims.len(), c.combined[0].all_of.len()), (2, 2));
+    let cases = [
+        (
+            entry("c", "[\"a\", \"nope\"]"),
+            "combined[0].all_of: 'c' names 'nope', which is the id of no [[claim]] or \
+             [[combined]] of this file",
+        ),
+        (
+            entry("c", "[\"a\", \"c\"]"),
+            "combined[0].all_of: 'c' names itself",
+        ),
+        (
+            format!(
+                "{}{}",
+                entry("c", "[\"a\", \"d\"]"),
+                entry("d", "[\"b\", \"c\"]")
+            ),
+            "combined[0].all_of: 'c' contains itself through its parts (c → d → c)",
+        ),
+        (entry("c", "[]"), "combined[0].all_of: 'c' has no parts"),
+        (
+            entry("c", "[\"a\", \"a\"]"),
+            "combined[0].all_of: 'c' names 'a' twice",
+        ),
+        (entry("c", "\"a\""), "combined[0].all_of"),
+        (entry("a", "[\"b\"]"), "combined[0].id: 'a' is used twice"),
+        (
+            entry("c", "[\"a\"]").replace("all_of", "any_of"),
+            "unknown field `any_of`",
+        ),
+        (
+            entry("c", "[\"a\"]").replace("all_of = [\"a\"]\n", ""),
+            "missing field `all_of`",
+        ),
+    ];
+    for (combined, want) in cases {
+        let e = claims::parse(&format!("{parts}{combined}"), "c.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains(want) && e.starts_with("c.toml: "),
+            "{e}\nwanted: {want}"
+        );
+    }
+    // Built by hand and handed to `evaluate`, an unknown part is the same error.
+    let tmp = tempfile::tempdir().unwrap();
+    let e = claims::evaluate(
+        &[claim("a", "modified_benna_fusi", &["control"])],
+        &[combined("c", &["a", "nope"])],
+        &[tmp.path().to_owned()],
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("combined[0].all_of: 'c' names 'nope'"), "{e}");
 }

@@ -28,6 +28,18 @@
 //! A claim with several matching runs takes its verdict from the one nearest the thesis:
 //! at least 3 seeds first, then the larger scale, then more seeds; the others are listed.
 //!
+//! A **combined claim** (`[[combined]]` in the file, [`Combined`]) is a statement made of
+//! other claims — a figure's overall statement over its per-task ones, e.g. Fig 4.2(a)'s
+//! "performs better on average than any of the baselines" over its three task pairs. It names
+//! its parts by id (`all_of = ["fig4_2a_halfcheetah_pc_best_average", …]`: `[[claim]]`s or other
+//! `[[combined]]`s, no cycle; [`check_combined`]) and measures nothing itself: its verdict is
+//! [`combine`]d from theirs — *refuted* if any part is refuted, *supported* if every part is
+//! supported, *not run* if no part ran, *inconclusive* otherwise. Its label says how many parts
+//! ran ("2 of 3 parts run") and the smallest scale behind them ("reduced (down to 25 %)"); in
+//! the table its effect column lists its parts' verdicts, its scale column "k of n parts run",
+//! its seeds column the fewest–most seeds behind a part, and it stands right after the last
+//! of its parts. It counts as one claim among the verdicts.
+//!
 //! This module only reads run directories (nothing is refreshed or written); the metrics
 //! come from `summary.json` through [`crate::analysis::summary::from_summary`].
 
@@ -38,7 +50,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 use crate::analysis::cl_metrics;
-use crate::analysis::report::{BOOTSTRAP_SEED, Better, RESAMPLES, RunMetrics, num};
+use crate::analysis::report::{self, BOOTSTRAP_SEED, Better, RESAMPLES, RunMetrics, num};
 use crate::analysis::summary;
 use crate::error::{Error, Result};
 use crate::experiment::ExperimentConfig;
@@ -75,6 +87,8 @@ pub const MIN_SEEDS: usize = 3;
 #[serde(deny_unknown_fields)]
 struct ClaimsFile {
     claim: Vec<Claim>,
+    #[serde(default)]
+    combined: Vec<Combined>,
 }
 
 /// Which way a claim points.
@@ -171,17 +185,53 @@ pub struct Claim {
     pub hinges_on: Vec<String>,
 }
 
+/// A claim made of other claims (`[[combined]]` in the claims file), e.g. a figure's overall
+/// statement over its per-task claims. It measures nothing itself: its verdict is derived from
+/// its parts' ([`combine`]).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Combined {
+    /// Unique identifier among every `[[claim]]` and `[[combined]]` of the file.
+    pub id: String,
+    /// The figure, e.g. `4.2(a)`.
+    pub figure: String,
+    /// The thesis section, e.g. `4.4.1`.
+    pub section: String,
+    /// The thesis' words (short quote).
+    pub quote: String,
+    /// The claim as a checked statement, in one line.
+    pub statement: String,
+    /// The ids of its parts: `[[claim]]`s or other `[[combined]]`s of the same file (no
+    /// cycle), at least one, each once.
+    pub all_of: Vec<String>,
+    /// Decisions it hinges on beyond its parts' (the ledger lists these and the parts').
+    #[serde(default)]
+    pub hinges_on: Vec<String>,
+}
+
+/// A checked claims file: the measured claims and the combined ones, each in the file's order.
+#[derive(Debug, Clone, Default)]
+pub struct Claims {
+    /// The `[[claim]]` entries.
+    pub claims: Vec<Claim>,
+    /// The `[[combined]]` entries.
+    pub combined: Vec<Combined>,
+}
+
 /// A claim's standing.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Verdict {
-    /// Every comparison's 95 % interval lies on the claim's side of 0, with ≥ 3 seeds.
+    /// Every comparison's 95 % interval lies on the claim's side of 0, with ≥ 3 seeds (a
+    /// combined claim: every part supported).
     Supported,
-    /// A comparison's 95 % interval lies on the other side of 0, with ≥ 3 seeds.
+    /// A comparison's 95 % interval lies on the other side of 0, with ≥ 3 seeds (a combined
+    /// claim: a part refuted).
     Refuted,
-    /// An interval straddles 0, or fewer than 3 seeds.
+    /// An interval straddles 0, or fewer than 3 seeds (a combined claim: neither of the
+    /// others, e.g. a part inconclusive or some parts run and some not).
     Inconclusive,
-    /// No run directory is the figure's.
+    /// No run directory is the figure's (a combined claim: no part ran).
     NotRun,
 }
 
@@ -253,6 +303,64 @@ pub struct ClaimResult {
     pub evaluations: Vec<Evaluation>,
 }
 
+/// One part of a combined claim, as it stands.
+#[derive(Debug, Clone, Serialize)]
+pub struct Part {
+    /// The part's id.
+    pub id: String,
+    /// Its verdict.
+    pub verdict: Verdict,
+    /// Its verdict with its qualifiers.
+    pub label: String,
+}
+
+/// A combined claim with its parts' standing.
+#[derive(Debug, Clone, Serialize)]
+pub struct CombinedResult {
+    /// The combined claim.
+    pub claim: Combined,
+    /// Its verdict, derived from its parts' by [`combine`].
+    pub verdict: Verdict,
+    /// The verdict with its qualifiers ("2 of 3 parts run", "reduced (down to 25 %)", …).
+    pub label: String,
+    /// Its parts in `all_of`'s order.
+    pub parts: Vec<Part>,
+    /// How many of its parts were run (their verdict is not *not run*).
+    pub parts_run: usize,
+    /// The smallest scale among the runs behind its parts (measured parts, directly or
+    /// through combined ones); `None` when none ran.
+    pub scale: Option<f64>,
+    /// The fewest and the most seeds behind a part that ran (computations not counted).
+    pub seeds: Option<[usize; 2]>,
+    /// The run folders its parts' verdicts come from, each once.
+    pub runs: Vec<String>,
+    /// Its own decisions it hinges on, then its parts', each once.
+    pub hinges_on: Vec<String>,
+}
+
+/// The verdict of a combined claim from its parts': *refuted* if any part is refuted,
+/// *supported* if every part is supported, *not run* if every part is not run (or there is
+/// none), *inconclusive* otherwise (a part inconclusive, or some run and some not).
+///
+/// ```
+/// use cascade_rl::analysis::claims::{Verdict::*, combine};
+/// assert_eq!(combine(&[Supported, Supported]), Supported);
+/// assert_eq!(combine(&[Supported, Refuted, NotRun]), Refuted);
+/// assert_eq!(combine(&[Supported, NotRun]), Inconclusive);
+/// assert_eq!(combine(&[NotRun, NotRun]), NotRun);
+/// ```
+pub fn combine(parts: &[Verdict]) -> Verdict {
+    if parts.contains(&Verdict::Refuted) {
+        Verdict::Refuted
+    } else if parts.iter().all(|&v| v == Verdict::NotRun) {
+        Verdict::NotRun
+    } else if parts.iter().all(|&v| v == Verdict::Supported) {
+        Verdict::Supported
+    } else {
+        Verdict::Inconclusive
+    }
+}
+
 /// The ledger: every claim and the counts per verdict.
 #[derive(Debug, Clone, Serialize)]
 pub struct Ledger {
@@ -264,14 +372,18 @@ pub struct Ledger {
     pub bootstrap_seed: u64,
     /// The claims in the file's order.
     pub claims: Vec<ClaimResult>,
-    /// Claims per verdict (`supported`, `refuted`, `inconclusive`, `not run`).
+    /// The combined claims in the file's order.
+    pub combined: Vec<CombinedResult>,
+    /// Claims per verdict (`supported`, `refuted`, `inconclusive`, `not run`), the combined
+    /// ones included.
     pub counts: BTreeMap<String, usize>,
     /// Run directories that could not be read (path and why).
     pub unreadable: Vec<String>,
 }
 
 /// Parse and check a claims file (`file` names it in errors): every field known, ids unique,
-/// metrics known, and what each direction needs present.
+/// metrics known, what each direction needs present, and every combined claim's parts known
+/// and free of cycles ([`check_combined`]).
 ///
 /// ```
 /// let claims = cascade_rl::analysis::claims::parse(
@@ -279,9 +391,10 @@ pub struct Ledger {
 ///     "experiments/claims.toml",
 /// )
 /// .unwrap();
-/// assert!(claims.iter().any(|c| c.figure == "3.2"));
+/// assert!(claims.claims.iter().any(|c| c.figure == "3.2"));
+/// assert!(claims.combined.iter().any(|c| c.figure == "4.2(a)"));
 /// ```
-pub fn parse(text: &str, file: &str) -> Result<Vec<Claim>> {
+pub fn parse(text: &str, file: &str) -> Result<Claims> {
     let f: ClaimsFile = parse_toml(text, file)?;
     let mut seen: Vec<&str> = Vec::new();
     for (i, c) in f.claim.iter().enumerate() {
@@ -378,7 +491,111 @@ pub fn parse(text: &str, file: &str) -> Result<Vec<Claim>> {
             return err("thesis.length", "must be positive".into());
         }
     }
-    Ok(f.claim)
+    check_combined(&f.claim, &f.combined, file)?;
+    Ok(Claims {
+        claims: f.claim,
+        combined: f.combined,
+    })
+}
+
+/// Check the combined claims against the measured ones (`file` names them in errors): ids
+/// unique over both tables, and each `all_of` non-empty, each part named once, every part
+/// the id of a `[[claim]]` or `[[combined]]`, and no combined claim among its own parts,
+/// directly or through others.
+pub fn check_combined(claims: &[Claim], combined: &[Combined], file: &str) -> Result<()> {
+    let err = |i: usize, name: &str, msg: String| {
+        Err(Error::config(file, format!("combined[{i}].{name}"), msg))
+    };
+    let mut seen: Vec<&str> = claims.iter().map(|c| c.id.as_str()).collect();
+    for (i, c) in combined.iter().enumerate() {
+        if c.id.trim().is_empty() {
+            return err(i, "id", "must not be empty".into());
+        }
+        if seen.contains(&c.id.as_str()) {
+            return err(
+                i,
+                "id",
+                format!(
+                    "'{}' is used twice; ids are unique over [[claim]] and [[combined]]",
+                    c.id
+                ),
+            );
+        }
+        seen.push(&c.id);
+    }
+    for (i, c) in combined.iter().enumerate() {
+        if c.all_of.is_empty() {
+            return err(
+                i,
+                "all_of",
+                format!(
+                    "'{}' has no parts: expected the ids of the claims it combines, e.g. \
+                     [\"fig4_2a_halfcheetah_pc_best_average\"]",
+                    c.id
+                ),
+            );
+        }
+        for (k, p) in c.all_of.iter().enumerate() {
+            if c.all_of[..k].contains(p) {
+                return err(i, "all_of", format!("'{}' names '{p}' twice", c.id));
+            }
+            if p == &c.id {
+                return err(
+                    i,
+                    "all_of",
+                    format!(
+                        "'{}' names itself: a combined claim cannot be its own part",
+                        c.id
+                    ),
+                );
+            }
+            if !seen.contains(&p.as_str()) {
+                return err(
+                    i,
+                    "all_of",
+                    format!(
+                        "'{}' names '{p}', which is the id of no [[claim]] or [[combined]] of \
+                         this file",
+                        c.id
+                    ),
+                );
+            }
+        }
+    }
+    // A cycle through other combined claims: from each, a search along its combined parts
+    // (each reached once, its parent kept) for a way back to it.
+    let index = |id: &str| combined.iter().position(|c| c.id == id);
+    for (i, c) in combined.iter().enumerate() {
+        let mut parent: Vec<Option<usize>> = vec![None; combined.len()];
+        let mut todo = vec![i];
+        while let Some(at) = todo.pop() {
+            for j in combined[at].all_of.iter().filter_map(|p| index(p)) {
+                if j == i {
+                    let mut chain = vec![i, at];
+                    while let Some(up) = parent[*chain.last().expect("not empty")] {
+                        chain.push(up);
+                    }
+                    chain.reverse();
+                    let ids: Vec<&str> = chain.iter().map(|&k| combined[k].id.as_str()).collect();
+                    return err(
+                        i,
+                        "all_of",
+                        format!(
+                            "'{}' contains itself through its parts ({}): a combined claim \
+                             cannot be its own part",
+                            c.id,
+                            ids.join(" → ")
+                        ),
+                    );
+                }
+                if parent[j].is_none() {
+                    parent[j] = Some(at);
+                    todo.push(j);
+                }
+            }
+        }
+    }
+    Ok(())
 }
 
 /// A run directory found under one of the searched directories.
@@ -861,8 +1078,10 @@ fn evaluate_run(c: &Claim, f: &Found) -> Result<Evaluation> {
     })
 }
 
-/// Evaluate `claims` over the run directories under `dirs` (each searched whole).
-pub fn evaluate(claims: &[Claim], dirs: &[PathBuf]) -> Result<Ledger> {
+/// Evaluate `claims` over the run directories under `dirs` (each searched whole), then the
+/// `combined` claims from their parts' verdicts (checked first: [`check_combined`]).
+pub fn evaluate(claims: &[Claim], combined: &[Combined], dirs: &[PathBuf]) -> Result<Ledger> {
+    check_combined(claims, combined, "<claims>")?;
     let mut found = Vec::new();
     let mut unreadable = Vec::new();
     for d in dirs {
@@ -904,6 +1123,7 @@ pub fn evaluate(claims: &[Claim], dirs: &[PathBuf]) -> Result<Ledger> {
             evaluations: evals,
         });
     }
+    let combined = combine_all(&results, combined);
     let mut counts = BTreeMap::new();
     for v in [
         Verdict::Supported,
@@ -911,19 +1131,150 @@ pub fn evaluate(claims: &[Claim], dirs: &[PathBuf]) -> Result<Ledger> {
         Verdict::Inconclusive,
         Verdict::NotRun,
     ] {
-        counts.insert(
-            v.word().to_string(),
-            results.iter().filter(|r| r.verdict == v).count(),
-        );
+        let n = results.iter().filter(|r| r.verdict == v).count()
+            + combined.iter().filter(|r| r.verdict == v).count();
+        counts.insert(v.word().to_string(), n);
     }
     Ok(Ledger {
         dirs: dirs.iter().map(|d| d.display().to_string()).collect(),
         resamples: RESAMPLES,
         bootstrap_seed: BOOTSTRAP_SEED,
         claims: results,
+        combined,
         counts,
         unreadable,
     })
+}
+
+/// Where a claim stands, as a combined claim reads it from its parts.
+#[derive(Clone)]
+struct Standing {
+    verdict: Verdict,
+    label: String,
+    scale: Option<f64>,
+    seeds: Option<[usize; 2]>,
+    runs: Vec<String>,
+    partial: bool,
+    hinges_on: Vec<String>,
+}
+
+/// `v`'s items not yet in `into` appended to it, in order.
+fn extend_unique(into: &mut Vec<String>, v: &[String]) {
+    for x in v {
+        if !into.contains(x) {
+            into.push(x.clone());
+        }
+    }
+}
+
+/// The combined claims evaluated from the measured claims' `results` (parts checked by
+/// [`check_combined`]: known, no cycle), in `combined`'s order.
+fn combine_all(results: &[ClaimResult], combined: &[Combined]) -> Vec<CombinedResult> {
+    let mut stand: BTreeMap<&str, Standing> = BTreeMap::new();
+    for r in results {
+        let e = r.evaluations.first();
+        stand.insert(
+            &r.claim.id,
+            Standing {
+                verdict: r.verdict,
+                label: r.label.clone(),
+                scale: e.map(|e| e.scale),
+                seeds: e
+                    .filter(|e| r.claim.thesis.seeds > 0 && !e.effects.is_empty())
+                    .map(|e| [e.seeds, e.seeds]),
+                runs: e.map(|e| vec![e.run.clone()]).unwrap_or_default(),
+                partial: e.is_some_and(|e| e.partial.is_some()),
+                hinges_on: r.claim.hinges_on.clone(),
+            },
+        );
+    }
+    let mut out: Vec<Option<CombinedResult>> = vec![None; combined.len()];
+    // Each pass evaluates the combined claims whose parts all stand; with no cycle, every
+    // pass adds at least one.
+    while out.iter().any(Option::is_none) {
+        let before = out.iter().filter(|o| o.is_some()).count();
+        for (i, c) in combined.iter().enumerate() {
+            if out[i].is_some() || !c.all_of.iter().all(|p| stand.contains_key(p.as_str())) {
+                continue;
+            }
+            let parts: Vec<&Standing> = c.all_of.iter().map(|p| &stand[p.as_str()]).collect();
+            let verdicts: Vec<Verdict> = parts.iter().map(|p| p.verdict).collect();
+            let verdict = combine(&verdicts);
+            let ran: Vec<&&Standing> = parts
+                .iter()
+                .filter(|p| p.verdict != Verdict::NotRun)
+                .collect();
+            let scale = ran
+                .iter()
+                .filter_map(|p| p.scale)
+                .min_by(|a, b| a.total_cmp(b));
+            let seeds = ran
+                .iter()
+                .filter_map(|p| p.seeds)
+                .reduce(|a, b| [a[0].min(b[0]), a[1].max(b[1])]);
+            let mut runs = Vec::new();
+            let mut hinges_on = c.hinges_on.clone();
+            for p in &parts {
+                extend_unique(&mut runs, &p.runs);
+                extend_unique(&mut hinges_on, &p.hinges_on);
+            }
+            let partial = ran.iter().any(|p| p.partial);
+            let mut quals = Vec::new();
+            if verdict != Verdict::NotRun {
+                if ran.len() < parts.len() {
+                    quals.push(format!("{} of {} parts run", ran.len(), parts.len()));
+                }
+                if let Some(x) = scale.filter(|&x| x < 0.999) {
+                    quals.push(format!("reduced (down to {})", percent(x)));
+                }
+                if partial {
+                    quals.push("a part partial".to_string());
+                }
+            }
+            let mut label = verdict.word().to_string();
+            if !quals.is_empty() {
+                label = format!("{label} — {}", quals.join(", "));
+            }
+            let result = CombinedResult {
+                claim: c.clone(),
+                verdict,
+                label: label.clone(),
+                parts: c
+                    .all_of
+                    .iter()
+                    .zip(&parts)
+                    .map(|(id, p)| Part {
+                        id: id.clone(),
+                        verdict: p.verdict,
+                        label: p.label.clone(),
+                    })
+                    .collect(),
+                parts_run: ran.len(),
+                scale,
+                seeds,
+                runs: runs.clone(),
+                hinges_on: hinges_on.clone(),
+            };
+            stand.insert(
+                &c.id,
+                Standing {
+                    verdict,
+                    label,
+                    scale,
+                    seeds,
+                    runs,
+                    partial,
+                    hinges_on,
+                },
+            );
+            out[i] = Some(result);
+        }
+        assert!(
+            out.iter().filter(|o| o.is_some()).count() > before,
+            "check_combined rules out unknown parts and cycles"
+        );
+    }
+    out.into_iter().flatten().collect()
 }
 
 /// Output formats of `cascade claims`.
@@ -940,12 +1291,14 @@ pub enum Format {
 impl std::str::FromStr for Format {
     type Err = String;
     fn from_str(s: &str) -> std::result::Result<Self, String> {
-        match s {
-            "md" => Ok(Format::Md),
-            "json" => Ok(Format::Json),
-            "html" => Ok(Format::Html),
-            _ => Err(format!("expected md, json or html, got '{s}'")),
-        }
+        report::parse_format(
+            s,
+            &[
+                ("md", Format::Md),
+                ("json", Format::Json),
+                ("html", Format::Html),
+            ],
+        )
     }
 }
 
@@ -973,29 +1326,159 @@ fn counts_text(l: &Ledger) -> String {
         .join(" · ")
 }
 
-/// Table cells of one claim: verdict, effect, scale, seeds, run.
-fn cells(r: &ClaimResult) -> [String; 4] {
-    match r.evaluations.first() {
-        None => ["–".into(), "–".into(), "–".into(), "–".into()],
-        Some(e) => [
-            if e.effects.is_empty() {
-                "–".into()
-            } else {
-                e.effects
-                    .iter()
-                    .map(|x| format!("vs {}: {}", x.against, effect_text(x)))
-                    .collect::<Vec<_>>()
-                    .join("; ")
-            },
-            percent(e.scale),
-            if r.claim.thesis.seeds == 0 || e.effects.is_empty() {
-                "–".into()
-            } else {
-                e.seeds.to_string()
-            },
-            e.run.clone(),
-        ],
+/// How many claims the ledger holds, in words: `66 claims`, `67 claims, 1 of them combining
+/// others`.
+fn total_text(l: &Ledger) -> String {
+    let n = l.claims.len() + l.combined.len();
+    match l.combined.len() {
+        0 => format!("{n} claims"),
+        m => format!("{n} claims, {m} of them combining others"),
     }
+}
+
+/// One row of the ledger: a measured claim or a combined one.
+#[derive(Clone, Copy)]
+enum Row<'a> {
+    Measured(&'a ClaimResult),
+    Combined(&'a CombinedResult),
+}
+
+/// A row's text: what every claim has, and its table cells.
+struct Cells<'a> {
+    id: &'a str,
+    figure: &'a str,
+    statement: &'a str,
+    quote: &'a str,
+    label: &'a str,
+    hinges_on: &'a [String],
+    effect: String,
+    scale: String,
+    seeds: String,
+    runs: Vec<String>,
+}
+
+impl<'a> Row<'a> {
+    /// The claim's id.
+    fn id(&self) -> &'a str {
+        match self {
+            Row::Measured(r) => &r.claim.id,
+            Row::Combined(r) => &r.claim.id,
+        }
+    }
+
+    /// The row's text and table cells: effect, scale, seeds, run folders.
+    fn cells(&self) -> Cells<'a> {
+        match *self {
+            Row::Measured(r) => {
+                let c = &r.claim;
+                let (effect, scale, seeds, runs) = match r.evaluations.first() {
+                    None => ("–".into(), "–".into(), "–".into(), Vec::new()),
+                    Some(e) => (
+                        if e.effects.is_empty() {
+                            "–".into()
+                        } else {
+                            e.effects
+                                .iter()
+                                .map(|x| format!("vs {}: {}", x.against, effect_text(x)))
+                                .collect::<Vec<_>>()
+                                .join("; ")
+                        },
+                        percent(e.scale),
+                        if c.thesis.seeds == 0 || e.effects.is_empty() {
+                            "–".into()
+                        } else {
+                            e.seeds.to_string()
+                        },
+                        vec![e.run.clone()],
+                    ),
+                };
+                Cells {
+                    id: &c.id,
+                    figure: &c.figure,
+                    statement: &c.statement,
+                    quote: &c.quote,
+                    label: &r.label,
+                    hinges_on: &c.hinges_on,
+                    effect,
+                    scale,
+                    seeds,
+                    runs,
+                }
+            }
+            Row::Combined(r) => {
+                let c = &r.claim;
+                Cells {
+                    id: &c.id,
+                    figure: &c.figure,
+                    statement: &c.statement,
+                    quote: &c.quote,
+                    label: &r.label,
+                    hinges_on: &r.hinges_on,
+                    effect: r
+                        .parts
+                        .iter()
+                        .map(|p| format!("{}: {}", p.id, p.verdict.word()))
+                        .collect::<Vec<_>>()
+                        .join("; "),
+                    scale: format!(
+                        "{} of {} parts run{}",
+                        r.parts_run,
+                        r.parts.len(),
+                        r.scale
+                            .map(|x| format!(", down to {}", percent(x)))
+                            .unwrap_or_default()
+                    ),
+                    seeds: match r.seeds {
+                        None => "–".into(),
+                        Some([lo, hi]) if lo == hi => lo.to_string(),
+                        Some([lo, hi]) => format!("{lo}–{hi}"),
+                    },
+                    runs: r.runs.clone(),
+                }
+            }
+        }
+    }
+}
+
+/// The ledger's rows: the claims in the file's order, each combined claim right after the
+/// last of its parts.
+fn rows(l: &Ledger) -> Vec<Row<'_>> {
+    let mut rows: Vec<Row> = l.claims.iter().map(Row::Measured).collect();
+    let mut placed = vec![false; l.combined.len()];
+    while placed.iter().any(|p| !p) {
+        let before = placed.iter().filter(|p| **p).count();
+        for (i, c) in l.combined.iter().enumerate() {
+            if placed[i] {
+                continue;
+            }
+            let at: Option<Vec<usize>> = c
+                .claim
+                .all_of
+                .iter()
+                .map(|p| rows.iter().position(|r| r.id() == p))
+                .collect();
+            if let Some(at) = at {
+                let after = at.into_iter().max().map_or(rows.len(), |k| k + 1);
+                rows.insert(after, Row::Combined(c));
+                placed[i] = true;
+            }
+        }
+        if placed.iter().filter(|p| **p).count() == before {
+            // Parts no row has (a ledger not made by `evaluate`): the rest at the end.
+            for (i, c) in l.combined.iter().enumerate() {
+                if !placed[i] {
+                    rows.push(Row::Combined(c));
+                    placed[i] = true;
+                }
+            }
+        }
+    }
+    rows
+}
+
+/// The Markdown anchor of a claim's section.
+fn anchor(id: &str) -> String {
+    id.replace('_', "-").to_lowercase()
 }
 
 fn md_escape(s: &str) -> String {
@@ -1013,12 +1496,7 @@ pub fn markdown(l: &Ledger) -> String {
          (regenerate: `cascade claims docs/results --format md > docs/results/CLAIMS.md`).\n",
         l.dirs.join(" ")
     );
-    let _ = writeln!(
-        s,
-        "**{}** (of {} claims).\n",
-        counts_text(l),
-        l.claims.len()
-    );
+    let _ = writeln!(s, "**{}** (of {}).\n", counts_text(l), total_text(l));
     let _ = writeln!(
         s,
         "Effect: the difference of the means over seeds, signed so that **positive is the \
@@ -1029,7 +1507,10 @@ pub fn markdown(l: &Ledger) -> String {
          resolved config is the figure's (matched by the config's kind and settings, not the \
          folder's name). Scale: the run's length as a fraction of the thesis' (of what ran, for \
          a partial run); a run below it says \"reduced\" in its verdict. With 3 seeds a \
-         percentile interval is at most the range of the seeds' values.\n",
+         percentile interval is at most the range of the seeds' values. A combined claim \
+         measures nothing itself: it is *refuted* when a part is, *supported* when every part \
+         is, *not run* when no part ran and *inconclusive* otherwise; its effect column lists \
+         its parts' verdicts.\n",
         l.resamples, l.bootstrap_seed, MIN_SEEDS
     );
     let _ = writeln!(
@@ -1037,26 +1518,31 @@ pub fn markdown(l: &Ledger) -> String {
         "| claim | figure | verdict | effect [95 % CI] | scale | seeds | run folder | hinges on |"
     );
     let _ = writeln!(s, "| --- | --- | --- | --- | --- | --- | --- | --- |");
-    for r in &l.claims {
-        let [effect, scale, seeds, run] = cells(r);
-        let run = if run == "–" {
-            run
+    let rows = rows(l);
+    for r in &rows {
+        let c = r.cells();
+        let runs = if c.runs.is_empty() {
+            "–".to_string()
         } else {
-            format!("[{run}]({run}/)")
+            c.runs
+                .iter()
+                .map(|run| format!("[{run}]({run}/)"))
+                .collect::<Vec<_>>()
+                .join("; ")
         };
         let _ = writeln!(
             s,
             "| [{}](#{}) {} | {} | **{}** | {} | {} | {} | {} | {} |",
-            r.claim.id,
-            r.claim.id.replace('_', "-").to_lowercase(),
-            md_escape(&r.claim.statement),
-            r.claim.figure,
-            md_escape(&r.label),
-            md_escape(&effect),
-            scale,
-            seeds,
-            run,
-            md_escape(&r.claim.hinges_on.join("; "))
+            c.id,
+            anchor(c.id),
+            md_escape(c.statement),
+            c.figure,
+            md_escape(c.label),
+            md_escape(&c.effect),
+            c.scale,
+            c.seeds,
+            runs,
+            md_escape(&c.hinges_on.join("; "))
         );
     }
     if !l.unreadable.is_empty() {
@@ -1066,17 +1552,16 @@ pub fn markdown(l: &Ledger) -> String {
         }
     }
     let _ = writeln!(s, "\n## Claims\n");
-    for r in &l.claims {
+    for row in &rows {
+        let r = match row {
+            Row::Measured(r) => r,
+            Row::Combined(r) => {
+                combined_details(&mut s, r);
+                continue;
+            }
+        };
         let c = &r.claim;
-        let _ = writeln!(s, "### {}\n", c.id);
-        let _ = writeln!(
-            s,
-            "Fig {} (§{}): “{}”\n",
-            c.figure,
-            c.section,
-            md_escape(&c.quote)
-        );
-        let _ = writeln!(s, "- statement: {}", md_escape(&c.statement));
+        md_heading(&mut s, &c.id, &c.figure, &c.section, &c.quote, &c.statement);
         let what = match &c.setting {
             Some(x) => format!("`{}`, column “{}”", c.metric, x),
             None => format!("`{}`", c.metric),
@@ -1145,6 +1630,38 @@ pub fn markdown(l: &Ledger) -> String {
     s
 }
 
+/// The head of a claim's section of the Markdown ledger: its id, figure, words and statement.
+fn md_heading(s: &mut String, id: &str, figure: &str, section: &str, quote: &str, statement: &str) {
+    let _ = writeln!(s, "### {id}\n");
+    let _ = writeln!(s, "Fig {figure} (§{section}): “{}”\n", md_escape(quote));
+    let _ = writeln!(s, "- statement: {}", md_escape(statement));
+}
+
+/// A combined claim's section of the Markdown ledger.
+fn combined_details(s: &mut String, r: &CombinedResult) {
+    let c = &r.claim;
+    md_heading(s, &c.id, &c.figure, &c.section, &c.quote, &c.statement);
+    let _ = writeln!(
+        s,
+        "- combines {} claims ({} run): supported when every one is, refuted when one is",
+        r.parts.len(),
+        r.parts_run
+    );
+    for p in &r.parts {
+        let _ = writeln!(
+            s,
+            "  - [{}](#{}): {}",
+            p.id,
+            anchor(&p.id),
+            md_escape(&p.label)
+        );
+    }
+    if !r.hinges_on.is_empty() {
+        let _ = writeln!(s, "- hinges on: {}", md_escape(&r.hinges_on.join("; ")));
+    }
+    let _ = writeln!(s, "- verdict: **{}**\n", md_escape(&r.label));
+}
+
 fn escape(s: &str) -> String {
     s.replace('&', "&amp;")
         .replace('<', "&lt;")
@@ -1162,10 +1679,10 @@ pub fn html(l: &Ledger) -> String {
     );
     let _ = writeln!(
         s,
-        "<p><strong>{}</strong> (of {} claims). Effect: positive is the claim's direction, \
+        "<p><strong>{}</strong> (of {}). Effect: positive is the claim's direction, \
          [95 % percentile bootstrap interval, {} resamples, seed {}].</p>",
         escape(&counts_text(l)),
-        l.claims.len(),
+        escape(&total_text(l)),
         l.resamples,
         l.bootstrap_seed
     );
@@ -1173,22 +1690,27 @@ pub fn html(l: &Ledger) -> String {
         "<table>\n<tr><th>claim</th><th>figure</th><th>verdict</th><th>effect [95 % CI]</th>\
          <th>scale</th><th>seeds</th><th>run folder</th><th>hinges on</th></tr>\n",
     );
-    for r in &l.claims {
-        let [effect, scale, seeds, run] = cells(r);
+    for r in rows(l) {
+        let c = r.cells();
+        let runs = if c.runs.is_empty() {
+            "–".to_string()
+        } else {
+            c.runs.join("; ")
+        };
         let _ = writeln!(
             s,
             "<tr><td><b>{}</b><br>{}<br><i>“{}”</i></td><td>{}</td><td><b>{}</b></td><td>{}</td>\
              <td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>",
-            escape(&r.claim.id),
-            escape(&r.claim.statement),
-            escape(&r.claim.quote),
-            escape(&r.claim.figure),
-            escape(&r.label),
-            escape(&effect),
-            escape(&scale),
-            escape(&seeds),
-            escape(&run),
-            escape(&r.claim.hinges_on.join("; "))
+            escape(c.id),
+            escape(c.statement),
+            escape(c.quote),
+            escape(c.figure),
+            escape(c.label),
+            escape(&c.effect),
+            escape(&c.scale),
+            escape(&c.seeds),
+            escape(&runs),
+            escape(&c.hinges_on.join("; "))
         );
     }
     s.push_str("</table>\n</body></html>\n");
@@ -1212,7 +1734,7 @@ pub fn run(dirs: &[PathBuf], claims_file: Option<&Path>, format: Format) -> Resu
         }
         None => parse(CLAIMS_TOML, "experiments/claims.toml")?,
     };
-    let l = evaluate(&claims, dirs)?;
+    let l = evaluate(&claims.claims, &claims.combined, dirs)?;
     Ok(match format {
         Format::Md => markdown(&l),
         Format::Json => serde_json::to_string_pretty(&l).expect("a ledger serialises") + "\n",

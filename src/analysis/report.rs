@@ -555,12 +555,42 @@ pub enum Format {
 impl std::str::FromStr for Format {
     type Err = String;
     fn from_str(s: &str) -> std::result::Result<Self, String> {
-        match s {
-            "md" => Ok(Format::Md),
-            "csv" => Ok(Format::Csv),
-            "json" => Ok(Format::Json),
-            "html" => Ok(Format::Html),
-            _ => Err(format!("expected md, csv, json or html, got '{s}'")),
+        parse_format(
+            s,
+            &[
+                ("md", Format::Md),
+                ("csv", Format::Csv),
+                ("json", Format::Json),
+                ("html", Format::Html),
+            ],
+        )
+    }
+}
+
+/// The output format named `s` among `formats` (its name, its value), or the error a
+/// `--format` prints: `expected md, csv, json or html, got 'x'` (the names in `formats`'
+/// order). Shared by every command whose output has formats (`cascade report`, `cascade
+/// claims`).
+///
+/// ```
+/// use cascade_rl::analysis::report::parse_format;
+/// let f = [("md", 1), ("json", 2), ("html", 3)];
+/// assert_eq!(parse_format("json", &f), Ok(2));
+/// assert_eq!(
+///     parse_format("pdf", &f),
+///     Err("expected md, json or html, got 'pdf'".to_string())
+/// );
+/// ```
+pub fn parse_format<F: Copy>(s: &str, formats: &[(&str, F)]) -> std::result::Result<F, String> {
+    match formats.iter().find(|(name, _)| *name == s) {
+        Some(&(_, f)) => Ok(f),
+        None => {
+            let names: Vec<&str> = formats.iter().map(|(name, _)| *name).collect();
+            let list = match names.split_last() {
+                Some((last, rest)) if !rest.is_empty() => format!("{} or {last}", rest.join(", ")),
+                _ => names.concat(),
+            };
+            Err(format!("expected {list}, got '{s}'"))
         }
     }
 }
