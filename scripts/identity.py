@@ -13,7 +13,7 @@ smoke length), `--seeds 0`, `--threads 1`. Hashed: every metrics CSV, `summary.j
 `report.*`, the figures (PNG and SVG) and `config.toml`; not hashed: `timing.json` (wall
 clock), TensorBoard event files (named by the clock) and checkpoints (their stamp names the
 event file). The binary needs `--features mujoco` for the MuJoCo configs; `--only SUBSTR`
-runs the configs whose path contains SUBSTR, `--kind KIND` (repeatable) those of one kind; `--jobs N` runs N at a time (one thread each). A run that fails is recorded with its exit
+(repeatable) runs the configs whose path contains one of the SUBSTRs, `--kind KIND` (repeatable) those of one kind; `--jobs N` runs N at a time (one thread each). A run that fails is recorded with its exit
 status and the end of its stderr, and compares equal only to the same failure.
 
 The checkpoint test (a unit checkpointed by the old binary and resumed by the new one must
@@ -100,9 +100,9 @@ def digest(run: Path) -> dict[str, str]:
     return files
 
 
-def configs(only: str | None, kinds: list[str] | None = None) -> list[Path]:
+def configs(only: list[str] | None, kinds: list[str] | None = None) -> list[Path]:
     found = sorted((REPO / "experiments").glob("*.toml")) + sorted((REPO / "docs/results").rglob("config.toml"))
-    found = [p for p in found if only is None or only in str(p.relative_to(REPO))]
+    found = [p for p in found if not only or any(o in str(p.relative_to(REPO)) for o in only)]
     # Not every TOML there is an experiment (experiments/claims.toml is `cascade claims`' data).
     found = [p for p in found if any(isinstance(v, dict) for v in tomllib.loads(p.read_text()).values())]
     return [p for p in found if not kinds or kind_of(tomllib.loads(p.read_text())) in kinds]
@@ -190,7 +190,8 @@ def main() -> int:
     r = sub.add_parser("record", help="smoke-run every config and hash what it writes")
     r.add_argument("--cascade", type=Path, required=True, help="the binary (with --features mujoco)")
     r.add_argument("--out", required=True, help="working folder; manifest.json is written there")
-    r.add_argument("--only", help="only configs whose path contains this")
+    r.add_argument("--only", action="append",
+                   help="only configs whose path contains this (repeatable: any of them)")
     r.add_argument("--kind", action="append", help="only configs of this kind (repeatable)")
     r.add_argument("--jobs", type=int, default=1, help="runs at a time (one thread each)")
     r.add_argument("--resume-with", type=Path, help="stop each run of --cascade after its "

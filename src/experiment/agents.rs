@@ -6,8 +6,9 @@
 //! file) is the one definition of every hyperparameter: an agent's table is merged over the
 //! shared one, top-level key by key, before the merged table is deserialised into that
 //! struct ([`AgentEntry::params`]). So no spec struct copies a hyperparameter, an unknown or
-//! mistyped key is refused by the struct's own `deny_unknown_fields`, and the agent's fields
-//! are written back into the run's `config.toml` as they were given, in their order.
+//! mistyped key is refused by the struct's own `deny_unknown_fields`, and the agent's keys
+//! are written back into the run's `config.toml` in the order they were given, each with the
+//! value it resolved to ([`AgentEntry::resolve`]).
 //!
 //! ```
 //! use cascade_rl::agent::ppo::{Objective, PpoParams};
@@ -85,6 +86,31 @@ impl<O> AgentEntry<O> {
             .map_err(|(f, m)| Error::Run(format!("agent '{}': {f}: {m}", self.name)))
     }
 
+    /// Write each key of the agent's table out as the value it resolves to (a nested table in
+    /// full, e.g. SAC's `refer = {}` as the three values it stands for; a number as its field's
+    /// type, an `f32` as its shortest decimal), so that the run's `config.toml` and its units'
+    /// settings say what ran, and a checkpoint's settings, resolved the same way, compare
+    /// equal to the config's whichever form either was written in. Keys that are not fields
+    /// of the resolved struct (an old name read through an alias) are kept as given; a table
+    /// that does not resolve (which validation reports) is left alone.
+    pub fn resolve<P: Serialize + DeserializeOwned>(&mut self, shared: &P) {
+        // Through TOML text, not `toml::Table::try_from`: that widens an `f32` to the `f64`
+        // nearest it (0.2 → 0.20000000298023224); the text holds its shortest form.
+        let Some(full) = self
+            .params(shared)
+            .ok()
+            .and_then(|p| toml::to_string(&p).ok())
+            .and_then(|text| text.parse::<toml::Table>().ok())
+        else {
+            return;
+        };
+        for (k, v) in self.overrides.iter_mut() {
+            if let Some(r) = full.get(k) {
+                *v = r.clone();
+            }
+        }
+    }
+
     /// Whether the agent's table sets `key` itself.
     pub fn sets(&self, key: &str) -> bool {
         self.overrides.contains_key(key)
@@ -105,6 +131,29 @@ mod tests {
 
     fn entry(text: &str) -> AgentEntry<Opts> {
         toml::from_str(text).unwrap()
+    }
+
+    #[test]
+    fn resolve_writes_each_given_key_as_its_resolved_value() {
+        let mut a = entry("name = \"kl\"\nbeta = 5\nlr = 1e-3\nhorizon = 64");
+        a.resolve(&PpoParams::default());
+        // An integer becomes its field's float; an alias is kept as given; order is kept.
+        let keys: Vec<&str> = a.overrides.keys().map(|k| k.as_str()).collect();
+        assert_eq!(keys, ["beta", "lr", "horizon"]);
+        assert_eq!(a.overrides["beta"], toml::Value::Float(5.0));
+        assert_eq!(a.overrides["lr"], toml::Value::Float(1e-3));
+        assert_eq!(a.overrides["horizon"], toml::Value::Integer(64));
+        // An f32 field read from its f64-widened form (an old checkpoint's settings) resolves
+        // to its shortest decimal, as the config's own 0.2 does.
+        let mut widened = entry("name = \"c\"\nclip_range = 0.20000000298023224");
+        let mut plain = entry("name = \"c\"\nclip_range = 0.2");
+        widened.resolve(&PpoParams::default());
+        plain.resolve(&PpoParams::default());
+        assert_eq!(widened.overrides["clip_range"], toml::Value::Float(0.2));
+        assert_eq!(widened, plain);
+        let again = a.clone();
+        a.resolve(&PpoParams::default());
+        assert_eq!(a, again);
     }
 
     #[test]

@@ -126,8 +126,9 @@ impl ExperimentConfig {
 
     /// Parse and validate config text; `file` names it in errors.
     pub fn parse(text: &str, file: &str) -> Result<Self> {
-        let cfg: Self = parse_toml(text, file)?;
+        let mut cfg: Self = parse_toml(text, file)?;
         cfg.validate(file)?;
+        cfg.experiment_mut().resolve_agents();
         Ok(cfg)
     }
 
@@ -298,7 +299,12 @@ impl ExperimentConfig {
         Self::complete_settings(top);
         serde_json::from_value::<Self>(named)
             .ok()
-            .and_then(|cfg| cfg.unit_settings(0).ok())
+            .and_then(|mut cfg| {
+                if cfg.sections().len() == 1 {
+                    cfg.experiment_mut().resolve_agents();
+                }
+                cfg.unit_settings(0).ok()
+            })
             .unwrap_or_else(|| settings.clone())
     }
 

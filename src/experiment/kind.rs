@@ -133,6 +133,13 @@ pub trait Experiment: Any + Send + Sync + std::fmt::Debug {
         ))
     }
 
+    /// Write every agent's hyperparameter table out in full ([`AgentEntry::resolve`]), so that
+    /// the run's `config.toml` and its units' settings show the values that ran. Called after
+    /// parsing, and on a checkpoint's settings before they are compared.
+    ///
+    /// [`AgentEntry::resolve`]: crate::experiment::agents::AgentEntry::resolve
+    fn resolve_agents(&mut self) {}
+
     /// The section as [`Any`], for code that needs its concrete type (e.g. `cascade
     /// tournament` and the self-play section).
     fn as_any(&self) -> &dyn Any;

@@ -893,6 +893,12 @@ fn restore_replay(
 }
 
 impl Experiment for ContinualSacConfig {
+    fn resolve_agents(&mut self) {
+        for a in &mut self.agents {
+            a.resolve(&self.sac);
+        }
+    }
+
     fn validate(&self, c: &Check<'_>, _scale: f64) -> Result<()> {
         self.validate_section(c)
     }

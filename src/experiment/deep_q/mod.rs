@@ -1553,6 +1553,12 @@ pub fn read_tests(dir: &Path) -> Result<Vec<TestEpisode>> {
 }
 
 impl Experiment for DeepQConfig {
+    fn resolve_agents(&mut self) {
+        for a in &mut self.agents {
+            a.resolve(&self.agent);
+        }
+    }
+
     fn validate(&self, c: &Check<'_>, _scale: f64) -> Result<()> {
         self.validate_section(c)
     }

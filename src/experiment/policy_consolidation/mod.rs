@@ -673,6 +673,12 @@ fn state_tensors(
 }
 
 impl Experiment for PolicyConsolidationConfig {
+    fn resolve_agents(&mut self) {
+        for a in &mut self.agents {
+            a.resolve(&self.ppo);
+        }
+    }
+
     fn validate(&self, c: &Check<'_>, _scale: f64) -> Result<()> {
         self.validate_section(c)
     }

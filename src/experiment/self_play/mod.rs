@@ -950,6 +950,12 @@ mod imp {
 }
 
 impl Experiment for SelfPlayConfig {
+    fn resolve_agents(&mut self) {
+        for a in &mut self.agents {
+            a.resolve(&self.ppo);
+        }
+    }
+
     fn validate(&self, c: &Check<'_>, _scale: f64) -> Result<()> {
         self.validate_section(c)
     }
