@@ -32,6 +32,7 @@ import hashlib
 import json
 import os
 import re
+import shutil
 import subprocess
 import sys
 import time
@@ -142,6 +143,10 @@ def record_one(args, out: Path, cfg_path: Path) -> tuple[str, dict, float]:
         for name in {str(Path(out).resolve()), str(out)}:
             text = text.replace(name, "<out>")
         entry["stderr"] = text.strip().splitlines()[-3:]
+    if not args.keep:
+        # A smoke run's folder can hold hundreds of MB (checkpoints, replay): 60 of them fill
+        # a disk. The manifest has what the comparison needs.
+        shutil.rmtree(work, ignore_errors=True)
     return rel, entry, wall
 
 
@@ -194,6 +199,8 @@ def main() -> int:
                    help="only configs whose path contains this (repeatable: any of them)")
     r.add_argument("--kind", action="append", help="only configs of this kind (repeatable)")
     r.add_argument("--jobs", type=int, default=1, help="runs at a time (one thread each)")
+    r.add_argument("--keep", action="store_true",
+                   help="keep each run's folder under OUT/runs (default: removed once hashed)")
     r.add_argument("--resume-with", type=Path, help="stop each run of --cascade after its "
                    "first checkpoint and let this binary resume it (compare with a plain record "
                    "of this binary)")
