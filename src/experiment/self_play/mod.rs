@@ -780,7 +780,9 @@ mod imp {
         }
 
         /// Step every ring with its actions (and, at an episode's end, reset it), each on its
-        /// own state, in parallel; the steps.
+        /// own state, in parallel; the steps. Not `env::VecEnv`, which steps one-player `Env`s:
+        /// a ring's step carries both players' observations, the outcome and the curriculum's
+        /// two reward terms, which `Env::step` has no place for.
         fn step_rings(&mut self) -> Vec<SumoStep> {
             self.rings
                 .par_iter_mut()
