@@ -8,7 +8,7 @@ use std::process::Command;
 
 use common::{
     TINY_GRIDWORLD as TINY, assert_has, assert_refused_in_one_line, cascade, metrics_files, ok,
-    write,
+    path, write,
 };
 use std::time::{Duration, Instant};
 
@@ -137,20 +137,8 @@ fn diverging_gridworld_run_stops_with_a_message() {
     let text = "name = \"nan\"\nseeds = [3]\nscale = 0.01\n[gridworld]\n\
                 [gridworld.q_lambda]\nlearning_rate = 1e300\n";
     let cfg = write(tmp.path(), "nan.toml", text);
-    let out = cascade(&[
-        "run",
-        cfg.to_str().unwrap(),
-        "--out",
-        tmp.path().to_str().unwrap(),
-        "-q",
-    ]);
-    assert!(!out.status.success());
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(!err.contains("panicked"), "{err}");
-    assert!(
-        err.starts_with("error: ") && err.contains("run diverged: episode "),
-        "{err}"
-    );
+    let out = cascade(&["run", path(&cfg), "--out", path(tmp.path()), "-q"]);
+    assert_refused_in_one_line(&out, &["run diverged: episode "]);
 }
 
 #[test]

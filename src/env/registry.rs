@@ -377,12 +377,13 @@ pub const MAX_GRAVITY: f64 = 1000.0;
 /// MuJoCo's default gravity (the z component, m/s²).
 pub const MUJOCO_DEFAULT_GRAVITY: f64 = -9.81;
 
-/// The env's own gravity in its convention: a magnitude for CartPole (9.8) and Pendulum
-/// ([`super::pendulum::DEFAULT_GRAVITY`]), the z component for the MuJoCo bodies
+/// The env's own gravity in its convention: a magnitude for CartPole
+/// ([`super::cart_pole::GRAVITY`]) and Pendulum ([`super::pendulum::DEFAULT_GRAVITY`]), the z
+/// component for the MuJoCo bodies
 /// ([`MUJOCO_DEFAULT_GRAVITY`]); `None` for the grid world and Catcher, which have none.
 pub fn default_gravity(id: &str) -> Option<f64> {
     match id {
-        "CartPole-v1" | "CartPoleLong" => Some(9.8),
+        "CartPole-v1" | "CartPoleLong" => Some(super::cart_pole::GRAVITY),
         "Pendulum-v1" => Some(super::pendulum::DEFAULT_GRAVITY),
         "GridWorld" | "Catcher" => None,
         _ => Some(MUJOCO_DEFAULT_GRAVITY),

@@ -5,11 +5,12 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::agent::ppo::{Ppo, PpoParams, UpdateStats};
+use crate::agent::ppo::{Ppo, PpoParams, RunningMeanStd, UpdateStats};
 use crate::error::{Error, Result};
 use crate::experiment::agents::AgentEntry;
 use crate::experiment::check::Check;
 use crate::nn::Adam;
+use crate::rng::Rng;
 use crate::run::rundir::Tensor;
 use crate::run::runloop::{self, Unit};
 
@@ -181,6 +182,27 @@ pub fn agent_tensors(agent: &Ppo, adam_t: &mut Vec<u64>) -> Vec<(String, Owned)>
         }
     }
     out
+}
+
+/// Restore the rest of a PPO agent's state, which every loop checkpoints in its own tensor
+/// layout: its observation and return normalisers (`rms`, flat as
+/// [`RunningMeanStd::to_flat`] writes them, for `obs_dim` observations), its discounted return
+/// per env `ret`, its β and its random stream. `Err` names the misshapen normaliser.
+pub fn restore_normalisers(
+    agent: &mut Ppo,
+    obs_dim: usize,
+    (obs_rms, ret_rms): (&[f64], &[f64]),
+    ret: &[f64],
+    beta: f64,
+    rng: Rng,
+) -> std::result::Result<(), String> {
+    let obs_rms = RunningMeanStd::from_flat(obs_rms, obs_dim)
+        .ok_or_else(|| "obs_rms has the wrong size".to_string())?;
+    let ret_rms = RunningMeanStd::from_flat(ret_rms, 1)
+        .ok_or_else(|| "ret_rms has the wrong size".to_string())?;
+    agent.set_normaliser_state(obs_rms, ret_rms, ret, beta);
+    agent.set_rng(rng);
+    Ok(())
 }
 
 /// Restore what [`agent_tensors`] saved; `Err` names what is missing or misshapen.

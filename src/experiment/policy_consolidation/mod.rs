@@ -29,7 +29,7 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use crate::agent::ppo::{Ppo, PpoParams, RunningMeanStd, Truncation};
+use crate::agent::ppo::{Ppo, PpoParams, Truncation};
 use crate::analysis::metrics::agents;
 use crate::analysis::report::RunMetrics;
 use crate::env::Space;
@@ -38,7 +38,8 @@ use crate::error::{Error, Result};
 use crate::experiment::check::Check;
 use crate::experiment::kind::{Experiment, Grid, UnitArgs, scaled};
 use crate::experiment::ppo_shared::{
-    Owned, PpoAgentSpec, agent_tensors, check_agents, log_update, restore_agent, update_header,
+    Owned, PpoAgentSpec, agent_tensors, check_agents, log_update, restore_agent,
+    restore_normalisers, update_header,
 };
 use crate::rng::{self, Rng};
 use crate::run::rundir::{Loaded, RunControl, Tensor};
@@ -476,15 +477,12 @@ impl<'a> PcRun<'a> {
         };
         let agent = &mut self.agent;
         restore_agent(agent, &ck.f32s, &ck.state.adam_t).map_err(bad)?;
-        let obs_rms = RunningMeanStd::from_flat(f64s("obs_rms")?, self.obs_dim)
-            .ok_or_else(|| bad("obs_rms has the wrong size".into()))?;
-        let ret_rms = RunningMeanStd::from_flat(f64s("ret_rms")?, 1)
-            .ok_or_else(|| bad("ret_rms has the wrong size".into()))?;
+        let rms = (&f64s("obs_rms")?[..], &f64s("ret_rms")?[..]);
         let [ret, beta, ep_return] = f64s("scalars")?[..] else {
             return Err(bad("scalars must hold 3 values".into()));
         };
-        agent.set_normaliser_state(obs_rms, ret_rms, &[ret], beta);
-        agent.set_rng(ck.state.agent_rng.clone());
+        let rng = ck.state.agent_rng.clone();
+        restore_normalisers(agent, self.obs_dim, rms, &[ret], beta, rng).map_err(bad)?;
         self.eval_rng = ck.state.eval_rng.clone();
         let n = self.envs.len();
         if ck.state.env_rngs.len() != n || ck.state.env_elapsed.len() != n {

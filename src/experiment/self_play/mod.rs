@@ -454,7 +454,8 @@ mod imp {
     use crate::env::robosumo::{ACT_DIM, OBS_DIM, Outcome, RoboSumo, SumoStep};
     use crate::error::{Error, Result};
     use crate::experiment::ppo_shared::{
-        Owned, PpoAgentSpec, agent_tensors, log_update, restore_agent, update_header,
+        Owned, PpoAgentSpec, agent_tensors, log_update, restore_agent, restore_normalisers,
+        update_header,
     };
     use crate::rng::{self, Rng};
     use crate::run::rundir::{self, Loaded, Role, RunControl, Tensor};
@@ -699,13 +700,13 @@ mod imp {
             };
             let agent = &mut self.agent;
             restore_agent(agent, &ck.f32s, &ck.state.adam_t).map_err(bad)?;
-            let obs_rms = RunningMeanStd::from_flat(f64s("obs_rms", 2 * OBS_DIM + 1)?, OBS_DIM)
-                .ok_or_else(|| bad("obs_rms has the wrong size".into()))?;
-            let ret_rms = RunningMeanStd::from_flat(f64s("ret_rms", 3)?, 1)
-                .ok_or_else(|| bad("ret_rms has the wrong size".into()))?;
+            let rms = (
+                &f64s("obs_rms", 2 * OBS_DIM + 1)?[..],
+                &f64s("ret_rms", 3)?[..],
+            );
             let beta = f64s("beta", 1)?[0];
-            agent.set_normaliser_state(obs_rms, ret_rms, f64s("ret", n)?, beta);
-            agent.set_rng(ck.state.agent_rng.clone());
+            let rng = ck.state.agent_rng.clone();
+            restore_normalisers(agent, OBS_DIM, rms, f64s("ret", n)?, beta, rng).map_err(bad)?;
             let s = &ck.state;
             if s.env_rngs.len() != n || s.env_steps.len() != n || s.ep_len.len() != n {
                 return Err(bad("checkpoint has another number of rings".into()));
