@@ -104,9 +104,9 @@ pub struct PpoParams {
     /// Clip coefficient ε (eq. 4.2; `clip` only).
     pub clip_range: f32,
     /// The KL terms (eq. 4.8–4.9), flat in the TOML table: `beta` (fixed-KL's β, adaptive-KL's
-    /// initial β, PC's β; default 1, Table 4.1's PC value 0.5 set by the configs), `kl_direction` (each policy's own term),
-    /// `n_policies`, `omega`, `omega12` and `cross_direction` (the cascade's, used by
-    /// `objective = "cascade"` only).
+    /// initial β, PC's β; default 1, Table 4.1's PC value 0.5 set by the configs),
+    /// `kl_direction` (each policy's own term), `n_policies`, `omega`, `omega12` and
+    /// `cross_direction` (the cascade's, used by `objective = "cascade"` only).
     #[serde(flatten)]
     pub cascade: CascadeParams,
     /// Adaptive-KL target `d_targ` (Table 4.1: 0.01).
