@@ -53,7 +53,9 @@ use rand::seq::SliceRandom;
 use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 
-use crate::memory::policy::{CascadeParams, Gaussian, KlDirection, Variances};
+use crate::memory::policy::{
+    BatchGaussian, CascadeParams, Gaussian, TermScratch, Tiled, Variances,
+};
 use crate::nn::init::orthogonal_mlp;
 use crate::nn::{Adam, AdamParams, Mlp, Workspace};
 use crate::rng::Rng;
@@ -806,21 +808,23 @@ impl Ppo {
             .collect();
         let old_log_std: Vec<Vec<f32>> = self.nets.iter().map(|n| n.log_std.clone()).collect();
         let old_var: Vec<Variances> = old_log_std.iter().map(|l| Variances::of(l)).collect();
-        let olds = Olds {
-            means: &old_means,
-            log_std: &old_log_std,
-            var: &old_var,
+        let old_at = |k: usize, t: usize| Gaussian {
+            mean: &old_means[k][t * a..(t + 1) * a],
+            log_std: &old_log_std[k],
+            var: &old_var[k],
         };
         let neighbour_kl = (0..n.saturating_sub(1))
             .map(|k| {
                 (0..t_len)
-                    .map(|t| crate::memory::policy::kl(olds.at(k, t, a), olds.at(k + 1, t, a)))
+                    .map(|t| crate::memory::policy::kl(old_at(k, t), old_at(k + 1, t)))
                     .sum::<f64>()
                     / t_len as f64
             })
             .collect();
 
         let mb_size = t_len / self.params.minibatches;
+        let mut mb_olds = MbOlds::new(&old_log_std, mb_size, uses_kl);
+        let mut kl_work = KlWork::default();
         let mut perm: Vec<usize> = (0..t_len).collect();
         let mut x = vec![0.0f32; mb_size * d];
         let mut mb_adv = vec![0.0f64; mb_size];
@@ -848,12 +852,13 @@ impl Ppo {
                     normalise(&mut mb_adv);
                 }
                 let mb = Minibatch { idx, adv: &mb_adv };
+                mb_olds.gather(&old_means, idx, a);
+                let olds = mb_olds.views();
                 for k0 in 0..n {
                     let net = &mut self.nets[k0];
                     refill(&mut out, net.mlp.forward(&x, mb_size, 0, &mut net.ws));
                     zeros(&mut g_out, out.len());
                     zeros(&mut g_ls, a);
-                    let var = Variances::of(&net.log_std);
                     if k0 == 0 {
                         match &net.value {
                             Some(v) => {
@@ -870,12 +875,12 @@ impl Ppo {
                             &self.cascade,
                             self.beta,
                             &out,
-                            (&net.log_std, &var),
+                            &net.log_std,
                             &values,
                             &mb,
                             &self.roll,
                             &ret,
-                            olds,
+                            (&olds, &mut kl_work),
                             (&mut g_out, &mut g_ls, &mut g_v),
                         );
                         stats.policy_loss += h.policy_loss;
@@ -896,10 +901,10 @@ impl Ppo {
                             &self.cascade,
                             k0,
                             &out,
-                            (&net.log_std, &var),
-                            &mb,
-                            olds,
+                            &net.log_std,
+                            (&olds, &mut kl_work),
                             (&mut g_out, &mut g_ls),
+                            false,
                         );
                     }
                     // Every gradient of the net (MLP, log-σ, value) is written afresh here.
@@ -986,30 +991,114 @@ struct HeadOut {
     clipped: usize,
 }
 
-/// Every policy's old version `π_k^old`, fixed for one iteration: means per policy (`T × A`),
-/// log-stds and variances per policy.
-#[derive(Clone, Copy)]
-struct Olds<'a> {
-    means: &'a [Vec<f32>],
-    log_std: &'a [Vec<f32>],
-    var: &'a [Variances],
+/// Every policy's old version `π_k^old` on one minibatch: its means gathered from the
+/// rollout's (`m × A` each) and its tiled constants, fixed for the iteration (§4.3.2). Empty
+/// for the clipped objective, which has no KL term.
+struct MbOlds {
+    means: Vec<Vec<f32>>,
+    tiled: Vec<Tiled>,
 }
 
-impl<'a> Olds<'a> {
-    /// `π_(k0+1)^old` at rollout state `i` (`a` action dimensions).
-    fn at(&self, k0: usize, i: usize, a: usize) -> Gaussian<'a> {
-        Gaussian {
-            mean: &self.means[k0][i * a..(i + 1) * a],
-            log_std: &self.log_std[k0],
-            var: &self.var[k0],
+impl MbOlds {
+    /// For minibatches of `m` states of policies with these log-σ (none unless `uses_kl`).
+    fn new(log_std: &[Vec<f32>], m: usize, uses_kl: bool) -> Self {
+        let log_std = if uses_kl { log_std } else { &[] };
+        let tiled = log_std
+            .iter()
+            .map(|l| {
+                let mut t = Tiled::default();
+                t.fill(l, m);
+                t
+            })
+            .collect();
+        Self {
+            means: vec![Vec::new(); log_std.len()],
+            tiled,
         }
     }
 
-    /// Every policy's old version at state `i`, into `buf`.
-    fn all_at(&self, i: usize, a: usize, buf: &mut Vec<Gaussian<'a>>) {
-        buf.clear();
-        buf.extend((0..self.means.len()).map(|k0| self.at(k0, i, a)));
+    /// The old means (`T × A` per policy) of the minibatch's rollout states `idx`.
+    fn gather(&mut self, old_means: &[Vec<f32>], idx: &[usize], a: usize) {
+        for (mb, all) in self.means.iter_mut().zip(old_means) {
+            mb.clear();
+            for &i in idx {
+                mb.extend_from_slice(&all[i * a..(i + 1) * a]);
+            }
+        }
     }
+
+    /// The policies as [`BatchGaussian`]s.
+    fn views(&self) -> Vec<BatchGaussian<'_>> {
+        self.means
+            .iter()
+            .zip(&self.tiled)
+            .map(|(mean, tiled)| BatchGaussian { mean, tiled })
+            .collect()
+    }
+}
+
+/// Work buffers of [`cascade_terms`], reused across networks and minibatches.
+#[derive(Debug, Default)]
+struct KlWork {
+    /// The trained policy's constants.
+    tiled: Tiled,
+    /// Its means, `m × A`.
+    mean: Vec<f32>,
+    /// Their gradient, `m × A`.
+    g_mean: Vec<f32>,
+    /// π1's policy-gradient term of `∂L/∂log σ` per state, `m × A`, added before the KL
+    /// terms state by state.
+    first: Vec<f32>,
+    terms: TermScratch,
+}
+
+/// Policy `k0`'s KL terms of eq. 4.8–4.9 on a minibatch ([`CascadeParams::batch_terms`]):
+/// the means are the first `A` columns of `out`'s rows, their gradients go to the same columns
+/// of `g_out`, the log-σ gradient to `g_ls` (after `work.first` where `first`). Returns the
+/// sums over states of the terms and of the own KL (with `value`; else zeros).
+#[allow(clippy::too_many_arguments)]
+fn cascade_terms(
+    cascade: &CascadeParams,
+    k0: usize,
+    beta_own: f64,
+    out: &[f32],
+    log_std: &[f32],
+    olds: &[BatchGaussian<'_>],
+    (g_out, g_ls): (&mut [f32], &mut [f32]),
+    first: bool,
+    value: bool,
+    work: &mut KlWork,
+) -> (f64, f64) {
+    let a = log_std.len();
+    let m = olds[0].mean.len() / a;
+    let w = out.len() / m;
+    work.tiled.fill(log_std, m);
+    work.mean.clear();
+    work.g_mean.clear();
+    for (row, g) in out.chunks_exact(w).zip(g_out.chunks_exact(w)) {
+        work.mean.extend_from_slice(&row[..a]);
+        work.g_mean.extend_from_slice(&g[..a]);
+    }
+    let new = BatchGaussian {
+        mean: &work.mean,
+        tiled: &work.tiled,
+    };
+    let sums = cascade.batch_terms(
+        k0,
+        beta_own,
+        new,
+        olds,
+        1.0 / m as f64,
+        &mut work.g_mean,
+        g_ls,
+        first.then_some(&work.first[..]),
+        value,
+        &mut work.terms,
+    );
+    for (g, gm) in g_out.chunks_exact_mut(w).zip(work.g_mean.chunks_exact(a)) {
+        g[..a].copy_from_slice(gm);
+    }
+    sums
 }
 
 /// π1's loss head on a minibatch: the surrogate (clipped, or `r Â` plus the KL terms of
@@ -1021,12 +1110,12 @@ fn visible_head(
     cascade: &CascadeParams,
     beta: f64,
     out: &[f32],
-    (log_std, var): (&[f32], &Variances),
+    log_std: &[f32],
     values: &[f32],
     mb: &Minibatch<'_>,
     roll: &Rollout,
     ret: &[f64],
-    olds: Olds<'_>,
+    (olds, work): (&[BatchGaussian<'_>], &mut KlWork),
     g: (&mut [f32], &mut [f32], &mut [f32]),
 ) -> HeadOut {
     let (g_out, g_ls, g_v) = g;
@@ -1035,7 +1124,10 @@ fn visible_head(
     let m = mb.idx.len() as f64;
     let eps = f64::from(p.clip_range);
     let mut h = HeadOut::default();
-    let mut buf = Vec::with_capacity(olds.means.len());
+    let uses_kl = p.objective != Objective::Clip;
+    // With KL terms, the log-σ gradient's policy-gradient part waits in `work.first` and is
+    // added state by state with them (cascade_terms), in the order of a per-state loop.
+    zeros(&mut work.first, if uses_kl { mb.idx.len() * a } else { 0 });
     // The likelihood ratio's σ⁻² as `exp(−2 log σ)`, not `var.inv` (`1 / exp(2 log σ)`, which
     // the KL terms use): the two differ in the last bit, and this one is what every committed
     // PPO-clip result was computed with.
@@ -1074,21 +1166,31 @@ fn visible_head(
         for q in 0..a {
             let diff = f64::from(act[q]) - f64::from(mean[q]);
             g_out[j * w + q] += (dlogp * diff * inv_var[q] / m) as f32;
-            g_ls[q] += (dlogp * (diff * diff * inv_var[q] - 1.0) / m) as f32;
-        }
-        if p.objective != Objective::Clip {
-            olds.all_at(i, a, &mut buf);
-            let new = Gaussian { mean, log_std, var };
-            let (gm, gl) = (&mut g_out[j * w..j * w + a], &mut *g_ls);
-            h.kl_loss += cascade.policy_terms(0, beta, new, &buf, 1.0 / m, gm, gl);
-            h.own_kl += match cascade.own_direction {
-                KlDirection::NewOld => crate::memory::policy::kl(new, buf[0]),
-                KlDirection::OldNew => crate::memory::policy::kl(buf[0], new),
-            };
+            let gl = (dlogp * (diff * diff * inv_var[q] - 1.0) / m) as f32;
+            if uses_kl {
+                work.first[j * a + q] = gl;
+            } else {
+                g_ls[q] += gl;
+            }
         }
         let dv = f64::from(values[j]) - ret[i];
         h.value_loss += dv * dv;
         g_v[j] = (p.value_coef * 2.0 * dv / m) as f32;
+    }
+    if uses_kl {
+        // The own term's KL is the one D(π1, π1^old) these terms start with.
+        (h.kl_loss, h.own_kl) = cascade_terms(
+            cascade,
+            0,
+            beta,
+            out,
+            log_std,
+            olds,
+            (g_out, g_ls),
+            true,
+            true,
+            work,
+        );
     }
     h.policy_loss /= m;
     h.value_loss /= m;
@@ -1098,39 +1200,20 @@ fn visible_head(
     h
 }
 
-/// Hidden policy `k0`'s loss head (eq. 4.8–4.9 only): writes `∂L/∂mean` and `∂L/∂log σ`.
+/// Hidden policy `k0`'s loss head (eq. 4.8–4.9 only): writes `∂L/∂mean` and `∂L/∂log σ`;
+/// returns the minibatch mean of its terms with `value` (the update needs only gradients).
 fn hidden_head(
     cascade: &CascadeParams,
     k0: usize,
     out: &[f32],
-    (log_std, var): (&[f32], &Variances),
-    mb: &Minibatch<'_>,
-    olds: Olds<'_>,
+    log_std: &[f32],
+    (olds, work): (&[BatchGaussian<'_>], &mut KlWork),
     g: (&mut [f32], &mut [f32]),
+    value: bool,
 ) -> f64 {
-    let (g_out, g_ls) = g;
-    let a = log_std.len();
-    let w = out.len() / mb.idx.len();
-    let m = mb.idx.len() as f64;
-    let mut buf = Vec::with_capacity(olds.means.len());
-    let mut total = 0.0;
-    for (j, &i) in mb.idx.iter().enumerate() {
-        olds.all_at(i, a, &mut buf);
-        let new = Gaussian {
-            mean: &out[j * w..j * w + a],
-            log_std,
-            var,
-        };
-        total += cascade.policy_terms(
-            k0,
-            cascade.beta_k(k0),
-            new,
-            &buf,
-            1.0 / m,
-            &mut g_out[j * w..j * w + a],
-            g_ls,
-        );
-    }
+    let m = (olds[0].mean.len() / log_std.len()) as f64;
+    let beta = cascade.beta_k(k0);
+    let (total, _) = cascade_terms(cascade, k0, beta, out, log_std, olds, g, false, value, work);
     total / m
 }
 
@@ -1160,6 +1243,7 @@ fn explained_variance(values: &[f32], ret: &[f64]) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::memory::policy::KlDirection;
 
     fn toy_roll(t: usize, a: usize, rng: &mut Rng) -> Rollout {
         let mut r = Rollout::default();
@@ -1195,12 +1279,9 @@ mod tests {
         };
         let old_means: Vec<Vec<f32>> = (0..n).map(|_| rnd(&mut rng, m * a, 0.5)).collect();
         let old_ls: Vec<Vec<f32>> = (0..n).map(|_| rnd(&mut rng, a, 0.2)).collect();
-        let old_var: Vec<Variances> = old_ls.iter().map(|l| Variances::of(l)).collect();
-        let olds = Olds {
-            means: &old_means,
-            log_std: &old_ls,
-            var: &old_var,
-        };
+        let mut mb_olds = MbOlds::new(&old_ls, m, true);
+        mb_olds.gather(&old_means, &idx, a);
+        let olds = mb_olds.views();
         let values = rnd(&mut rng, m, 1.0);
         for (objective, dir) in [
             (Objective::Clip, KlDirection::NewOld),
@@ -1242,12 +1323,12 @@ mod tests {
                     &casc,
                     p.cascade.beta,
                     out,
-                    (ls, &Variances::of(ls)),
+                    ls,
                     &vals,
                     &mb,
                     &roll,
                     &ret,
-                    olds,
+                    (&olds, &mut KlWork::default()),
                     (&mut g1, &mut g2, &mut g3),
                 );
                 h.policy_loss + h.kl_loss + p.value_coef * h.value_loss
@@ -1260,12 +1341,12 @@ mod tests {
                 &casc,
                 p.cascade.beta,
                 &out,
-                (&ls, &Variances::of(&ls)),
+                &ls,
                 &vals,
                 &mb,
                 &roll,
                 &ret,
-                olds,
+                (&olds, &mut KlWork::default()),
                 (&mut g_out, &mut g_ls, &mut g_v),
             );
             for (row, gv) in g_out.chunks_exact_mut(w).zip(&g_v) {
@@ -1302,10 +1383,10 @@ mod tests {
                             &casc,
                             k0,
                             out,
-                            (ls, &Variances::of(ls)),
-                            &mb,
-                            olds,
+                            ls,
+                            (&olds, &mut KlWork::default()),
                             (&mut g1, &mut g2),
+                            true,
                         )
                     };
                     let (mut g1, mut g2) = (vec![0.0f32; out.len()], vec![0.0f32; a]);
@@ -1313,10 +1394,10 @@ mod tests {
                         &casc,
                         k0,
                         &out,
-                        (&ls, &Variances::of(&ls)),
-                        &mb,
-                        olds,
+                        &ls,
+                        (&olds, &mut KlWork::default()),
                         (&mut g1, &mut g2),
+                        true,
                     );
                     for e in (0..out.len()).filter(|e| e % w < a) {
                         let (mut up, mut dn) = (out.clone(), out.clone());

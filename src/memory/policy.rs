@@ -118,6 +118,114 @@ pub fn kl_grad(
     d
 }
 
+/// One policy's per-dimension constants (log σ, σ², σ⁻², in f64) repeated for every state of
+/// a minibatch (`m × A`, row-major), so that a minibatch's KL terms are flat loops over `m · A`
+/// elements (vectorised) rather than `m` loops over `A` (six, for HalfCheetah).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Tiled {
+    /// `log σ`.
+    pub log_std: Vec<f64>,
+    /// `σ²`, as [`Variances::of`].
+    pub var: Vec<f64>,
+    /// `σ⁻²`, as [`Variances::of`].
+    pub inv: Vec<f64>,
+}
+
+impl Tiled {
+    /// `log_std`'s constants for `m ≥ 1` states, reusing the allocations (the values of
+    /// [`Variances::of`], computed by the same expressions).
+    pub fn fill(&mut self, log_std: &[f32], m: usize) {
+        let a = log_std.len();
+        for v in [&mut self.log_std, &mut self.var, &mut self.inv] {
+            v.resize(a * m, 0.0);
+        }
+        for (q, &l) in log_std.iter().enumerate() {
+            let var = (2.0 * f64::from(l)).exp();
+            self.log_std[q] = f64::from(l);
+            self.var[q] = var;
+            self.inv[q] = 1.0 / var;
+        }
+        for v in [&mut self.log_std, &mut self.var, &mut self.inv] {
+            let (first, rest) = v.split_at_mut(a);
+            for row in rest.chunks_exact_mut(a) {
+                row.copy_from_slice(first);
+            }
+        }
+    }
+}
+
+/// A diagonal Gaussian policy on every state of a minibatch: its means (`m × A`, row-major)
+/// and its [`Tiled`] constants.
+#[derive(Debug, Clone, Copy)]
+pub struct BatchGaussian<'a> {
+    /// Means, `m × A`.
+    pub mean: &'a [f32],
+    /// log σ, σ² and σ⁻², `m × A`.
+    pub tiled: &'a Tiled,
+}
+
+/// [`kl_grad`] on every element of a minibatch at once: adds `c · ∂D/∂μ` to `g_mean[e]`,
+/// writes `c · ∂D/∂log σ` (as f32) to `g_log_std[e]` and, where `dd` is given, the element's
+/// share of `D` (whose sum over a state's `A` elements, in order, is [`kl_grad`]'s value).
+/// Every element's arithmetic is [`kl_grad`]'s, so the results are the same to the bit.
+pub fn kl_grad_batch(
+    new: BatchGaussian<'_>,
+    old: BatchGaussian<'_>,
+    dir: KlDirection,
+    c: f64,
+    g_mean: &mut [f32],
+    g_log_std: &mut [f32],
+    dd: Option<&mut [f64]>,
+) {
+    let (n, o) = (new.tiled, old.tiled);
+    let len = new.mean.len();
+    let (nm, om) = (&new.mean[..len], &old.mean[..len]);
+    let (g_mean, g_log_std) = (&mut g_mean[..len], &mut g_log_std[..len]);
+    match dir {
+        KlDirection::NewOld => {
+            let (v, ivo) = (&n.var[..len], &o.inv[..len]);
+            for e in 0..len {
+                let dm = f64::from(nm[e]) - f64::from(om[e]);
+                g_mean[e] += (c * (dm * ivo[e])) as f32;
+                g_log_std[e] = (c * (v[e] * ivo[e] - 1.0)) as f32;
+            }
+            if let Some(dd) = dd {
+                let (l, lo) = (&n.log_std[..len], &o.log_std[..len]);
+                for (e, d) in dd[..len].iter_mut().enumerate() {
+                    let dm = f64::from(nm[e]) - f64::from(om[e]);
+                    *d = lo[e] - l[e] + 0.5 * (v[e] + dm * dm) * ivo[e] - 0.5;
+                }
+            }
+        }
+        KlDirection::OldNew => {
+            let (vo, iv) = (&o.var[..len], &n.inv[..len]);
+            for e in 0..len {
+                let dm = f64::from(nm[e]) - f64::from(om[e]);
+                let q = (vo[e] + dm * dm) * iv[e];
+                g_mean[e] += (c * (dm * iv[e])) as f32;
+                g_log_std[e] = (c * (1.0 - q)) as f32;
+            }
+            if let Some(dd) = dd {
+                let (l, lo) = (&n.log_std[..len], &o.log_std[..len]);
+                for (e, d) in dd[..len].iter_mut().enumerate() {
+                    let dm = f64::from(nm[e]) - f64::from(om[e]);
+                    let q = (vo[e] + dm * dm) * iv[e];
+                    *d = l[e] - lo[e] + 0.5 * q - 0.5;
+                }
+            }
+        }
+    }
+}
+
+/// Work buffers of [`CascadeParams::batch_terms`], reused across calls.
+#[derive(Debug, Clone, Default)]
+pub struct TermScratch {
+    /// Per term, each element's `∂/∂log σ` share (`m × A`).
+    g_log_std: [Vec<f32>; 3],
+    /// Per term, each element's share of the KL (`m × A`).
+    dd: [Vec<f64>; 3],
+}
+
 /// The cascade's hyperparameters (Table 4.1). Flattened into an agent's parameters (PPO's),
 /// so unknown fields are refused there, not here.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -219,6 +327,86 @@ impl CascadeParams {
             }
         }
         total
+    }
+
+    /// The terms of policy `k0` (0-based) and their gradients, in order, for which
+    /// [`Self::policy_terms`] is called once per state: the same arithmetic, so the same
+    /// bits, on a whole minibatch of `m` states (vectorised over its `m × A` elements).
+    ///
+    /// `new` is π_k on the minibatch; `olds[j]` is `π_(j+1)^old` on it. Adds each term's
+    /// `weight`-scaled `∂/∂μ` to `g_mean` (`m × A`) and its `∂/∂log σ` to `g_log_std` (`A`):
+    /// state by state, after that state's element of `first_log_std` (`m × A`) where given
+    /// (the policy-gradient term of π1, which [`Self::policy_terms`]' caller adds first), so
+    /// that every sum is taken in the per-state loop's order. With `value`, returns the sums
+    /// over states of the terms' value (as [`Self::policy_terms`] returns) and of the own
+    /// term's KL `D(π_k, π_k^old)`; otherwise (0, 0).
+    #[allow(clippy::too_many_arguments)]
+    pub fn batch_terms(
+        &self,
+        k0: usize,
+        beta_own: f64,
+        new: BatchGaussian<'_>,
+        olds: &[BatchGaussian<'_>],
+        weight: f64,
+        g_mean: &mut [f32],
+        g_log_std: &mut [f32],
+        first_log_std: Option<&[f32]>,
+        value: bool,
+        scratch: &mut TermScratch,
+    ) -> (f64, f64) {
+        let n = self.n_policies;
+        debug_assert_eq!(olds.len(), n);
+        // (old policy, direction, coefficient), in policy_terms' order.
+        let mut terms = [(k0, self.own_direction, beta_own); 3];
+        let mut len = 1;
+        let mut cross = |j: usize, c: f64| {
+            terms[len] = (j, self.cross_direction, c);
+            len += 1;
+        };
+        if k0 == 0 {
+            if n > 1 && self.omega12 != 0.0 {
+                cross(1, self.omega12);
+            }
+        } else {
+            cross(k0 - 1, self.omega);
+            if k0 + 1 < n {
+                cross(k0 + 1, 1.0);
+            }
+        }
+        let terms = &terms[..len];
+        let elems = new.mean.len();
+        for (t, &(j, dir, c)) in terms.iter().enumerate() {
+            let gl = &mut scratch.g_log_std[t];
+            gl.resize(elems, 0.0);
+            let dd = &mut scratch.dd[t];
+            dd.resize(elems, 0.0);
+            let dd = if value { Some(&mut dd[..]) } else { None };
+            kl_grad_batch(new, olds[j], dir, weight * c, g_mean, gl, dd);
+        }
+        let a = g_log_std.len();
+        let (mut total, mut own) = (0.0, 0.0);
+        for s in 0..elems / a {
+            let row = s * a..(s + 1) * a;
+            for (q, g) in g_log_std.iter_mut().enumerate() {
+                if let Some(first) = first_log_std {
+                    *g += first[row.start + q];
+                }
+                for t in 0..terms.len() {
+                    *g += scratch.g_log_std[t][row.start + q];
+                }
+            }
+            if value {
+                let d = |t: usize| scratch.dd[t][row.clone()].iter().fold(0.0, |d, &x| d + x);
+                let d_own = d(0);
+                let mut v = beta_own * d_own;
+                for (t, &(_, _, c)) in terms.iter().enumerate().skip(1) {
+                    v += c * d(t);
+                }
+                total += v;
+                own += d_own;
+            }
+        }
+        (total, own)
     }
 
     /// Check the parameters; `Err` names the field and the expected form.
@@ -368,6 +556,151 @@ mod tests {
         }
         assert_eq!(p.beta_k(2), 0.5 * 16.0);
         assert_eq!(p.lr_scale(2), 1.0 / 16.0);
+    }
+
+    /// The tiles hold [`Variances::of`]'s values for every state.
+    #[test]
+    fn tiles_repeat_the_variances() {
+        let l = [0.3f32, -1.2, 0.0];
+        let mut t = Tiled::default();
+        t.fill(&[9.0, 9.0], 5);
+        t.fill(&l, 4);
+        let v = Variances::of(&l);
+        assert_eq!(t.var.len(), 12);
+        for s in 0..4 {
+            assert_eq!(t.var[s * 3..s * 3 + 3], v.var[..]);
+            assert_eq!(t.inv[s * 3..s * 3 + 3], v.inv[..]);
+            assert_eq!(
+                t.log_std[s * 3..s * 3 + 3],
+                [0.3f64 as f32 as f64, -1.2f32 as f64, 0.0]
+            );
+        }
+    }
+
+    /// The minibatch form gives every bit of the per-state loop it replaces: gradients, log-σ
+    /// gradient after a per-state first term, the terms' value and the own KL, for every policy
+    /// of a cascade, both directions, and with ω12 = 0.
+    #[test]
+    fn batch_terms_equal_the_per_state_loop_bit_for_bit() {
+        let (a, m, n) = (3usize, 7usize, 4usize);
+        let mut x = 0.37f32;
+        let mut rnd = |len: usize, s: f32| -> Vec<f32> {
+            (0..len)
+                .map(|_| {
+                    x = (x * 7.31 + 0.113).fract();
+                    s * (x - 0.5)
+                })
+                .collect()
+        };
+        let old_means: Vec<Vec<f32>> = (0..n).map(|_| rnd(m * a, 2.0)).collect();
+        let old_ls: Vec<Vec<f32>> = (0..n).map(|_| rnd(a, 1.0)).collect();
+        let new_mean = rnd(m * a, 2.0);
+        let new_ls = rnd(a, 1.0);
+        let first = rnd(m * a, 0.1);
+        let g0 = rnd(m * a, 0.1);
+        let old_var: Vec<Variances> = old_ls.iter().map(|l| Variances::of(l)).collect();
+        let new_var = Variances::of(&new_ls);
+        let old_tiles: Vec<Tiled> = old_ls
+            .iter()
+            .map(|l| {
+                let mut t = Tiled::default();
+                t.fill(l, m);
+                t
+            })
+            .collect();
+        let mut new_tiles = Tiled::default();
+        new_tiles.fill(&new_ls, m);
+        let batch_olds: Vec<BatchGaussian> = (0..n)
+            .map(|k| BatchGaussian {
+                mean: &old_means[k],
+                tiled: &old_tiles[k],
+            })
+            .collect();
+        let mut scratch = TermScratch::default();
+        for (own, cross, omega12) in [
+            (KlDirection::NewOld, KlDirection::NewOld, 1.5),
+            (KlDirection::OldNew, KlDirection::NewOld, 0.0),
+            (KlDirection::NewOld, KlDirection::OldNew, 1.0),
+        ] {
+            let p = CascadeParams {
+                n_policies: n,
+                beta: 0.7,
+                own_direction: own,
+                cross_direction: cross,
+                omega12,
+                ..CascadeParams::default()
+            };
+            for k0 in 0..n {
+                let weight = 1.0 / m as f64;
+                // The per-state loop, as the agent ran it.
+                let (mut gm, mut gl) = (g0.clone(), vec![0.0f32; a]);
+                let (mut total, mut own_kl) = (0.0, 0.0);
+                for s in 0..m {
+                    for q in 0..a {
+                        gl[q] += first[s * a + q];
+                    }
+                    let row = s * a..(s + 1) * a;
+                    let olds: Vec<Gaussian> = (0..n)
+                        .map(|k| Gaussian {
+                            mean: &old_means[k][row.clone()],
+                            log_std: &old_ls[k],
+                            var: &old_var[k],
+                        })
+                        .collect();
+                    let new = Gaussian {
+                        mean: &new_mean[row.clone()],
+                        log_std: &new_ls,
+                        var: &new_var,
+                    };
+                    let beta = p.beta_k(k0);
+                    total += p.policy_terms(k0, beta, new, &olds, weight, &mut gm[row], &mut gl);
+                    own_kl += match own {
+                        KlDirection::NewOld => kl(new, olds[k0]),
+                        KlDirection::OldNew => kl(olds[k0], new),
+                    };
+                }
+                let (mut bm, mut bl) = (g0.clone(), vec![0.0f32; a]);
+                let new = BatchGaussian {
+                    mean: &new_mean,
+                    tiled: &new_tiles,
+                };
+                let sums = p.batch_terms(
+                    k0,
+                    p.beta_k(k0),
+                    new,
+                    &batch_olds,
+                    weight,
+                    &mut bm,
+                    &mut bl,
+                    Some(&first),
+                    true,
+                    &mut scratch,
+                );
+                let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(&bm), bits(&gm), "{own:?} {cross:?} k0 {k0}: means");
+                assert_eq!(bits(&bl), bits(&gl), "{own:?} {cross:?} k0 {k0}: log σ");
+                assert_eq!(sums.0.to_bits(), total.to_bits(), "k0 {k0}: value");
+                assert_eq!(sums.1.to_bits(), own_kl.to_bits(), "k0 {k0}: own KL");
+                // Without the value, the same gradients.
+                let (mut cm, mut cl) = (g0.clone(), vec![0.0f32; a]);
+                let none = p.batch_terms(
+                    k0,
+                    p.beta_k(k0),
+                    new,
+                    &batch_olds,
+                    weight,
+                    &mut cm,
+                    &mut cl,
+                    Some(&first),
+                    false,
+                    &mut scratch,
+                );
+                assert_eq!(
+                    (bits(&cm), bits(&cl), none),
+                    (bits(&gm), bits(&gl), (0.0, 0.0))
+                );
+            }
+        }
     }
 
     #[test]
